@@ -1,0 +1,38 @@
+"""EgoNav data: recordings (MCAP, ROS bags, RGB-D folders) into Parquet datasets."""
+
+from __future__ import annotations
+
+__version__ = "0.1.0"
+
+from .config import IngestConfig  # noqa: E402
+from .dataset import Dataset, load_frames, load_keyframes  # noqa: E402
+from .errors import (  # noqa: E402
+    ConfigError,
+    DatasetError,
+    DecodeError,
+    EgonavDataError,
+    RecordingError,
+    RoleError,
+)
+from .ingest import ingest, ingest_recording  # noqa: E402
+from .readers import open_recording  # noqa: E402
+from .types import IngestReport, RecordingReport  # noqa: E402
+
+__all__ = [
+    "ConfigError",
+    "Dataset",
+    "DatasetError",
+    "DecodeError",
+    "EgonavDataError",
+    "IngestConfig",
+    "IngestReport",
+    "RecordingError",
+    "RecordingReport",
+    "RoleError",
+    "__version__",
+    "ingest",
+    "ingest_recording",
+    "load_frames",
+    "load_keyframes",
+    "open_recording",
+]

@@ -1,0 +1,259 @@
+"""The dataset on disk (SPEC §4, format version 1): layout, atomic writes, loaders.
+
+Every file is written under a hidden temporary name in its final folder and renamed into
+place, so a reader (ours, pyarrow, DuckDB, ...) never sees half a file: Parquet readers skip
+names that start with a dot. A recording counts as present only once its marker
+`meta/recordings/<id>.json` says `done`; the marker is written last.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import os
+import socket
+import time
+import uuid
+from collections.abc import Iterator, Sequence
+from pathlib import Path
+from typing import Any
+
+import cv2
+import numpy as np
+import pyarrow as pa
+import pyarrow.parquet as pq
+from numpy.typing import NDArray
+
+from . import __version__
+from .errors import DatasetError
+
+FORMAT_VERSION = 1
+CLASS_NAMES = ("floor", "stair", "door", "wall", "obstacle", "human", "terrain", "other")
+INFO_PATH = "meta/info.json"
+RECORDINGS_DIR = "meta/recordings"
+TABLES = ("frames", "keyframes", "vm")
+PART_NAME = "part-0.parquet"
+TMP_PREFIX = ".tmp-"
+
+VEC3 = pa.list_(pa.float64(), 3)
+FRAMES_SCHEMA = pa.schema([
+    ("recording_id", pa.string()),
+    ("frame_index", pa.int32()),
+    ("t_ns", pa.int64()),
+    ("segment_id", pa.int32()),
+    ("position_m", VEC3),
+    ("orientation_xyzw", pa.list_(pa.float64(), 4)),
+    ("velocity_mps", VEC3),
+    ("angular_velocity_radps", VEC3),
+    ("is_keyframe", pa.bool_()),
+    ("keyframe_index", pa.int32()),
+    ("track_id", pa.int32()),
+])
+KEYFRAMES_SCHEMA = pa.schema([
+    ("recording_id", pa.string()),
+    ("keyframe_index", pa.int32()),
+    ("frame_index", pa.int32()),
+    ("t_ns", pa.int64()),
+    ("image_t_ns", pa.int64()),
+    ("T_world_camera", pa.list_(pa.float64(), 16)),
+    ("fx", pa.float64()),
+    ("fy", pa.float64()),
+    ("cx", pa.float64()),
+    ("cy", pa.float64()),
+    ("width", pa.int32()),
+    ("height", pa.int32()),
+    ("color_jpeg", pa.binary()),
+    ("depth_png_mm", pa.binary()),
+    ("semantic_png", pa.binary()),
+    ("segmenter", pa.string()),
+    ("semantic_groundtruth_png", pa.binary()),
+])
+
+
+def _tmp_name(target: Path) -> Path:
+    tag = f"{socket.gethostname()}-{os.getpid()}-{uuid.uuid4().hex[:8]}"
+    return target.parent / f"{TMP_PREFIX}{target.name}.{tag}"
+
+
+@contextlib.contextmanager
+def atomic_path(target: Path) -> Iterator[Path]:
+    """A temporary path to write; renamed onto `target` on success, removed on failure."""
+    target.parent.mkdir(parents=True, exist_ok=True)
+    tmp = _tmp_name(target)
+    try:
+        yield tmp
+        os.replace(tmp, target)
+    except BaseException:
+        with contextlib.suppress(FileNotFoundError):
+            tmp.unlink()
+        raise
+
+
+def write_json_atomic(target: Path, data: Any) -> None:
+    with atomic_path(target) as tmp:
+        tmp.write_text(json.dumps(data, indent=2, sort_keys=True) + "\n")
+
+
+def remove_stale_temporaries(folder: Path, older_than_s: float = 0.0) -> int:
+    """Delete temporaries left by killed runs in `folder`; returns how many."""
+    n = 0
+    if not folder.is_dir():
+        return 0
+    now = time.time()
+    for p in folder.iterdir():
+        if p.name.startswith(TMP_PREFIX) and now - p.stat().st_mtime >= older_than_s:
+            with contextlib.suppress(FileNotFoundError):
+                p.unlink()
+                n += 1
+    return n
+
+
+class Dataset:
+    """A dataset folder. `Dataset.create_or_open` checks the format version."""
+
+    def __init__(self, root: Path, info: dict[str, Any]) -> None:
+        self.root = root
+        self.info = info
+
+    # ------------------------------------------------------------ opening
+    @classmethod
+    def open(cls, root: str | Path) -> Dataset:
+        r = Path(root)
+        info_path = r / INFO_PATH
+        if not info_path.exists():
+            raise DatasetError(
+                f"{str(r)!r} is not an EgoNav dataset (no {INFO_PATH}); make one with egonav-ingest"
+            )
+        try:
+            info = json.loads(info_path.read_text())
+        except (OSError, json.JSONDecodeError) as exc:
+            raise DatasetError(f"{info_path} is unreadable: {exc}") from None
+        version = info.get("format_version")
+        if version != FORMAT_VERSION:
+            raise DatasetError(
+                f"dataset {str(r)!r} has format_version {version!r}; this toolkit reads and writes "
+                f"version {FORMAT_VERSION}. Write to a new folder, or use the toolkit version "
+                "that made it"
+            )
+        return cls(r, info)
+
+    @classmethod
+    def create_or_open(cls, root: str | Path, config: dict[str, Any], fps: float) -> Dataset:
+        """Open a dataset, or make one in a new or empty folder. Safe against racing creators."""
+        r = Path(root)
+        if (r / INFO_PATH).exists():
+            return cls.open(r)
+        if r.exists() and not r.is_dir():
+            raise DatasetError(f"output {str(r)!r} is a file; give a folder for the dataset")
+        if r.is_dir() and any(p for p in r.iterdir() if p.name != "meta"):
+            raise DatasetError(
+                f"output folder {str(r)!r} is not empty and is not an EgoNav dataset (no "
+                f"{INFO_PATH}); choose a new or empty folder"
+            )
+        info = {
+            "format_version": FORMAT_VERSION,
+            "fps": fps,
+            "class_names": list(CLASS_NAMES),
+            "units": {"position": "m", "time": "ns", "depth": "m (PNG: mm, 0 invalid)",
+                      "velocity": "m/s", "angular_velocity": "rad/s"},
+            "frames": {"world": "W, +Z up", "body": "x forward, y left, z up",
+                       "camera": "optical: x right, y down, z forward"},
+            "vm": {"rows": 180, "cols": 360, "channels": ["R", "G", "B", "D", "S"],
+                   "depth_max_m": 10.0, "window_s": 5.0, "max_keyframes": 32},
+            "config": config,
+            "tool": "egonav",
+            "tool_version": __version__,
+            "created_unix_s": round(time.time(), 3),
+        }
+        (r / "meta").mkdir(parents=True, exist_ok=True)
+        tmp = _tmp_name(r / INFO_PATH)
+        tmp.write_text(json.dumps(info, indent=2, sort_keys=True) + "\n")
+        try:
+            os.link(tmp, r / INFO_PATH)  # fails if another process made it first
+        except FileExistsError:
+            pass
+        finally:
+            tmp.unlink()
+        return cls.open(r)
+
+    # ------------------------------------------------------------ layout
+    def table_path(self, table: str, recording_id: str) -> Path:
+        return self.root / table / f"recording_id={recording_id}" / PART_NAME
+
+    def marker_path(self, recording_id: str) -> Path:
+        return self.root / RECORDINGS_DIR / f"{recording_id}.json"
+
+    def marker(self, recording_id: str) -> dict[str, Any] | None:
+        p = self.marker_path(recording_id)
+        try:
+            return dict(json.loads(p.read_text()))
+        except FileNotFoundError:
+            return None
+        except (OSError, json.JSONDecodeError):
+            return None
+
+    def markers(self) -> dict[str, dict[str, Any]]:
+        out = {}
+        folder = self.root / RECORDINGS_DIR
+        if folder.is_dir():
+            for p in sorted(folder.glob("*.json")):
+                m = self.marker(p.stem)
+                if m is not None:
+                    out[p.stem] = m
+        return out
+
+    def recording_ids(self) -> list[str]:
+        """Recordings whose marker says done, sorted."""
+        return sorted(k for k, m in self.markers().items() if m.get("status") == "done")
+
+    # ------------------------------------------------------------ reading
+    def read_table(self, table: str, recording_ids: Sequence[str] | None = None,
+                   columns: Sequence[str] | None = None) -> pa.Table:
+        ids = self.recording_ids() if recording_ids is None else list(recording_ids)
+        parts = []
+        for rid in ids:
+            p = self.table_path(table, rid)
+            if p.exists():
+                parts.append(pq.read_table(p, columns=list(columns) if columns else None))
+        if not parts:
+            schema = {"frames": FRAMES_SCHEMA, "keyframes": KEYFRAMES_SCHEMA}.get(table)
+            if schema is None:
+                raise DatasetError(f"no {table!r} table in {self.root}")
+            if columns:
+                schema = pa.schema([schema.field(c) for c in columns])
+            return schema.empty_table()
+        return pa.concat_tables(parts, promote_options="default")
+
+
+def column_array(table: pa.Table, name: str) -> NDArray[Any]:
+    """A column as numpy; fixed-size list columns become (N, k) arrays."""
+    col = table.column(name).combine_chunks()
+    if pa.types.is_fixed_size_list(col.type):
+        k = col.type.list_size
+        return np.asarray(col.flatten().to_numpy(zero_copy_only=False)).reshape(-1, k)
+    return np.asarray(col.to_numpy(zero_copy_only=False))
+
+
+def load_frames(dataset: str | Path | Dataset, recording_ids: Sequence[str] | None = None
+                ) -> dict[str, NDArray[Any]]:
+    """The frames table as numpy arrays: `position_m` (N, 3), `t_ns` (N,), ..."""
+    ds = dataset if isinstance(dataset, Dataset) else Dataset.open(dataset)
+    table = ds.read_table("frames", recording_ids)
+    return {name: column_array(table, name) for name in table.column_names}
+
+
+def load_keyframes(dataset: str | Path | Dataset, recording_ids: Sequence[str] | None = None,
+                   images: bool = False) -> dict[str, NDArray[Any]]:
+    """The keyframes table as numpy; `T_world_camera` (K, 4, 4). Image bytes only if `images`."""
+    ds = dataset if isinstance(dataset, Dataset) else Dataset.open(dataset)
+    cols = [f.name for f in KEYFRAMES_SCHEMA if images or not f.name.endswith(("_jpeg", "_png", "_mm"))]
+    table = ds.read_table("keyframes", recording_ids, columns=cols)
+    out = {name: column_array(table, name) for name in table.column_names}
+    out["T_world_camera"] = out["T_world_camera"].reshape(-1, 4, 4)
+    return out
+
+
+def decode_color_jpeg(data: bytes) -> NDArray[np.uint8]:
+    """(H, W, 3) uint8 RGB from a keyframe's `color_jpeg`."""
+    bgr = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR)
+    return np.ascontiguousarray(bgr[:, :, ::-1])

@@ -1,0 +1,770 @@
+"""Ingest: recordings into a dataset (frames + keyframes). The one module that composes stages.
+
+Per recording, two passes. The first streams every message of the roles' topics: poses, tf,
+camera models, and of each image only its header (when, which frame). From the poses come the
+20 Hz frames and the keyframes; the second pass fetches just the keyframes' images, which are
+decoded, registered, cleaned and encoded one at a time. Memory stays bounded by a few images.
+"""
+
+from __future__ import annotations
+
+import concurrent.futures as cf
+import multiprocessing as mp
+import re
+import time
+import traceback
+from collections import defaultdict
+from collections.abc import Callable, Hashable, Iterable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import cv2
+import numpy as np
+import pyarrow as pa
+import pyarrow.parquet as pq
+from numpy.typing import NDArray
+from scipy.spatial.transform import Rotation
+from tqdm import tqdm
+
+from . import __version__
+from .config import IngestConfig
+from .dataset import (
+    FRAMES_SCHEMA,
+    KEYFRAMES_SCHEMA,
+    Dataset,
+    atomic_path,
+    remove_stale_temporaries,
+    write_json_atomic,
+)
+from .decode import (
+    TF,
+    PoseSample,
+    check_encoding,
+    decode_camera_info,
+    decode_color,
+    decode_depth,
+    decode_float,
+    decode_labels,
+    decode_pose,
+    decode_transforms,
+    Deserializer,
+    image_header,
+    message_time,
+)
+from .depth import clean_depth, encode_depth_png, register_depth
+from .errors import ConfigError, DecodeError, EgonavDataError, RecordingError, RoleError
+from .geometry import matrix, world_up_rotation
+from .keyframes import latest_keyframe_index, select_keyframes
+from .readers import Recording, discover_sources, open_recording, sha256_of
+from .readers.folders import optical_extrinsic
+from .roles import Roles, require_roles, resolve_roles
+from .sync import Grid, clean_track, empty_grid, interpolate_pose, to_grid
+from .tf import TfTree
+from .types import (
+    CameraIntrinsics,
+    DropCounts,
+    ImageStamp,
+    IngestReport,
+    PoseTrack,
+    RawMessage,
+    RecordingReport,
+)
+
+ProgressFn = Callable[[int], None]
+KEYFRAME_BATCH = 8
+
+
+# --------------------------------------------------------------------------- pass 1
+@dataclass
+class _Scan:
+    """What the first pass learns."""
+
+    poses: dict[str, list[PoseSample]] = field(default_factory=lambda: defaultdict(list))
+    tf: TfTree = field(default_factory=TfTree)
+    stamps: dict[str, list[ImageStamp]] = field(default_factory=lambda: defaultdict(list))
+    frame_ids: dict[str, str] = field(default_factory=dict)
+    intrinsics: dict[str, CameraIntrinsics] = field(default_factory=dict)
+    stream_tf: dict[str, NDArray[np.float64]] = field(default_factory=dict)
+    depth_unit_m: float | None = None
+    joints_t: list[int] = field(default_factory=list)
+    joints_q: list[list[float]] = field(default_factory=list)
+    joint_names: list[str] = field(default_factory=list)
+    messages: int = 0
+
+
+def _scan(rec: Recording, roles: Roles, cfg: IngestConfig, drops: DropCounts,
+          progress: ProgressFn | None) -> _Scan:
+    s = _Scan()
+    de = Deserializer(rec.definitions())
+    image_roles = {t: r for r, t in (("color", roles.color), ("depth", roles.depth),
+                                     ("semantic", roles.semantic)) if t}
+    info_roles = {t: r for r, t in (("color", roles.color_info), ("depth", roles.depth_info))
+                  if t}
+    pose_topics = set(roles.pose_tracks) if not roles.pose_from_tf else set()
+    stream_tf_topics = {v: k for k, v in roles.stream_tf.items()}
+    undecodable: dict[str, str] = {}
+    tick = 0
+    for msg in rec.messages(roles.topics()):
+        s.messages += 1
+        tick += 1
+        if progress is not None and tick >= 500:
+            progress(tick)
+            tick = 0
+        topic = msg.topic
+        try:
+            if topic in image_roles:
+                hdr = image_header(msg)
+                role = image_roles[topic]
+                if topic not in s.frame_ids:
+                    check_encoding(hdr, role, topic)
+                    s.frame_ids[topic] = hdr.frame_id
+                t = message_time(msg, hdr.t_ns, cfg.time_source)
+                s.stamps[role].append(ImageStamp(t, msg.locator))
+            elif topic in pose_topics:
+                s.poses[topic].append(decode_pose(de, msg, cfg.time_source))
+            elif topic == roles.tf or topic == roles.tf_static or (
+                    roles.pose_from_tf and topic in roles.pose_tracks):
+                static = topic == roles.tf_static
+                for sample in decode_transforms(de, msg, cfg.time_source):
+                    if not s.tf.add(sample, static):
+                        drops.invalid_pose += 1
+            elif topic in info_roles:
+                s.intrinsics.setdefault(info_roles[topic], decode_camera_info(de, msg))
+            elif topic in stream_tf_topics:
+                (sample,) = decode_transforms(de, msg, cfg.time_source)
+                s.stream_tf[stream_tf_topics[topic]] = matrix(
+                    np.array(sample.position_m), np.array(sample.orientation_xyzw))
+            elif topic == roles.depth_units:
+                s.depth_unit_m = decode_float(de, msg)
+            elif topic == roles.joints:
+                m = de(msg)
+                if not s.joint_names:
+                    s.joint_names = [str(n) for n in m.name]
+                if len(m.position) == len(s.joint_names):
+                    s.joints_t.append(message_time(msg, _header_ns(m), cfg.time_source))
+                    s.joints_q.append([float(v) for v in m.position])
+        except DecodeError as exc:
+            if topic in image_roles and topic not in s.frame_ids:
+                raise  # an unsupported encoding fails the recording before any work
+            drops.undecodable += 1
+            undecodable.setdefault(topic, str(exc))
+    if progress is not None and tick:
+        progress(tick)
+    for topic, why in undecodable.items():
+        rec.warnings.append(f"{topic}: some messages could not be decoded ({why})")
+    return s
+
+
+def _header_ns(m: Any) -> int | None:
+    h = getattr(m, "header", None)
+    return int(h.stamp.sec) * 1_000_000_000 + int(h.stamp.nanosec) if h is not None else None
+
+
+# --------------------------------------------------------------------------- poses
+def _tracks(s: _Scan, roles: Roles, cfg: IngestConfig, drops: DropCounts,
+            path: str) -> tuple[list[PoseTrack], str]:
+    """Clean pose tracks in the Z-up world, and the body frame's name (for the extrinsic)."""
+    window = round(cfg.reorder_window_s * 1e9)
+    raw: list[tuple[NDArray[np.int64], NDArray[np.float64], NDArray[np.float64]]] = []
+    body = cfg.pose_frame
+    if cfg.static_pose:
+        t_all = [st.t_ns for lst in s.stamps.values() for st in lst]
+        if not t_all:
+            raise RoleError(f"{path}: --static-pose needs images to set the time span; none found")
+        t = np.arange(min(t_all), max(t_all) + cfg.grid_step_ns, cfg.grid_step_ns,
+                      dtype=np.int64)
+        raw.append((t, np.zeros((t.size, 3)), np.tile([0.0, 0.0, 0.0, 1.0], (t.size, 1))))
+    elif roles.pose_from_tf:
+        world = cfg.world_frame or _single(s.tf.roots(), "world_frame", "root", s.tf)
+        body = cfg.pose_frame or _single(s.tf.leaves(), "pose_frame", "leaf", s.tf)
+        tr = s.tf.track(world, body)
+        raw.append((tr.t_ns, tr.position_m, tr.orientation_xyzw))
+    else:
+        for topic in roles.pose_tracks:
+            samples = s.poses.get(topic, [])
+            if not body:
+                body = next((p.child_frame_id for p in samples if p.child_frame_id), "")
+            raw.append((np.array([p.t_ns for p in samples], dtype=np.int64).reshape(-1),
+                        np.array([p.position_m for p in samples], dtype=np.float64).reshape(-1, 3),
+                        np.array([p.orientation_xyzw for p in samples],
+                                 dtype=np.float64).reshape(-1, 4)))
+    r_up = world_up_rotation(cfg.world_up)
+    up = Rotation.from_matrix(r_up)
+    tracks = []
+    for t, pos, quat in raw:
+        tr = clean_track(t, pos, quat, window, drops)
+        if len(tr):
+            tr = PoseTrack(tr.t_ns, tr.position_m @ r_up.T,
+                           (up * Rotation.from_quat(tr.orientation_xyzw)).as_quat())
+        tracks.append(tr)
+    if sum(len(t) for t in tracks) == 0:
+        raise RecordingError(
+            f"{path}: the pose topic(s) {', '.join(roles.pose_tracks)} hold no valid pose "
+            f"({drops.invalid_pose} invalid, {drops.out_of_order} out of order)"
+        )
+    return tracks, body.lstrip("/")
+
+
+def _single(names: list[str], key: str, what: str, tf: TfTree) -> str:
+    if len(names) == 1:
+        return names[0]
+    raise RoleError(
+        f"the tf tree has {len(names)} {what} frames ({', '.join(names) or 'none'}); set {key} "
+        f"in the config. Frames: {', '.join(sorted(tf.frames()))}"
+    )
+
+
+def _grid(tracks: list[PoseTrack], cfg: IngestConfig, rec: Recording
+          ) -> tuple[Grid, NDArray[np.int32]]:
+    gap_s = cfg.max_gap_s
+    period = rec.extras().pose_period_s
+    if period is not None:
+        gap_s = max(gap_s, 1.5 * period)
+    grids, track_ids, seg = [], [], 0
+    for i, tr in enumerate(tracks):
+        g = to_grid(tr, cfg.grid_step_ns, round(gap_s * 1e9), first_segment=seg)
+        seg += g.segments
+        grids.append(g)
+        track_ids.append(np.full(len(g), i, np.int32))
+    if not grids:
+        return empty_grid(), np.zeros(0, np.int32)
+    cat = Grid(
+        t_ns=np.concatenate([g.t_ns for g in grids]),
+        segment_id=np.concatenate([g.segment_id for g in grids]),
+        position_m=np.concatenate([g.position_m for g in grids]),
+        orientation_xyzw=np.concatenate([g.orientation_xyzw for g in grids]),
+        velocity_mps=np.concatenate([g.velocity_mps for g in grids]),
+        angular_velocity_radps=np.concatenate([g.angular_velocity_radps for g in grids]),
+        segments=sum(g.segments for g in grids),
+        gaps=sum(g.gaps for g in grids),
+    )
+    return cat, np.concatenate(track_ids)
+
+
+# --------------------------------------------------------------------------- cameras
+@dataclass(frozen=True)
+class _Cameras:
+    """The keyframe camera (colour if there is colour, else depth) and how depth maps into it."""
+
+    camera: CameraIntrinsics
+    depth: CameraIntrinsics
+    t_body_camera: NDArray[np.float64]
+    t_camera_depth: NDArray[np.float64] | None
+    """T_C_D when depth must be registered into the colour camera; None when they coincide."""
+    depth_unit_m: float
+
+
+def _cameras(s: _Scan, roles: Roles, cfg: IngestConfig, rec: Recording, body: str,
+             path: str) -> _Cameras:
+    override = None
+    if cfg.intrinsics is not None:
+        fx, fy, cx, cy = cfg.intrinsics
+        override = (fx, fy, cx, cy)
+    depth_cam = s.intrinsics.get("depth")
+    color_cam = s.intrinsics.get("color") if roles.color else None
+    if override is not None:
+        w = (depth_cam or color_cam).width if (depth_cam or color_cam) else 0
+        h = (depth_cam or color_cam).height if (depth_cam or color_cam) else 0
+        depth_cam = CameraIntrinsics(*override, width=w, height=h)
+        color_cam = depth_cam if roles.color else None
+    if depth_cam is None:
+        depth_cam = color_cam
+    if depth_cam is None:
+        raise RoleError(
+            f"{path}: no camera_info for the depth topic {roles.depth!r} (nor for colour); set "
+            "intrinsics = [fx, fy, cx, cy] in the config or map one with --topic depth_info=TOPIC"
+        )
+    if roles.color and color_cam is None:
+        color_cam = depth_cam
+    camera = color_cam or depth_cam
+
+    cam_topic = roles.color or roles.depth or ""
+    cam_frame = s.frame_ids.get(cam_topic, "").lstrip("/")
+    depth_frame = s.frame_ids.get(roles.depth or "", "").lstrip("/")
+
+    # depth -> colour
+    t_cd: NDArray[np.float64] | None = None
+    if roles.color and roles.depth:
+        if roles.color in s.stream_tf and roles.depth in s.stream_tf:
+            # rs-record: each stream's tf/0 is the extrinsic from the reference stream to it
+            # (p_stream = T p_reference), as librealsense's get_extrinsics
+            t_cd = s.stream_tf[roles.color] @ np.linalg.inv(s.stream_tf[roles.depth])
+        elif cam_frame and depth_frame and cam_frame != depth_frame:
+            t_cd = s.tf.static_transform(cam_frame, depth_frame)
+        if t_cd is None and depth_cam != color_cam:
+            rec.warnings.append(
+                "colour and depth have different camera models but no extrinsic between them; "
+                "depth is resampled as if the cameras coincided"
+            )
+            t_cd = np.eye(4)
+        if t_cd is not None and np.allclose(t_cd, np.eye(4), atol=1e-9) and depth_cam == color_cam:
+            t_cd = None
+
+    # body -> camera
+    if cfg.camera_extrinsic is not None:
+        e = cfg.camera_extrinsic
+        t_bc = matrix(np.array(e[:3]), np.array(e[3:]))
+    elif rec.extras().camera_extrinsic is not None:
+        t_bc = np.asarray(rec.extras().camera_extrinsic)
+    elif cfg.static_pose:
+        t_bc = optical_extrinsic()
+    else:
+        found = s.tf.static_transform(body, cam_frame) if body and cam_frame else None
+        if found is None:
+            raise RoleError(
+                f"{path}: no camera extrinsic: tf has no chain from the body frame "
+                f"{body or '(unknown)'!r} to the camera frame {cam_frame or '(unknown)'!r} "
+                f"(tf frames: {', '.join(sorted(s.tf.frames())) or 'none'}). Record /tf_static, "
+                "set pose_frame, or set camera_extrinsic = [x, y, z, qx, qy, qz, qw] in the config"
+            )
+        t_bc = found
+
+    unit = cfg.depth_unit_m or s.depth_unit_m or 0.001
+    return _Cameras(camera, depth_cam, t_bc, t_cd, unit)
+
+
+# --------------------------------------------------------------------------- keyframes
+def _nearest(stamps: list[ImageStamp], times: NDArray[np.int64], tol_ns: int
+             ) -> NDArray[np.int64]:
+    """Index of the stamp nearest each time, or -1 where none is within tolerance."""
+    if not stamps:
+        return np.full(times.shape, -1, np.int64)
+    st = np.array([s.t_ns for s in stamps], dtype=np.int64)
+    i = np.clip(np.searchsorted(st, times), 1, max(st.size - 1, 1))
+    lo = np.clip(i - 1, 0, st.size - 1)
+    hi = np.clip(i, 0, st.size - 1)
+    pick = np.where(np.abs(st[lo] - times) <= np.abs(st[hi] - times), lo, hi)
+    return np.where(np.abs(st[pick] - times) <= tol_ns, pick, -1)
+
+
+def _sorted_unique(stamps: list[ImageStamp], drops: DropCounts) -> list[ImageStamp]:
+    out: list[ImageStamp] = []
+    for st in sorted(stamps, key=lambda s: s.t_ns):
+        if out and out[-1].t_ns == st.t_ns:
+            drops.duplicate += 1
+            continue
+        out.append(st)
+    return out
+
+
+@dataclass
+class _KeyframeJob:
+    index: int
+    frame_index: int
+    t_ns: int
+    image_t_ns: int
+    t_world_camera: NDArray[np.float64]
+    parts: dict[str, Any] = field(default_factory=dict)
+    needs: set[str] = field(default_factory=set)
+
+
+def _encode_jpeg(rgb: NDArray[np.uint8], quality: int) -> bytes:
+    ok, buf = cv2.imencode(".jpg", np.ascontiguousarray(rgb[:, :, ::-1]),
+                           [cv2.IMWRITE_JPEG_QUALITY, quality])
+    if not ok:
+        raise RuntimeError("OpenCV failed to encode a JPEG")
+    return buf.tobytes()
+
+
+def _encode_labels(labels: NDArray[np.uint8]) -> bytes:
+    ok, buf = cv2.imencode(".png", labels)
+    if not ok:
+        raise RuntimeError("OpenCV failed to encode a label PNG")
+    return buf.tobytes()
+
+
+def _fit(img: NDArray[Any], cam: CameraIntrinsics, what: str, topic: str) -> NDArray[Any]:
+    h, w = img.shape[:2]
+    if (cam.width, cam.height) not in ((w, h), (0, 0)):
+        raise DecodeError(
+            f"{what} image on {topic!r} is {w}x{h} but its camera model says "
+            f"{cam.width}x{cam.height}; fix camera_info or the intrinsics in the config"
+        )
+    return img
+
+
+class _KeyframeWriter:
+    """Keyframe rows written in order, a few at a time, to a Parquet file."""
+
+    def __init__(self, path: Path, recording_id: str) -> None:
+        self.writer = pq.ParquetWriter(path, KEYFRAMES_SCHEMA, compression="zstd")
+        self.recording_id = recording_id
+        self.rows: list[dict[str, Any]] = []
+        self.count = 0
+
+    def add(self, job: _KeyframeJob, cam: CameraIntrinsics) -> None:
+        self.rows.append({
+            "recording_id": self.recording_id,
+            "keyframe_index": job.index,
+            "frame_index": job.frame_index,
+            "t_ns": job.t_ns,
+            "image_t_ns": job.image_t_ns,
+            "T_world_camera": job.t_world_camera.reshape(-1).tolist(),
+            "fx": cam.fx, "fy": cam.fy, "cx": cam.cx, "cy": cam.cy,
+            "width": cam.width, "height": cam.height,
+            "color_jpeg": job.parts.get("color"),
+            "depth_png_mm": job.parts["depth"],
+            "semantic_png": None,
+            "segmenter": None,
+            "semantic_groundtruth_png": job.parts.get("semantic"),
+        })
+        self.count += 1
+        if len(self.rows) >= KEYFRAME_BATCH:
+            self.flush()
+
+    def flush(self) -> None:
+        if self.rows:
+            self.writer.write_table(pa.Table.from_pylist(self.rows, schema=KEYFRAMES_SCHEMA))
+            self.rows = []
+
+    def close(self) -> None:
+        self.flush()
+        self.writer.close()
+
+
+def _write_keyframes(rec: Recording, roles: Roles, cfg: IngestConfig, cams: _Cameras,
+                     jobs: list[_KeyframeJob], locs: dict[str, list[Hashable]], path: Path,
+                     recording_id: str) -> int:
+    """Second pass: fetch, decode, register, clean and encode the keyframes' images."""
+    wanted: dict[Hashable, list[tuple[_KeyframeJob, str]]] = defaultdict(list)
+    for job in jobs:
+        for role in job.needs:
+            wanted[locs[role][job.index]].append((job, role))
+    writer = _KeyframeWriter(path, recording_id)
+    done: dict[int, _KeyframeJob] = {}
+    next_out = 0
+    try:
+        for msg in rec.fetch(wanted):
+            for job, role in wanted.get(msg.locator, []):
+                job.parts[role] = _encode_part(msg, role, cfg, cams)
+                if job.needs <= job.parts.keys():
+                    done[job.index] = job
+            while next_out in done:
+                writer.add(done.pop(next_out), cams.camera)
+                next_out += 1
+        if next_out != len(jobs):
+            missing = len(jobs) - next_out
+            raise RecordingError(
+                f"{rec.path}: {missing} keyframe image(s) could not be read back on the second "
+                "pass (the file changed while it was read?)"
+            )
+    finally:
+        writer.close()
+    return writer.count
+
+
+def _encode_part(msg: RawMessage, role: str, cfg: IngestConfig, cams: _Cameras) -> bytes:
+    if role == "color":
+        rgb = _fit(decode_color(msg), cams.camera, "colour", msg.topic)
+        return _encode_jpeg(rgb, cfg.jpeg_quality)
+    if role == "semantic":
+        return _encode_labels(decode_labels(msg))
+    depth = _fit(decode_depth(msg, cams.depth_unit_m), cams.depth, "depth", msg.topic)
+    if cams.t_camera_depth is not None:
+        depth = register_depth(depth, cams.depth, cams.camera, cams.t_camera_depth)
+    depth = clean_depth(depth, cfg.depth_max_m, cfg.canny_low, cfg.canny_high,
+                        cfg.canny_dilate_px)
+    return encode_depth_png(depth)
+
+
+# --------------------------------------------------------------------------- one recording
+def _frames_table(recording_id: str, grid: Grid, track_id: NDArray[np.int32],
+                  is_kf: NDArray[np.bool_], joints: NDArray[np.float64] | None) -> pa.Table:
+    n = len(grid)
+
+    def vec(a: NDArray[np.float64], k: int) -> pa.Array:
+        return pa.FixedSizeListArray.from_arrays(pa.array(a.reshape(-1), pa.float64()), k)
+
+    cols = {
+        "recording_id": pa.array([recording_id] * n, pa.string()),
+        "frame_index": pa.array(np.arange(n, dtype=np.int32)),
+        "t_ns": pa.array(grid.t_ns),
+        "segment_id": pa.array(grid.segment_id),
+        "position_m": vec(grid.position_m, 3),
+        "orientation_xyzw": vec(grid.orientation_xyzw, 4),
+        "velocity_mps": vec(grid.velocity_mps, 3),
+        "angular_velocity_radps": vec(grid.angular_velocity_radps, 3),
+        "is_keyframe": pa.array(is_kf),
+        "keyframe_index": pa.array(latest_keyframe_index(is_kf)),
+        "track_id": pa.array(track_id),
+    }
+    table = pa.table(cols, schema=FRAMES_SCHEMA)
+    if joints is not None:
+        k = joints.shape[1]
+        arr = pa.FixedSizeListArray.from_arrays(pa.array(joints.reshape(-1)), k)
+        table = table.append_column("joint_positions_rad", arr)
+    return table
+
+
+def _joints_on_grid(s: _Scan, grid: Grid) -> NDArray[np.float64] | None:
+    if not s.joints_t or len(grid) == 0:
+        return None
+    t = np.array(s.joints_t, dtype=np.int64)
+    q = np.array(s.joints_q, dtype=np.float64)
+    order = np.argsort(t, kind="stable")
+    t, q = t[order], q[order]
+    rel = (t - t[0]).astype(np.float64)
+    g = (grid.t_ns - t[0]).astype(np.float64)
+    return np.stack([np.interp(g, rel, q[:, j]) for j in range(q.shape[1])], axis=1)
+
+
+def _process(rec: Recording, ds: Dataset, cfg: IngestConfig, recording_id: str,
+             report: RecordingReport, progress: ProgressFn | None) -> dict[str, Any]:
+    path = str(rec.path)
+    drops = report.dropped
+    topics = rec.topics()
+    extras = rec.extras()
+    if extras.pose_only and not cfg.pose_only:
+        cfg = cfg.replace(pose_only=True)
+    roles = resolve_roles(topics, cfg, extras, path)
+    require_roles(roles, cfg, topics, path)
+    scan = _scan(rec, roles, cfg, drops, progress)
+    tracks, body = _tracks(scan, roles, cfg, drops, path)
+    grid, track_id = _grid(tracks, cfg, rec)
+    if len(grid) == 0:
+        raise RecordingError(
+            f"{path}: the poses span less than one {1 / cfg.fps:.3f} s grid step between gaps; "
+            "no frame can be made"
+        )
+    stamps = {role: _sorted_unique(lst, drops) for role, lst in scan.stamps.items()}
+    is_kf = np.zeros(len(grid), dtype=bool)
+    jobs: list[_KeyframeJob] = []
+    locs: dict[str, list[Hashable]] = {}
+    cams = None
+    if not cfg.pose_only and roles.depth:
+        if not stamps.get("depth"):
+            raise RecordingError(f"{path}: the depth topic {roles.depth!r} has no message")
+        cams = _cameras(scan, roles, cfg, rec, body, path)
+        tol = round(cfg.image_tolerance_s * 1e9)
+        near = {role: _nearest(stamps.get(role, []), grid.t_ns, tol)
+                for role in ("color", "depth", "semantic")}
+        has = near["depth"] >= 0
+        if roles.color:
+            has &= near["color"] >= 0
+        t_wb = matrix(grid.position_m, grid.orientation_xyzw)
+        is_kf, drops.keyframe_without_images = select_keyframes(
+            t_wb @ cams.t_body_camera, grid.segment_id, has, cfg.keyframe_angle_deg,
+            cfg.keyframe_distance_m)
+        track_of_segment = {int(sg): int(tk) for sg, tk in zip(grid.segment_id, track_id,
+                                                               strict=True)}
+        for k, fi in enumerate(np.flatnonzero(is_kf)):
+            needs = {role for role in ("color", "depth", "semantic") if near[role][fi] >= 0}
+            di = int(near["depth"][fi])
+            t_img = stamps["depth"][di].t_ns
+            pos, quat = interpolate_pose(tracks[track_of_segment[int(grid.segment_id[fi])]], t_img)
+            t_wc = matrix(pos, quat) @ cams.t_body_camera
+            jobs.append(_KeyframeJob(k, int(fi), int(grid.t_ns[fi]), t_img, t_wc, needs=needs))
+        for role in ("color", "depth", "semantic"):
+            lst = stamps.get(role, [])
+            locs[role] = [lst[int(near[role][j.frame_index])].locator
+                          if near[role][j.frame_index] >= 0 else None for j in jobs]
+
+    for table in ("frames", "keyframes"):
+        remove_stale_temporaries(ds.table_path(table, recording_id).parent)
+    frames_target = ds.table_path("frames", recording_id)
+    kf_target = ds.table_path("keyframes", recording_id)
+    joints = _joints_on_grid(scan, grid)
+    with atomic_path(frames_target) as frames_tmp, atomic_path(kf_target) as kf_tmp:
+        pq.write_table(_frames_table(recording_id, grid, track_id, is_kf, joints), frames_tmp,
+                       compression="zstd")
+        if cams is not None and jobs:
+            n_kf = _write_keyframes(rec, roles, cfg, cams, jobs, locs, kf_tmp, recording_id)
+        else:
+            pq.write_table(KEYFRAMES_SCHEMA.empty_table(), kf_tmp, compression="zstd")
+            n_kf = 0
+        ds.marker_path(recording_id).unlink(missing_ok=True)
+    report.frames, report.keyframes = len(grid), n_kf
+    report.segments, report.gaps = grid.segments, grid.gaps
+    report.warnings.extend(rec.warnings)
+    return {
+        "roles": {k: v for k, v in {
+            "pose": ",".join(roles.pose_tracks) if len(roles.pose_tracks) < 5
+            else f"{len(roles.pose_tracks)} tracks",
+            "color": roles.color, "depth": roles.depth, "semantic": roles.semantic,
+            "joints": roles.joints}.items() if v},
+        "joint_names": scan.joint_names,
+        "messages_read": scan.messages,
+        "camera": None if cams is None else {
+            "fx": cams.camera.fx, "fy": cams.camera.fy, "cx": cams.camera.cx,
+            "cy": cams.camera.cy, "width": cams.camera.width, "height": cams.camera.height,
+            "T_body_camera": cams.t_body_camera.reshape(-1).tolist(),
+            "depth_registered": cams.t_camera_depth is not None,
+            "depth_unit_m": cams.depth_unit_m,
+        },
+        "tracks": len(tracks),
+        "effective_config": cfg.to_dict(),
+    }
+
+
+def ingest_recording(
+    source: str | Path,
+    dataset: str | Path | Dataset,
+    config: IngestConfig | None = None,
+    recording_id: str | None = None,
+    force: bool = False,
+    progress: ProgressFn | None = None,
+) -> RecordingReport:
+    """Ingest one recording into a dataset; never raises for a bad recording (see `.status`)."""
+    cfg = config or IngestConfig()
+    src = Path(source)
+    rid = recording_id or recording_id_for(src)
+    t0 = time.perf_counter()
+    report = RecordingReport(str(src), rid, "failed")
+    try:
+        ds = dataset if isinstance(dataset, Dataset) else Dataset.create_or_open(
+            dataset, cfg.to_dict(), cfg.fps)
+        if not src.exists():
+            raise RecordingError(f"recording {str(src)!r} does not exist")
+        with cf.ThreadPoolExecutor(1) as pool:
+            sha = pool.submit(sha256_of, src)
+            old = ds.marker(rid)
+            if (old and old.get("status") == "done" and not force
+                    and old.get("config_hash") == cfg.hash()
+                    and old.get("source_sha256") == sha.result()):
+                counts = old.get("counts", {})
+                report.status = "skipped"
+                report.frames = int(counts.get("frames", 0))
+                report.keyframes = int(counts.get("keyframes", 0))
+                report.segments = int(counts.get("segments", 0))
+                report.gaps = int(counts.get("gaps", 0))
+                return report
+            with open_recording(src) as rec:
+                details = _process(rec, ds, cfg, rid, report, progress)
+            report.status = "done"
+            report.seconds = time.perf_counter() - t0
+            write_json_atomic(ds.marker_path(rid), {
+                "recording_id": rid,
+                "source": str(src.resolve()),
+                "source_format": rec.format,
+                "source_sha256": sha.result(),
+                "config_hash": cfg.hash(),
+                "config": cfg.to_dict(),
+                "status": "done",
+                "counts": {"frames": report.frames, "keyframes": report.keyframes,
+                           "segments": report.segments, "gaps": report.gaps,
+                           "dropped_messages": report.dropped.as_dict()},
+                "warnings": report.warnings,
+                "tool_version": __version__,
+                "ingested_unix_s": round(time.time(), 3),
+                "seconds": round(report.seconds, 3),
+                **details,
+            })
+    except EgonavDataError as exc:
+        report.status, report.reason = "failed", str(exc)
+    except (OSError, MemoryError) as exc:
+        report.status, report.reason = "failed", f"{type(exc).__name__}: {exc}"
+    except Exception as exc:  # a bug of ours: report it, keep the batch going
+        report.status = "failed"
+        report.reason = (f"internal error ({type(exc).__name__}: {exc}); please report it with "
+                         f"this trace: {traceback.format_exc(limit=4).strip()}")
+    report.seconds = time.perf_counter() - t0
+    return report
+
+
+# --------------------------------------------------------------------------- batches
+_ID_SAFE = re.compile(r"[^A-Za-z0-9_.-]+")
+
+
+def recording_id_for(path: Path) -> str:
+    """A recording's id: its file or folder name without extension, made path-safe."""
+    name = path.name if path.is_dir() else path.stem
+    return _ID_SAFE.sub("_", name).strip("._") or "recording"
+
+
+def assign_ids(paths: Sequence[Path]) -> list[str]:
+    """Ids unique across the batch: colliding names keep their extension, then take parent
+    folder names in front."""
+    ids = [recording_id_for(p) for p in paths]
+    counts: dict[str, int] = defaultdict(int)
+    for i in ids:
+        counts[i] += 1
+    ids = [_ID_SAFE.sub("_", p.name).strip("._") if counts[i] > 1 else i
+           for i, p in zip(ids, paths, strict=True)]
+    depth = 0
+    while len(set(ids)) < len(ids) and depth < 32:
+        depth += 1
+        counts: dict[str, int] = defaultdict(int)
+        for i in ids:
+            counts[i] += 1
+        for k, p in enumerate(paths):
+            if counts[ids[k]] > 1:
+                parents = [_ID_SAFE.sub("_", q.name) for q in p.resolve().parents][:depth][::-1]
+                ids[k] = "_".join([*parents, _ID_SAFE.sub("_", p.name).strip("._")])
+    return ids
+
+
+def parse_shard(spec: str | tuple[int, int] | None) -> tuple[int, int] | None:
+    """`I/N` (0 <= I < N) to (I, N)."""
+    if spec is None or isinstance(spec, tuple):
+        return spec
+    m = re.fullmatch(r"\s*(\d+)\s*/\s*(\d+)\s*", spec)
+    if not m or int(m.group(2)) < 1 or int(m.group(1)) >= int(m.group(2)):
+        raise ConfigError(
+            f"--shard must be I/N with 0 <= I < N (e.g. 0/4; with Slurm: "
+            f"$SLURM_ARRAY_TASK_ID/$SLURM_ARRAY_TASK_COUNT), got {spec!r}"
+        )
+    return int(m.group(1)), int(m.group(2))
+
+
+def _worker(args: tuple[str, str, dict[str, Any], str, bool]) -> RecordingReport:
+    source, root, cfg_dict, rid, force = args
+    return ingest_recording(source, Dataset.open(root), IngestConfig.from_dict(cfg_dict), rid,
+                            force)
+
+
+def ingest(
+    sources: Iterable[str | Path],
+    output: str | Path,
+    config: IngestConfig | None = None,
+    *,
+    workers: int = 1,
+    shard: str | tuple[int, int] | None = None,
+    force: bool = False,
+    progress: bool = False,
+) -> IngestReport:
+    """Ingest recordings (files, or folders searched for them) into the dataset at `output`.
+
+    Bad recordings are reported as failed and the rest go on. Raises only for a bad call:
+    an output folder that is not a dataset (DatasetError) or a bad `shard` (ConfigError).
+    """
+    cfg = config or IngestConfig()
+    if workers < 1:
+        raise ConfigError(f"workers must be at least 1, got {workers}")
+    ds = Dataset.create_or_open(output, cfg.to_dict(), cfg.fps)
+    report = IngestReport(str(output))
+    paths, bad = discover_sources(sources)
+    report.recordings.extend(
+        RecordingReport(str(p), recording_id_for(p), "failed", reason) for p, reason in bad)
+    ids = assign_ids(paths)
+    todo = list(zip(paths, ids, strict=True))
+    sh = parse_shard(shard)
+    if sh is not None:
+        todo = [item for k, item in enumerate(todo) if k % sh[1] == sh[0]]
+    if workers == 1 or len(todo) <= 1:
+        with tqdm(total=len(todo), unit="rec", disable=not progress, desc="recordings",
+                  position=0) as bar:
+            for p, rid in todo:
+                with tqdm(unit="msg", disable=not progress, desc=rid[:30], leave=False,
+                          position=1) as msgs:
+                    r = ingest_recording(p, ds, cfg, rid, force, msgs.update)
+                report.recordings.append(r)
+                bar.update(1)
+        return report
+    ctx = mp.get_context("spawn")
+    results: dict[int, RecordingReport] = {}
+    with cf.ProcessPoolExecutor(min(workers, len(todo)), mp_context=ctx) as pool:
+        futs = {pool.submit(_worker, (str(p), str(ds.root), cfg.to_dict(), rid, force)): k
+                for k, (p, rid) in enumerate(todo)}
+        with tqdm(total=len(todo), unit="rec", disable=not progress, desc="recordings") as bar:
+            for fut in cf.as_completed(futs):
+                k = futs[fut]
+                try:
+                    results[k] = fut.result()
+                except Exception as exc:  # a worker died (killed, out of memory)
+                    p, rid = todo[k]
+                    results[k] = RecordingReport(str(p), rid, "failed",
+                                                 f"worker process failed: {exc}")
+                bar.update(1)
+    report.recordings.extend(results[k] for k in sorted(results))
+    return report

@@ -1,0 +1,109 @@
+"""What every recording reader offers, whatever the container."""
+
+from __future__ import annotations
+
+import hashlib
+from collections.abc import Collection, Hashable, Iterable, Iterator
+from dataclasses import dataclass
+from pathlib import Path
+from types import TracebackType
+from typing import Any, Protocol, runtime_checkable
+
+import numpy as np
+from numpy.typing import NDArray
+
+from ..types import RawMessage, TopicInfo
+
+
+@runtime_checkable
+class Recording(Protocol):
+    """An open recording: its topics, a streaming pass over its messages, and re-fetch by locator.
+
+    Memory stays bounded by a few messages: `messages` streams, and `fetch` reads only the
+    parts of the file that hold the asked-for messages.
+    """
+
+    path: Path
+    format: str
+    warnings: list[str]
+
+    def topics(self) -> list[TopicInfo]: ...
+
+    def messages(self, topics: Collection[str] | None = None) -> Iterator[RawMessage]: ...
+
+    def fetch(self, locators: Iterable[Hashable]) -> Iterator[RawMessage]: ...
+
+    def extras(self) -> RecordingExtras: ...
+
+    def definitions(self) -> dict[str, str]: ...
+
+    def close(self) -> None: ...
+
+    def __enter__(self) -> Recording: ...
+
+    def __exit__(
+        self, t: type[BaseException] | None, e: BaseException | None, tb: TracebackType | None
+    ) -> None: ...
+
+
+@dataclass(frozen=True)
+class RecordingExtras:
+    """Facts a folder format knows that a bag would carry in messages.
+
+    camera_extrinsic: (4, 4) T_B_C, or None; pose_period_s: the pose stream's nominal sample
+    period where it is slow by nature (pedestrian tracks), widening the gap rule to 1.5 periods;
+    multi_track: every pose topic is a separate track (one person each) of the same recording.
+    """
+
+    camera_extrinsic: NDArray[np.float64] | None = None
+    pose_period_s: float | None = None
+    multi_track: bool = False
+    pose_only: bool = False
+    """The format never has images (track and trajectory files)."""
+
+
+class RecordingBase:
+    """Context-manager plumbing shared by the readers."""
+
+    path: Path
+    format: str
+    warnings: list[str]
+
+    def extras(self) -> RecordingExtras:
+        return RecordingExtras()
+
+    def definitions(self) -> dict[str, str]:
+        """msgtype -> message definition text, where the container stores them."""
+        return {}
+
+    def close(self) -> None:  # readers with open handles override this
+        return None
+
+    def __enter__(self) -> Any:
+        return self
+
+    def __exit__(
+        self, t: type[BaseException] | None, e: BaseException | None, tb: TracebackType | None
+    ) -> None:
+        self.close()
+
+
+def normalize_msgtype(name: str) -> str:
+    """`nav_msgs/Odometry` and `nav_msgs/msg/Odometry` both become `nav_msgs/msg/Odometry`."""
+    parts = name.strip().split("/")
+    if len(parts) == 2:
+        return f"{parts[0]}/msg/{parts[1]}"
+    return name.strip()
+
+
+def sha256_of(path: Path, block: int = 8 << 20) -> str:
+    """The SHA-256 of a file, or of a folder (sorted relative paths and contents)."""
+    h = hashlib.sha256()
+    files = sorted(p for p in path.rglob("*") if p.is_file()) if path.is_dir() else [path]
+    for f in files:
+        if path.is_dir():
+            h.update(str(f.relative_to(path)).encode() + b"\0")
+        with f.open("rb") as fh:
+            while chunk := fh.read(block):
+                h.update(chunk)
+    return h.hexdigest()

@@ -1,0 +1,291 @@
+"""Plain-file formats: TUM RGB-D and 7-Scenes folders, TUM trajectory files, ETH/UCY tracks.
+
+They have no messages, so the reader makes `native` ones: payloads that are Python objects
+(`NativePose`, `NativeImage`, `NativeCameraInfo`) under made-up topic names, so that the rest of
+the pipeline treats every format alike.
+"""
+
+from __future__ import annotations
+
+import re
+from collections.abc import Collection, Hashable, Iterable, Iterator
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+from numpy.typing import NDArray
+from scipy.spatial.transform import Rotation
+
+from ..errors import RecordingError
+from ..types import CameraIntrinsics, RawMessage, TopicInfo
+from .base import RecordingBase, RecordingExtras
+
+POSE_TYPE = "egonav/msg/Pose"
+IMAGE_TYPE = "egonav/msg/ImageFile"
+INFO_TYPE = "egonav/msg/CameraInfo"
+
+R_B_C = np.array([[0.0, 0.0, 1.0], [-1.0, 0.0, 0.0], [0.0, -1.0, 0.0]])
+"""Rotation of an optical camera frame (x right, y down, z forward) in a body frame (x forward,
+y left, z up): a camera looking straight ahead."""
+
+
+def optical_extrinsic() -> NDArray[np.float64]:
+    """T_B_C (4, 4) of a camera at the body origin looking along the body's +X."""
+    t = np.eye(4)
+    t[:3, :3] = R_B_C
+    return t
+
+
+@dataclass(frozen=True)
+class NativePose:
+    """position_m: (3,) m; orientation_xyzw: (4,) of T_W_B."""
+
+    position_m: NDArray[np.float64]
+    orientation_xyzw: NDArray[np.float64]
+
+
+@dataclass(frozen=True)
+class NativeImage:
+    """An image file; `depth_unit_m` and `invalid_value` only for depth."""
+
+    path: Path
+    depth_unit_m: float = 0.001
+    invalid_value: int | None = None
+
+
+@dataclass(frozen=True)
+class NativeCameraInfo:
+    intrinsics: CameraIntrinsics
+
+
+def _native(topic: str, msgtype: str, t_ns: int, payload: object, loc: Hashable) -> RawMessage:
+    return RawMessage(topic, msgtype, t_ns, payload, "native", loc)
+
+
+class _ListRecording(RecordingBase):
+    """A recording held as a list of native messages, made on opening (they are small)."""
+
+    def __init__(self, path: Path) -> None:
+        self.path = path
+        self.warnings: list[str] = []
+        self._msgs: list[RawMessage] = []
+        self._extras = RecordingExtras()
+
+    def extras(self) -> RecordingExtras:
+        return self._extras
+
+    def topics(self) -> list[TopicInfo]:
+        counts: dict[tuple[str, str], int] = {}
+        for m in self._msgs:
+            counts[(m.topic, m.msgtype)] = counts.get((m.topic, m.msgtype), 0) + 1
+        return [TopicInfo(t, mt, "native", n) for (t, mt), n in counts.items()]
+
+    def messages(self, topics: Collection[str] | None = None) -> Iterator[RawMessage]:
+        wanted = None if topics is None else set(topics)
+        return (m for m in self._msgs if wanted is None or m.topic in wanted)
+
+    def fetch(self, locators: Iterable[Hashable]) -> Iterator[RawMessage]:
+        wanted = set(locators)
+        return (m for m in self._msgs if m.locator in wanted)
+
+
+def _pose_from_matrix(t: NDArray[np.float64]) -> NativePose:
+    return NativePose(t[:3, 3].copy(), Rotation.from_matrix(t[:3, :3]).as_quat())
+
+
+class SevenScenesRecording(_ListRecording):
+    """A 7-Scenes sequence: frame-NNNNNN.{color.png|color.jpg, depth.png, pose.txt}.
+
+    Poses are camera-to-world in the optical frame; frame N is at N / 30 s; depth is 16-bit mm
+    with 65535 invalid. The body is taken to carry the camera looking straight ahead.
+    """
+
+    format = "7scenes"
+    FPS = 30.0
+
+    def __init__(self, folder: Path) -> None:
+        super().__init__(folder)
+        intr_file = folder / "camera-intrinsics.txt"
+        if intr_file.exists():
+            k = np.loadtxt(intr_file)
+            fx, fy, cx, cy = float(k[0, 0]), float(k[1, 1]), float(k[0, 2]), float(k[1, 2])
+        else:
+            fx = fy = 585.0
+            cx, cy = 320.0, 240.0
+            self.warnings.append(f"{folder}: no camera-intrinsics.txt, using 7-Scenes' 585/320/240")
+        poses = sorted(folder.glob("frame-*.pose.txt"))
+        if not poses:
+            raise RecordingError(f"{folder} has no frame-NNNNNN.pose.txt files")
+        width = height = 0
+        r_c_b = R_B_C.T
+        for p in poses:
+            n = int(re.findall(r"frame-(\d+)", p.name)[0])
+            t_ns = round(n / self.FPS * 1e9)
+            t_w_c = np.loadtxt(p).reshape(4, 4)
+            t_w_b = t_w_c.copy()
+            t_w_b[:3, :3] = t_w_c[:3, :3] @ r_c_b
+            self._msgs.append(_native("/pose", POSE_TYPE, t_ns, _pose_from_matrix(t_w_b), p.name))
+            stem = p.name[: -len(".pose.txt")]
+            for suffix in (".color.png", ".color.jpg"):
+                c = folder / (stem + suffix)
+                if c.exists():
+                    self._msgs.append(_native("/color", IMAGE_TYPE, t_ns, NativeImage(c), c.name))
+                    break
+            d = folder / (stem + ".depth.png")
+            if d.exists():
+                img = NativeImage(d, 0.001, 65535)
+                self._msgs.append(_native("/depth", IMAGE_TYPE, t_ns, img, d.name))
+            if not width:
+                width, height = 640, 480
+        info = NativeCameraInfo(CameraIntrinsics(fx, fy, cx, cy, width, height))
+        self._msgs.insert(0, _native("/camera_info", INFO_TYPE, 0, info, "camera_info"))
+        self._extras = RecordingExtras(camera_extrinsic=optical_extrinsic())
+
+
+def _read_rows(path: Path, ncols: int) -> NDArray[np.float64]:
+    rows = []
+    for line in path.read_text().splitlines():
+        line = line.strip()
+        if not line or line.startswith("#"):
+            continue
+        parts = line.replace(",", " ").split()
+        if len(parts) < ncols:
+            raise RecordingError(
+                f"{path}: line {line!r} has {len(parts)} fields, expected {ncols}"
+            )
+        try:
+            rows.append([float(v) for v in parts[:ncols]])
+        except ValueError:
+            raise RecordingError(f"{path}: line {line!r} is not numeric") from None
+    return np.array(rows, dtype=np.float64).reshape(-1, ncols)
+
+
+def _sniff_columns(path: Path) -> int:
+    """How many numeric fields the first data line of a text file has (0 if not numeric)."""
+    with path.open("r", errors="replace") as fh:
+        for line in fh:
+            line = line.strip()
+            if line and not line.startswith("#"):
+                parts = line.replace(",", " ").split()
+                try:
+                    [float(v) for v in parts]
+                except ValueError:
+                    return 0
+                return len(parts)
+    return 0
+
+
+class TumTrajectoryRecording(_ListRecording):
+    """A TUM trajectory file: `timestamp tx ty tz qx qy qz qw` per line (s, m), read as T_W_B."""
+
+    format = "tum-trajectory"
+
+    def __init__(self, path: Path, camera_poses: bool = False) -> None:
+        super().__init__(path)
+        rows = _read_rows(path, 8)
+        self._msgs = self._poses(rows, camera_poses)
+        self._extras = RecordingExtras(pose_only=True)
+
+    @staticmethod
+    def _poses(rows: NDArray[np.float64], camera_poses: bool) -> list[RawMessage]:
+        msgs = []
+        for i, r in enumerate(rows):
+            q = r[4:8]
+            if camera_poses and np.all(np.isfinite(q)) and np.linalg.norm(q) > 0:
+                q = (Rotation.from_quat(q) * Rotation.from_matrix(R_B_C.T)).as_quat()
+            pose = NativePose(r[1:4].copy(), q)
+            msgs.append(_native("/pose", POSE_TYPE, round(r[0] * 1e9), pose, ("pose", i)))
+        return msgs
+
+
+class TumFolderRecording(_ListRecording):
+    """A TUM RGB-D folder: rgb.txt, depth.txt, groundtruth.txt (camera poses, optical frame).
+
+    Depth PNGs hold 5000 units a metre. TUM ships no intrinsics file: set `intrinsics` in the
+    config (default: 525, 525, 319.5, 239.5, TUM's ROS default).
+    """
+
+    format = "tum-rgbd"
+
+    def __init__(self, folder: Path) -> None:
+        super().__init__(folder)
+        gt = folder / "groundtruth.txt"
+        if not gt.exists():
+            raise RecordingError(f"{folder} has no groundtruth.txt; it is not a TUM RGB-D folder")
+        msgs = TumTrajectoryRecording._poses(_read_rows(gt, 8), camera_poses=True)
+        for name, topic, unit in (("rgb.txt", "/color", None), ("depth.txt", "/depth", 0.0002)):
+            listing = folder / name
+            if not listing.exists():
+                continue
+            for line in listing.read_text().splitlines():
+                if not line.strip() or line.startswith("#"):
+                    continue
+                stamp, rel = line.split()[:2]
+                img = NativeImage(folder / rel, unit or 0.001, None)
+                msgs.append(_native(topic, IMAGE_TYPE, round(float(stamp) * 1e9), img, rel))
+        intr = CameraIntrinsics(525.0, 525.0, 319.5, 239.5, 640, 480)
+        msgs.insert(0, _native("/camera_info", INFO_TYPE, 0, NativeCameraInfo(intr), "info"))
+        self.warnings.append(
+            f"{folder}: TUM folders carry no intrinsics; using 525/525/319.5/239.5 unless the "
+            "config sets intrinsics"
+        )
+        self._msgs = msgs
+        self._extras = RecordingExtras(camera_extrinsic=optical_extrinsic())
+
+
+class EthUcyRecording(_ListRecording):
+    """A pedestrian track file (Social-GAN format): `frame ped_id x y`, tab-separated, metres.
+
+    Video frames are 25 a second (annotated every 10th: 0.4 s). Each pedestrian is a track of
+    its own (a topic `/ped/<id>`); the heading is the direction of travel.
+    """
+
+    format = "ethucy"
+    FRAME_S = 1.0 / 25.0
+    STEP_S = 0.4
+
+    def __init__(self, path: Path) -> None:
+        super().__init__(path)
+        rows = _read_rows(path, 4)
+        if rows.shape[0] == 0:
+            raise RecordingError(f"{path} has no track rows")
+        for ped in np.unique(rows[:, 1]):
+            track = rows[rows[:, 1] == ped]
+            track = track[np.argsort(track[:, 0], kind="stable")]
+            t_s = track[:, 0] * self.FRAME_S
+            xy = track[:, 2:4]
+            yaw = _heading(t_s, xy)
+            topic = f"/ped/{int(ped)}"
+            for i in range(track.shape[0]):
+                q = Rotation.from_euler("z", [yaw[i]]).as_quat()
+                pose = NativePose(np.array([xy[i, 0], xy[i, 1], 0.0]), q)
+                self._msgs.append(_native(topic, POSE_TYPE, round(t_s[i] * 1e9), pose, (topic, i)))
+        self._extras = RecordingExtras(pose_period_s=self.STEP_S, multi_track=True, pose_only=True)
+
+
+def _heading(t_s: NDArray[np.float64], xy: NDArray[np.float64]) -> NDArray[np.float64]:
+    """Yaw (rad) along a 2-D track: the direction of travel, held while standing still."""
+    n = xy.shape[0]
+    if n < 2:
+        return np.zeros(n)
+    v = np.gradient(xy, t_s, axis=0) if np.all(np.diff(t_s) > 0) else np.diff(xy, axis=0, prepend=xy[:1])
+    speed = np.linalg.norm(v, axis=1)
+    yaw = np.arctan2(v[:, 1], v[:, 0])
+    moving = speed > 0.1
+    if not moving.any():
+        return np.zeros(n)
+    idx = np.where(moving, np.arange(n), -1)
+    idx = np.maximum.accumulate(idx)
+    first = int(np.argmax(moving))
+    idx[idx < 0] = first
+    return yaw[idx]
+
+
+def sniff_text(path: Path) -> type[_ListRecording] | None:
+    """TUM trajectory (8 numeric fields) or ETH/UCY tracks (4)."""
+    cols = _sniff_columns(path)
+    if cols == 8:
+        return TumTrajectoryRecording
+    if cols == 4:
+        return EthUcyRecording
+    return None

@@ -1,0 +1,270 @@
+"""MCAP files (ROS 2 CDR or ROS 1 messages), read record by record.
+
+A sequential scan rather than the summary-driven reader, so that a file cut short (a recorder
+killed mid-write) still yields every message before the cut, and so that each message comes
+with the offset of its chunk: `fetch` later decompresses only the chunks it needs.
+"""
+
+from __future__ import annotations
+
+import struct
+from collections import defaultdict
+from collections.abc import Collection, Hashable, Iterable, Iterator
+from pathlib import Path
+from typing import BinaryIO
+
+import lz4.frame
+import zstandard
+
+from ..errors import RecordingError
+from ..types import MessageEncoding, RawMessage, TopicInfo
+from .base import RecordingBase, normalize_msgtype
+
+MAGIC = b"\x89MCAP0\r\n"
+OP_HEADER, OP_FOOTER, OP_SCHEMA, OP_CHANNEL, OP_MESSAGE, OP_CHUNK = 0x01, 0x02, 0x03, 0x04, 0x05, 0x06
+OP_STATISTICS, OP_DATA_END = 0x0B, 0x0F
+_U8_U64 = struct.Struct("<BQ")
+_MSG_HEAD = struct.Struct("<HIQQ")  # channel_id, sequence, log_time, publish_time
+_CHUNK_HEAD = struct.Struct("<QQQI")  # start, end, uncompressed size, crc
+_ENCODINGS: dict[str, MessageEncoding] = {"cdr": "cdr", "ros1": "ros1"}
+_MAX_RECORD = 1 << 34  # a length beyond 16 GiB is corruption, not data
+
+
+def _string(buf: memoryview | bytes, off: int) -> tuple[str, int]:
+    (n,) = struct.unpack_from("<I", buf, off)
+    off += 4
+    return bytes(buf[off : off + n]).decode("utf-8", "replace"), off + n
+
+
+class _Channel:
+    __slots__ = ("encoding", "msgtype", "topic")
+
+    def __init__(self, topic: str, msgtype: str, encoding: MessageEncoding | None) -> None:
+        self.topic, self.msgtype, self.encoding = topic, msgtype, encoding
+
+
+class McapRecording(RecordingBase):
+    """One `.mcap` file. Schemas named `pkg/msg/Type` (ROS 2) or `pkg/Type` (ROS 1)."""
+
+    format = "mcap"
+
+    def __init__(self, path: Path) -> None:
+        self.path = path
+        self.warnings: list[str] = []
+        self._size = path.stat().st_size
+        self._fh: BinaryIO = path.open("rb")
+        if self._fh.read(8) != MAGIC:
+            self._fh.close()
+            raise RecordingError(f"{path} is not an MCAP file (bad magic bytes)")
+        self._schemas: dict[int, tuple[str, str]] = {}
+        self._defs: dict[str, str] = {}
+        self._channels: dict[int, _Channel] = {}
+        self._topics: list[TopicInfo] | None = None
+        self._zstd = zstandard.ZstdDecompressor()
+
+    def close(self) -> None:
+        self._fh.close()
+
+    # ---------------------------------------------------------------- records
+    def _register(self, op: int, buf: memoryview | bytes, off: int) -> None:
+        if op == OP_SCHEMA:
+            (sid,) = struct.unpack_from("<H", buf, off)
+            name, o = _string(buf, off + 2)
+            enc, o = _string(buf, o)
+            self._schemas[sid] = (name, enc)
+            (n,) = struct.unpack_from("<I", buf, o)
+            if enc in ("ros2msg", "ros1msg"):
+                text = bytes(buf[o + 4 : o + 4 + n]).decode("utf-8", "replace")
+                self._defs[normalize_msgtype(name)] = text
+        elif op == OP_CHANNEL:
+            cid, sid = struct.unpack_from("<HH", buf, off)
+            topic, o = _string(buf, off + 4)
+            menc, _ = _string(buf, o)
+            name, _senc = self._schemas.get(sid, ("", ""))
+            self._channels[cid] = _Channel(topic, normalize_msgtype(name), _ENCODINGS.get(menc))
+
+    def _decompress(self, compression: str, data: memoryview, size: int) -> bytes:
+        if compression == "":
+            return bytes(data)
+        if compression == "zstd":
+            return self._zstd.decompress(data, max_output_size=size)
+        if compression == "lz4":
+            return lz4.frame.decompress(data)
+        raise RecordingError(
+            f"{self.path}: chunk compression {compression!r} is not supported (zstd, lz4, none)"
+        )
+
+    def _chunk_records(self, content: bytes) -> tuple[bytes, int]:
+        """Decompressed records of a chunk record's content, and where they start (0)."""
+        mv = memoryview(content)
+        _start, _end, size, _crc = _CHUNK_HEAD.unpack_from(mv, 0)
+        compression, o = _string(mv, _CHUNK_HEAD.size)
+        (n,) = struct.unpack_from("<Q", mv, o)
+        return self._decompress(compression, mv[o + 8 : o + 8 + n], size), 0
+
+    def _scan(self) -> Iterator[tuple[int, int, int, memoryview | bytes, int, int]]:
+        """Every record, chunks opened: (op, chunk_offset, record_offset, buffer, start, end).
+
+        chunk_offset is -1 for records outside chunks. Stops with a warning at a cut or at
+        corruption, having yielded everything before it.
+        """
+        fh, pos = self._fh, 8
+        fh.seek(pos)
+        while True:
+            head = fh.read(9)
+            if len(head) == 0:
+                self.warnings.append(f"{self.path}: file ends without a footer (truncated?)")
+                return
+            if len(head) < 9:
+                self._cut(pos)
+                return
+            op, length = _U8_U64.unpack(head)
+            if length > _MAX_RECORD or pos + 9 + length > self._size:
+                self._cut(pos)
+                return
+            if op == OP_CHUNK:
+                content = fh.read(length)
+                try:
+                    records, _ = self._chunk_records(content)
+                except RecordingError:
+                    raise
+                except Exception as exc:
+                    self.warnings.append(
+                        f"{self.path}: chunk at byte {pos} is corrupt ({exc}); skipped it"
+                    )
+                    pos += 9 + length
+                    continue
+                yield from self._inner(records, pos)
+            elif op in (OP_SCHEMA, OP_CHANNEL, OP_MESSAGE):
+                content = fh.read(length)
+                yield op, -1, pos, content, 0, length
+            elif op in (OP_DATA_END, OP_FOOTER):
+                return
+            else:
+                fh.seek(length, 1)
+            pos += 9 + length
+
+    def _inner(
+        self, records: bytes, chunk_pos: int
+    ) -> Iterator[tuple[int, int, int, memoryview | bytes, int, int]]:
+        mv, o, n = memoryview(records), 0, len(records)
+        while o + 9 <= n:
+            op, length = _U8_U64.unpack_from(mv, o)
+            start, end = o + 9, o + 9 + length
+            if end > n:
+                self.warnings.append(f"{self.path}: chunk at byte {chunk_pos} ends mid-record")
+                return
+            yield op, chunk_pos, o, mv, start, end
+            o = end
+
+    def _cut(self, pos: int) -> None:
+        self.warnings.append(
+            f"{self.path}: truncated or corrupt at byte {pos} of {self._size}; "
+            "kept every message before it"
+        )
+
+    # ---------------------------------------------------------------- public
+    def definitions(self) -> dict[str, str]:
+        if self._topics is None:
+            self.topics()
+        return dict(self._defs)
+
+    def topics(self) -> list[TopicInfo]:
+        if self._topics is None:
+            self._topics = self._topics_from_summary() or self._topics_by_scan()
+        return self._topics
+
+    def _topics_from_summary(self) -> list[TopicInfo] | None:
+        fh, size = self._fh, self._size
+        if size < 8 + 9 + 20 + 8:
+            return None
+        fh.seek(size - 8 - 9 - 20)
+        tail = fh.read(9 + 20 + 8)
+        if tail[-8:] != MAGIC or tail[0] != OP_FOOTER:
+            return None
+        summary_start, _offsets, _crc = struct.unpack_from("<QQI", tail, 9)
+        if summary_start == 0 or summary_start >= size:
+            return None
+        fh.seek(summary_start)
+        summary = fh.read(size - 8 - 9 - 20 - summary_start)
+        counts: dict[int, int] = {}
+        o = 0
+        while o + 9 <= len(summary):
+            op, length = _U8_U64.unpack_from(summary, o)
+            self._register(op, summary, o + 9)
+            if op == OP_STATISTICS:
+                base = o + 9 + 8 + 2 + 4 * 4 + 16
+                (maplen,) = struct.unpack_from("<I", summary, base)
+                p = base + 4
+                while p < base + 4 + maplen:
+                    cid, cnt = struct.unpack_from("<HQ", summary, p)
+                    counts[cid] = cnt
+                    p += 10
+            o += 9 + length
+        if not self._channels:
+            return None
+        return self._topic_list(counts)
+
+    def _topics_by_scan(self) -> list[TopicInfo]:
+        counts: dict[int, int] = defaultdict(int)
+        for op, _c, _r, buf, start, _end in self._scan():
+            if op == OP_MESSAGE:
+                counts[struct.unpack_from("<H", buf, start)[0]] += 1
+            else:
+                self._register(op, buf, start)
+        return self._topic_list(counts)
+
+    def _topic_list(self, counts: dict[int, int]) -> list[TopicInfo]:
+        seen: dict[str, TopicInfo] = {}
+        for cid, ch in sorted(self._channels.items()):
+            n = counts.get(cid)
+            prev = seen.get(ch.topic)
+            if prev is not None and prev.count is not None and n is not None:
+                n += prev.count
+            seen[ch.topic] = TopicInfo(ch.topic, ch.msgtype, ch.encoding or "native", n)
+        return list(seen.values())
+
+    def messages(self, topics: Collection[str] | None = None) -> Iterator[RawMessage]:
+        wanted = None if topics is None else set(topics)
+        for op, chunk_pos, rec_off, buf, start, end in self._scan():
+            if op != OP_MESSAGE:
+                self._register(op, buf, start)
+                continue
+            cid, _seq, log_time, _pub = _MSG_HEAD.unpack_from(buf, start)
+            ch = self._channels.get(cid)
+            if ch is None or ch.encoding is None or (wanted is not None and ch.topic not in wanted):
+                continue
+            loc = (chunk_pos, rec_off) if chunk_pos >= 0 else (-1, rec_off)
+            data = buf[start + _MSG_HEAD.size : end]
+            yield RawMessage(ch.topic, ch.msgtype, log_time, data, ch.encoding, loc)
+
+    def fetch(self, locators: Iterable[Hashable]) -> Iterator[RawMessage]:
+        by_chunk: dict[int, list[int]] = defaultdict(list)
+        for loc in locators:
+            chunk_pos, rec_off = loc  # type: ignore[misc]
+            by_chunk[chunk_pos].append(rec_off)
+        if not self._channels:
+            self.topics()
+        for chunk_pos in sorted(by_chunk):
+            offsets = sorted(by_chunk[chunk_pos])
+            if chunk_pos < 0:
+                for rec_off in offsets:
+                    self._fh.seek(rec_off)
+                    op, length = _U8_U64.unpack(self._fh.read(9))
+                    yield self._message_at(self._fh.read(length), 0, length, (-1, rec_off))
+                continue
+            self._fh.seek(chunk_pos)
+            _op, length = _U8_U64.unpack(self._fh.read(9))
+            records, _ = self._chunk_records(self._fh.read(length))
+            mv = memoryview(records)
+            for rec_off in offsets:
+                _op, rlen = _U8_U64.unpack_from(mv, rec_off)
+                yield self._message_at(mv, rec_off + 9, rec_off + 9 + rlen, (chunk_pos, rec_off))
+
+    def _message_at(
+        self, buf: memoryview | bytes, start: int, end: int, loc: tuple[int, int]
+    ) -> RawMessage:
+        cid, _seq, log_time, _pub = _MSG_HEAD.unpack_from(buf, start)
+        ch = self._channels[cid]
+        data = memoryview(buf)[start + _MSG_HEAD.size : end]
+        return RawMessage(ch.topic, ch.msgtype, log_time, data, ch.encoding or "native", loc)

@@ -1,0 +1,192 @@
+"""Which topic plays which role (SPEC §2): found by message type and name, or set by config."""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass, field
+
+from .config import IngestConfig
+from .decode import (
+    CAMERA_INFO,
+    COMPRESSED,
+    FLOAT32,
+    IMAGE,
+    IMAGE_TYPES,
+    JOINT_STATE,
+    ODOMETRY,
+    POSE_COV,
+    POSE_STAMPED,
+    POSE_TYPES,
+    TF,
+    TRANSFORM,
+    TRANSFORM_STAMPED,
+)
+from .errors import RoleError
+from .readers.base import RecordingExtras
+from .readers.folders import INFO_TYPE
+from .types import TopicInfo
+
+POSE_PREFERENCE = (ODOMETRY, "egonav/msg/Pose", POSE_STAMPED, POSE_COV, TRANSFORM_STAMPED)
+
+
+@dataclass(frozen=True)
+class Roles:
+    """The topics a recording's ingest reads. `pose_tracks` has one topic, or one a person."""
+
+    pose_tracks: tuple[str, ...] = ()
+    pose_from_tf: bool = False
+    color: str | None = None
+    depth: str | None = None
+    color_info: str | None = None
+    depth_info: str | None = None
+    semantic: str | None = None
+    joints: str | None = None
+    tf: str | None = None
+    tf_static: str | None = None
+    depth_units: str | None = None
+    """rs-record: the `Depth Units` option topic (std_msgs/Float32, m per unit)."""
+    stream_tf: dict[str, str] = field(default_factory=dict)
+    """rs-record: image topic -> its `geometry_msgs/Transform` extrinsic topic."""
+
+    def topics(self) -> set[str]:
+        names = {*self.pose_tracks, *self.stream_tf.values()}
+        for t in (self.color, self.depth, self.color_info, self.depth_info, self.semantic,
+                  self.joints, self.tf, self.tf_static, self.depth_units):
+            if t:
+                names.add(t)
+        return names
+
+
+def describe_topics(topics: list[TopicInfo], limit: int = 60) -> str:
+    items = [f"{t.name} [{t.msgtype}]" for t in topics]
+    more = f", ... {len(items) - limit} more" if len(items) > limit else ""
+    return ", ".join(items[:limit]) + more if items else "(none)"
+
+
+def _fail(role: str, why: str, topics: list[TopicInfo], hint: str = "") -> RoleError:
+    return RoleError(
+        f"{why}. Topics found: {describe_topics(topics)}. Map it with --topic {role}=TOPIC"
+        + (f" {hint}" if hint else "")
+    )
+
+
+def _name(t: TopicInfo) -> str:
+    return t.name.lower()
+
+
+def _pick_image(role: str, cands: list[TopicInfo], topics: list[TopicInfo],
+                prefer: tuple[str, ...]) -> str | None:
+    if not cands:
+        return None
+    raw = [t for t in cands if t.msgtype != COMPRESSED] or cands
+    for word in prefer:
+        hit = [t for t in raw if word in _name(t)]
+        if hit:
+            raw = hit
+    if len(raw) > 1:
+        raise _fail(role, f"{len(raw)} topics could be the {role} stream "
+                          f"({', '.join(t.name for t in raw)})", topics)
+    return raw[0].name
+
+
+def _info_for(image: str | None, infos: list[TopicInfo]) -> str | None:
+    """The camera_info topic sharing the longest namespace with an image topic."""
+    if image is None or not infos:
+        return None
+    best = max(infos, key=lambda t: len(os.path.commonprefix([t.name, image])))
+    shared = os.path.commonprefix([best.name, image])
+    if len(infos) > 1 and shared.count("/") < 2 and shared != "/":
+        return None
+    return best.name
+
+
+def resolve_roles(
+    topics: list[TopicInfo], config: IngestConfig, extras: RecordingExtras, path: str
+) -> Roles:
+    """Find every role; raise RoleError naming the topics seen and the `--topic` fix."""
+    by_name = {t.name: t for t in topics}
+    for role, topic in config.topics.items():
+        if topic not in by_name:
+            raise RoleError(
+                f"--topic {role}={topic}: {path} has no topic {topic!r}. "
+                f"Topics found: {describe_topics(topics)}"
+            )
+    images = [t for t in topics if t.msgtype in IMAGE_TYPES]
+    infos = [t for t in topics if t.msgtype in (CAMERA_INFO, INFO_TYPE)]
+    tf = next((t.name for t in topics if t.msgtype == TF and t.name.strip("/") == "tf"), None)
+    tf_static = next(
+        (t.name for t in topics if t.msgtype == TF and t.name.strip("/") == "tf_static"), None)
+
+    # pose
+    pose_topic = config.topics.get("pose")
+    pose_from_tf = False
+    if pose_topic is not None:
+        mt = by_name[pose_topic].msgtype
+        if mt == TF:
+            pose_from_tf = True
+        elif mt not in POSE_TYPES:
+            raise RoleError(f"--topic pose={pose_topic}: its type {mt} is not a pose type; "
+                            f"supported: {', '.join((*POSE_TYPES, TF))}")
+        pose_tracks: tuple[str, ...] = (pose_topic,)
+    elif extras.multi_track:
+        pose_tracks = tuple(t.name for t in topics if t.msgtype in POSE_TYPES)
+    else:
+        pose_tracks = ()
+        for mt in POSE_PREFERENCE:
+            cands = [t for t in topics if t.msgtype == mt]
+            if len(cands) == 1:
+                pose_tracks = (cands[0].name,)
+                break
+            if len(cands) > 1:
+                raise _fail("pose", f"{len(cands)} {mt} topics could be the pose stream "
+                                    f"({', '.join(t.name for t in cands)}) in {path}", topics)
+        if not pose_tracks and tf is not None:
+            pose_tracks, pose_from_tf = (tf,), True
+
+    # images
+    color = config.topics.get("color")
+    depth = config.topics.get("depth")
+    if depth is None:
+        cands = [t for t in images if "depth" in _name(t) and "colorized" not in _name(t)]
+        depth = _pick_image("depth", cands, topics, ("aligned", "image_raw", "image/data"))
+    if color is None:
+        cands = [t for t in images if t.name != depth and "depth" not in _name(t)
+                 and not any(w in _name(t) for w in ("semantic", "label", "segment", "infra",
+                                                     "confidence"))]
+        named = [t for t in cands if "color" in _name(t) or "rgb" in _name(t)]
+        color = _pick_image("color", named or cands, topics, ("image_raw", "image/data", "rect"))
+    semantic = config.topics.get("semantic")
+    if semantic is None:
+        cands = [t for t in images if any(w in _name(t) for w in ("semantic", "label", "segment"))]
+        semantic = _pick_image("semantic", cands, topics, ("image",))
+
+    color_info = config.topics.get("color_info") or _info_for(color, infos)
+    depth_info = config.topics.get("depth_info") or _info_for(depth, infos)
+    joints = config.topics.get("joints") or next(
+        (t.name for t in topics if t.msgtype == JOINT_STATE), None)
+    depth_units = next((t.name for t in topics if t.msgtype == FLOAT32
+                        and t.name.endswith("/option/Depth Units/value")), None)
+    stream_tf: dict[str, str] = {}
+    for img in (color, depth):
+        if img and img.endswith("/image/data"):
+            cand = img[: -len("/image/data")] + "/tf/0"
+            if cand in by_name and by_name[cand].msgtype == TRANSFORM:
+                stream_tf[img] = cand
+
+    return Roles(
+        pose_tracks=pose_tracks, pose_from_tf=pose_from_tf, color=color, depth=depth,
+        color_info=color_info, depth_info=depth_info, semantic=semantic, joints=joints,
+        tf=tf, tf_static=tf_static, depth_units=depth_units, stream_tf=stream_tf,
+    )
+
+
+def require_roles(roles: Roles, config: IngestConfig, topics: list[TopicInfo], path: str) -> None:
+    """The roles ingest cannot do without, given the config."""
+    if not roles.pose_tracks and not config.static_pose:
+        raise _fail("pose", f"no pose topic found in {path} (nav_msgs/Odometry, "
+                            "geometry_msgs/PoseStamped, PoseWithCovarianceStamped, "
+                            "TransformStamped, or /tf)", topics,
+                    "or pass --static-pose for a camera that stood still")
+    if not config.pose_only and roles.depth is None:
+        raise _fail("depth", f"no depth image topic found in {path}", topics,
+                    "or pass --pose-only to ingest the trajectory alone")
