@@ -4,9 +4,9 @@ from __future__ import annotations
 
 __version__ = "0.1.0"
 
-from .config import IngestConfig  # noqa: E402
-from .dataset import Dataset, load_frames, load_keyframes  # noqa: E402
-from .errors import (  # noqa: E402
+from .config import IngestConfig
+from .dataset import Dataset, load_frames, load_keyframes
+from .errors import (
     ConfigError,
     DatasetError,
     DecodeError,
@@ -14,9 +14,9 @@ from .errors import (  # noqa: E402
     RecordingError,
     RoleError,
 )
-from .ingest import ingest, ingest_recording  # noqa: E402
-from .readers import open_recording  # noqa: E402
-from .types import IngestReport, RecordingReport  # noqa: E402
+from .ingest import ingest, ingest_recording
+from .readers import open_recording
+from .types import IngestReport, RecordingReport
 
 __all__ = [
     "ConfigError",

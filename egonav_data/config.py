@@ -69,8 +69,15 @@ class IngestConfig:
             if not (isinstance(value, int | float) and math.isfinite(value) and value > 0):
                 raise ConfigError(f"{name} must be a positive number, got {value!r}")
 
-        for name in ("fps", "max_gap_s", "keyframe_angle_deg", "keyframe_distance_m",
-                     "image_tolerance_s", "reorder_window_s", "depth_max_m"):
+        for name in (
+            "fps",
+            "max_gap_s",
+            "keyframe_angle_deg",
+            "keyframe_distance_m",
+            "image_tolerance_s",
+            "reorder_window_s",
+            "depth_max_m",
+        ):
             positive(name)
         if self.max_gap_s < 1.0 / self.fps:
             raise ConfigError(
@@ -78,7 +85,9 @@ class IngestConfig:
                 f"{1.0 / self.fps:.3f} s); raise max_gap_s or fps"
             )
         if self.time_source not in TIME_SOURCES:
-            raise ConfigError(f"time_source must be one of {TIME_SOURCES}, got {self.time_source!r}")
+            raise ConfigError(
+                f"time_source must be one of {TIME_SOURCES}, got {self.time_source!r}"
+            )
         up = self.world_up.strip().lower()
         if up in ("x", "y", "z"):
             up = "+" + up

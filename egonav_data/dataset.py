@@ -36,38 +36,42 @@ PART_NAME = "part-0.parquet"
 TMP_PREFIX = ".tmp-"
 
 VEC3 = pa.list_(pa.float64(), 3)
-FRAMES_SCHEMA = pa.schema([
-    ("recording_id", pa.string()),
-    ("frame_index", pa.int32()),
-    ("t_ns", pa.int64()),
-    ("segment_id", pa.int32()),
-    ("position_m", VEC3),
-    ("orientation_xyzw", pa.list_(pa.float64(), 4)),
-    ("velocity_mps", VEC3),
-    ("angular_velocity_radps", VEC3),
-    ("is_keyframe", pa.bool_()),
-    ("keyframe_index", pa.int32()),
-    ("track_id", pa.int32()),
-])
-KEYFRAMES_SCHEMA = pa.schema([
-    ("recording_id", pa.string()),
-    ("keyframe_index", pa.int32()),
-    ("frame_index", pa.int32()),
-    ("t_ns", pa.int64()),
-    ("image_t_ns", pa.int64()),
-    ("T_world_camera", pa.list_(pa.float64(), 16)),
-    ("fx", pa.float64()),
-    ("fy", pa.float64()),
-    ("cx", pa.float64()),
-    ("cy", pa.float64()),
-    ("width", pa.int32()),
-    ("height", pa.int32()),
-    ("color_jpeg", pa.binary()),
-    ("depth_png_mm", pa.binary()),
-    ("semantic_png", pa.binary()),
-    ("segmenter", pa.string()),
-    ("semantic_groundtruth_png", pa.binary()),
-])
+FRAMES_SCHEMA = pa.schema(
+    [
+        ("recording_id", pa.string()),
+        ("frame_index", pa.int32()),
+        ("t_ns", pa.int64()),
+        ("segment_id", pa.int32()),
+        ("position_m", VEC3),
+        ("orientation_xyzw", pa.list_(pa.float64(), 4)),
+        ("velocity_mps", VEC3),
+        ("angular_velocity_radps", VEC3),
+        ("is_keyframe", pa.bool_()),
+        ("keyframe_index", pa.int32()),
+        ("track_id", pa.int32()),
+    ]
+)
+KEYFRAMES_SCHEMA = pa.schema(
+    [
+        ("recording_id", pa.string()),
+        ("keyframe_index", pa.int32()),
+        ("frame_index", pa.int32()),
+        ("t_ns", pa.int64()),
+        ("image_t_ns", pa.int64()),
+        ("T_world_camera", pa.list_(pa.float64(), 16)),
+        ("fx", pa.float64()),
+        ("fy", pa.float64()),
+        ("cx", pa.float64()),
+        ("cy", pa.float64()),
+        ("width", pa.int32()),
+        ("height", pa.int32()),
+        ("color_jpeg", pa.binary()),
+        ("depth_png_mm", pa.binary()),
+        ("semantic_png", pa.binary()),
+        ("segmenter", pa.string()),
+        ("semantic_groundtruth_png", pa.binary()),
+    ]
+)
 
 
 def _tmp_name(target: Path) -> Path:
@@ -154,12 +158,26 @@ class Dataset:
             "format_version": FORMAT_VERSION,
             "fps": fps,
             "class_names": list(CLASS_NAMES),
-            "units": {"position": "m", "time": "ns", "depth": "m (PNG: mm, 0 invalid)",
-                      "velocity": "m/s", "angular_velocity": "rad/s"},
-            "frames": {"world": "W, +Z up", "body": "x forward, y left, z up",
-                       "camera": "optical: x right, y down, z forward"},
-            "vm": {"rows": 180, "cols": 360, "channels": ["R", "G", "B", "D", "S"],
-                   "depth_max_m": 10.0, "window_s": 5.0, "max_keyframes": 32},
+            "units": {
+                "position": "m",
+                "time": "ns",
+                "depth": "m (PNG: mm, 0 invalid)",
+                "velocity": "m/s",
+                "angular_velocity": "rad/s",
+            },
+            "frames": {
+                "world": "W, +Z up",
+                "body": "x forward, y left, z up",
+                "camera": "optical: x right, y down, z forward",
+            },
+            "vm": {
+                "rows": 180,
+                "cols": 360,
+                "channels": ["R", "G", "B", "D", "S"],
+                "depth_max_m": 10.0,
+                "window_s": 5.0,
+                "max_keyframes": 32,
+            },
             "config": config,
             "tool": "egonav",
             "tool_version": __version__,
@@ -207,8 +225,12 @@ class Dataset:
         return sorted(k for k, m in self.markers().items() if m.get("status") == "done")
 
     # ------------------------------------------------------------ reading
-    def read_table(self, table: str, recording_ids: Sequence[str] | None = None,
-                   columns: Sequence[str] | None = None) -> pa.Table:
+    def read_table(
+        self,
+        table: str,
+        recording_ids: Sequence[str] | None = None,
+        columns: Sequence[str] | None = None,
+    ) -> pa.Table:
         ids = self.recording_ids() if recording_ids is None else list(recording_ids)
         parts = []
         for rid in ids:
@@ -234,19 +256,23 @@ def column_array(table: pa.Table, name: str) -> NDArray[Any]:
     return np.asarray(col.to_numpy(zero_copy_only=False))
 
 
-def load_frames(dataset: str | Path | Dataset, recording_ids: Sequence[str] | None = None
-                ) -> dict[str, NDArray[Any]]:
+def load_frames(
+    dataset: str | Path | Dataset, recording_ids: Sequence[str] | None = None
+) -> dict[str, NDArray[Any]]:
     """The frames table as numpy arrays: `position_m` (N, 3), `t_ns` (N,), ..."""
     ds = dataset if isinstance(dataset, Dataset) else Dataset.open(dataset)
     table = ds.read_table("frames", recording_ids)
     return {name: column_array(table, name) for name in table.column_names}
 
 
-def load_keyframes(dataset: str | Path | Dataset, recording_ids: Sequence[str] | None = None,
-                   images: bool = False) -> dict[str, NDArray[Any]]:
+def load_keyframes(
+    dataset: str | Path | Dataset, recording_ids: Sequence[str] | None = None, images: bool = False
+) -> dict[str, NDArray[Any]]:
     """The keyframes table as numpy; `T_world_camera` (K, 4, 4). Image bytes only if `images`."""
     ds = dataset if isinstance(dataset, Dataset) else Dataset.open(dataset)
-    cols = [f.name for f in KEYFRAMES_SCHEMA if images or not f.name.endswith(("_jpeg", "_png", "_mm"))]
+    cols = [
+        f.name for f in KEYFRAMES_SCHEMA if images or not f.name.endswith(("_jpeg", "_png", "_mm"))
+    ]
     table = ds.read_table("keyframes", recording_ids, columns=cols)
     out = {name: column_array(table, name) for name in table.column_names}
     out["T_world_camera"] = out["T_world_camera"].reshape(-1, 4, 4)
@@ -256,4 +282,6 @@ def load_keyframes(dataset: str | Path | Dataset, recording_ids: Sequence[str] |
 def decode_color_jpeg(data: bytes) -> NDArray[np.uint8]:
     """(H, W, 3) uint8 RGB from a keyframe's `color_jpeg`."""
     bgr = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR)
+    if bgr is None:
+        raise DatasetError("a keyframe's color_jpeg is not a readable JPEG")
     return np.ascontiguousarray(bgr[:, :, ::-1])

@@ -20,7 +20,6 @@ from .errors import DecodeError
 from .readers.folders import NativeCameraInfo, NativeImage, NativePose
 from .types import CameraIntrinsics, RawMessage
 
-
 IMAGE = "sensor_msgs/msg/Image"
 COMPRESSED = "sensor_msgs/msg/CompressedImage"
 CAMERA_INFO = "sensor_msgs/msg/CameraInfo"
@@ -137,8 +136,7 @@ def decode_pose(de: Deserializer, msg: RawMessage, time_source: str) -> PoseSamp
     return PoseSample(t, pos, rot, str(m.header.frame_id), str(child))
 
 
-def decode_transforms(de: Deserializer, msg: RawMessage, time_source: str
-                      ) -> list[PoseSample]:
+def decode_transforms(de: Deserializer, msg: RawMessage, time_source: str) -> list[PoseSample]:
     """Every transform of a TFMessage (or a bare Transform, stamped with the log time)."""
     m = de(msg)
     if msg.msgtype == TRANSFORM:
@@ -146,8 +144,15 @@ def decode_transforms(de: Deserializer, msg: RawMessage, time_source: str
     out = []
     for tr in m.transforms:
         t = message_time(msg, stamp_ns(tr.header), time_source)
-        out.append(PoseSample(t, _xyz(tr.transform.translation), _xyzw(tr.transform.rotation),
-                              str(tr.header.frame_id), str(tr.child_frame_id)))
+        out.append(
+            PoseSample(
+                t,
+                _xyz(tr.transform.translation),
+                _xyzw(tr.transform.rotation),
+                str(tr.header.frame_id),
+                str(tr.child_frame_id),
+            )
+        )
     return out
 
 
@@ -159,8 +164,15 @@ def decode_camera_info(de: Deserializer, msg: RawMessage) -> CameraIntrinsics:
     d = np.asarray(getattr(m, "d", None) if hasattr(m, "d") else m.D, dtype=np.float64)
     if k.shape != (9,) or k[0] <= 0 or k[4] <= 0:
         raise DecodeError(f"camera_info on {msg.topic!r} has no valid K matrix: {k.tolist()}")
-    return CameraIntrinsics(float(k[0]), float(k[4]), float(k[2]), float(k[5]),
-                            int(m.width), int(m.height), tuple(float(v) for v in d))
+    return CameraIntrinsics(
+        float(k[0]),
+        float(k[4]),
+        float(k[2]),
+        float(k[5]),
+        int(m.width),
+        int(m.height),
+        tuple(float(v) for v in d),
+    )
 
 
 def decode_float(de: Deserializer, msg: RawMessage) -> float:
@@ -259,8 +271,9 @@ def check_encoding(hdr: ImageHeader, kind: str, topic: str) -> None:
         )
 
 
-def _rows(pixels: memoryview, h: int, w: int, step: int, channels: int, dtype: str,
-          big: bool) -> NDArray[Any]:
+def _rows(
+    pixels: memoryview, h: int, w: int, step: int, channels: int, dtype: str, big: bool
+) -> NDArray[Any]:
     item = np.dtype(dtype).itemsize
     arr = np.frombuffer(pixels, dtype=np.uint8, count=step * h).reshape(h, step)
     arr = arr[:, : w * channels * item]

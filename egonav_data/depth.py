@@ -10,7 +10,10 @@ from .types import CameraIntrinsics
 
 
 def clean_depth(
-    depth_m: NDArray[np.float32], max_m: float = 10.0, low: int = 25, high: int = 32,
+    depth_m: NDArray[np.float32],
+    max_m: float = 10.0,
+    low: int = 25,
+    high: int = 32,
     dilate_px: int = 10,
 ) -> NDArray[np.float32]:
     """Invalidate (0) the pixels near depth discontinuities, as the reference pipeline.
@@ -73,4 +76,6 @@ def encode_depth_png(depth_m: NDArray[np.float32]) -> bytes:
 def decode_depth_png(data: bytes) -> NDArray[np.float32]:
     """(H, W) float32 m from `encode_depth_png`'s bytes."""
     mm = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED)
+    if mm is None or mm.dtype != np.uint16:
+        raise ValueError("depth_png_mm is not a 16-bit PNG")
     return (mm.astype(np.float32) / 1000.0).astype(np.float32)

@@ -21,8 +21,9 @@ def world_up_rotation(axis: str) -> NDArray[np.float64]:
     return _UP_TO_Z[axis].copy()
 
 
-def matrix(position_m: NDArray[np.float64], orientation_xyzw: NDArray[np.float64]
-           ) -> NDArray[np.float64]:
+def matrix(
+    position_m: NDArray[np.float64], orientation_xyzw: NDArray[np.float64]
+) -> NDArray[np.float64]:
     """(..., 4, 4) transforms from (..., 3) positions and (..., 4) quaternions."""
     pos = np.asarray(position_m, dtype=np.float64)
     rot = Rotation.from_quat(np.asarray(orientation_xyzw, dtype=np.float64).reshape(-1, 4))

@@ -38,7 +38,7 @@ from .dataset import (
     write_json_atomic,
 )
 from .decode import (
-    TF,
+    Deserializer,
     PoseSample,
     check_encoding,
     decode_camera_info,
@@ -48,7 +48,6 @@ from .decode import (
     decode_labels,
     decode_pose,
     decode_transforms,
-    Deserializer,
     image_header,
     message_time,
 )
@@ -93,14 +92,17 @@ class _Scan:
     messages: int = 0
 
 
-def _scan(rec: Recording, roles: Roles, cfg: IngestConfig, drops: DropCounts,
-          progress: ProgressFn | None) -> _Scan:
+def _scan(
+    rec: Recording, roles: Roles, cfg: IngestConfig, drops: DropCounts, progress: ProgressFn | None
+) -> _Scan:
     s = _Scan()
     de = Deserializer(rec.definitions())
-    image_roles = {t: r for r, t in (("color", roles.color), ("depth", roles.depth),
-                                     ("semantic", roles.semantic)) if t}
-    info_roles = {t: r for r, t in (("color", roles.color_info), ("depth", roles.depth_info))
-                  if t}
+    image_roles = {
+        t: r
+        for r, t in (("color", roles.color), ("depth", roles.depth), ("semantic", roles.semantic))
+        if t
+    }
+    info_roles = {t: r for r, t in (("color", roles.color_info), ("depth", roles.depth_info)) if t}
     pose_topics = set(roles.pose_tracks) if not roles.pose_from_tf else set()
     stream_tf_topics = {v: k for k, v in roles.stream_tf.items()}
     undecodable: dict[str, str] = {}
@@ -123,8 +125,11 @@ def _scan(rec: Recording, roles: Roles, cfg: IngestConfig, drops: DropCounts,
                 s.stamps[role].append(ImageStamp(t, msg.locator))
             elif topic in pose_topics:
                 s.poses[topic].append(decode_pose(de, msg, cfg.time_source))
-            elif topic == roles.tf or topic == roles.tf_static or (
-                    roles.pose_from_tf and topic in roles.pose_tracks):
+            elif (
+                topic == roles.tf
+                or topic == roles.tf_static
+                or (roles.pose_from_tf and topic in roles.pose_tracks)
+            ):
                 static = topic == roles.tf_static
                 for sample in decode_transforms(de, msg, cfg.time_source):
                     if not s.tf.add(sample, static):
@@ -134,7 +139,8 @@ def _scan(rec: Recording, roles: Roles, cfg: IngestConfig, drops: DropCounts,
             elif topic in stream_tf_topics:
                 (sample,) = decode_transforms(de, msg, cfg.time_source)
                 s.stream_tf[stream_tf_topics[topic]] = matrix(
-                    np.array(sample.position_m), np.array(sample.orientation_xyzw))
+                    np.array(sample.position_m), np.array(sample.orientation_xyzw)
+                )
             elif topic == roles.depth_units:
                 s.depth_unit_m = decode_float(de, msg)
             elif topic == roles.joints:
@@ -162,8 +168,9 @@ def _header_ns(m: Any) -> int | None:
 
 
 # --------------------------------------------------------------------------- poses
-def _tracks(s: _Scan, roles: Roles, cfg: IngestConfig, drops: DropCounts,
-            path: str) -> tuple[list[PoseTrack], str]:
+def _tracks(
+    s: _Scan, roles: Roles, cfg: IngestConfig, drops: DropCounts, path: str
+) -> tuple[list[PoseTrack], str]:
     """Clean pose tracks in the Z-up world, and the body frame's name (for the extrinsic)."""
     window = round(cfg.reorder_window_s * 1e9)
     raw: list[tuple[NDArray[np.int64], NDArray[np.float64], NDArray[np.float64]]] = []
@@ -172,8 +179,7 @@ def _tracks(s: _Scan, roles: Roles, cfg: IngestConfig, drops: DropCounts,
         t_all = [st.t_ns for lst in s.stamps.values() for st in lst]
         if not t_all:
             raise RoleError(f"{path}: --static-pose needs images to set the time span; none found")
-        t = np.arange(min(t_all), max(t_all) + cfg.grid_step_ns, cfg.grid_step_ns,
-                      dtype=np.int64)
+        t = np.arange(min(t_all), max(t_all) + cfg.grid_step_ns, cfg.grid_step_ns, dtype=np.int64)
         raw.append((t, np.zeros((t.size, 3)), np.tile([0.0, 0.0, 0.0, 1.0], (t.size, 1))))
     elif roles.pose_from_tf:
         world = cfg.world_frame or _single(s.tf.roots(), "world_frame", "root", s.tf)
@@ -185,18 +191,26 @@ def _tracks(s: _Scan, roles: Roles, cfg: IngestConfig, drops: DropCounts,
             samples = s.poses.get(topic, [])
             if not body:
                 body = next((p.child_frame_id for p in samples if p.child_frame_id), "")
-            raw.append((np.array([p.t_ns for p in samples], dtype=np.int64).reshape(-1),
-                        np.array([p.position_m for p in samples], dtype=np.float64).reshape(-1, 3),
-                        np.array([p.orientation_xyzw for p in samples],
-                                 dtype=np.float64).reshape(-1, 4)))
+            raw.append(
+                (
+                    np.array([p.t_ns for p in samples], dtype=np.int64).reshape(-1),
+                    np.array([p.position_m for p in samples], dtype=np.float64).reshape(-1, 3),
+                    np.array([p.orientation_xyzw for p in samples], dtype=np.float64).reshape(
+                        -1, 4
+                    ),
+                )
+            )
     r_up = world_up_rotation(cfg.world_up)
     up = Rotation.from_matrix(r_up)
     tracks = []
     for t, pos, quat in raw:
         tr = clean_track(t, pos, quat, window, drops)
         if len(tr):
-            tr = PoseTrack(tr.t_ns, tr.position_m @ r_up.T,
-                           (up * Rotation.from_quat(tr.orientation_xyzw)).as_quat())
+            tr = PoseTrack(
+                tr.t_ns,
+                tr.position_m @ r_up.T,
+                (up * Rotation.from_quat(tr.orientation_xyzw)).as_quat(),
+            )
         tracks.append(tr)
     if sum(len(t) for t in tracks) == 0:
         raise RecordingError(
@@ -215,8 +229,9 @@ def _single(names: list[str], key: str, what: str, tf: TfTree) -> str:
     )
 
 
-def _grid(tracks: list[PoseTrack], cfg: IngestConfig, rec: Recording
-          ) -> tuple[Grid, NDArray[np.int32]]:
+def _grid(
+    tracks: list[PoseTrack], cfg: IngestConfig, rec: Recording
+) -> tuple[Grid, NDArray[np.int32]]:
     gap_s = cfg.max_gap_s
     period = rec.extras().pose_period_s
     if period is not None:
@@ -255,8 +270,9 @@ class _Cameras:
     depth_unit_m: float
 
 
-def _cameras(s: _Scan, roles: Roles, cfg: IngestConfig, rec: Recording, body: str,
-             path: str) -> _Cameras:
+def _cameras(
+    s: _Scan, roles: Roles, cfg: IngestConfig, rec: Recording, body: str, path: str
+) -> _Cameras:
     override = None
     if cfg.intrinsics is not None:
         fx, fy, cx, cy = cfg.intrinsics
@@ -264,8 +280,8 @@ def _cameras(s: _Scan, roles: Roles, cfg: IngestConfig, rec: Recording, body: st
     depth_cam = s.intrinsics.get("depth")
     color_cam = s.intrinsics.get("color") if roles.color else None
     if override is not None:
-        w = (depth_cam or color_cam).width if (depth_cam or color_cam) else 0
-        h = (depth_cam or color_cam).height if (depth_cam or color_cam) else 0
+        known = depth_cam or color_cam
+        w, h = (known.width, known.height) if known is not None else (0, 0)
         depth_cam = CameraIntrinsics(*override, width=w, height=h)
         color_cam = depth_cam if roles.color else None
     if depth_cam is None:
@@ -325,8 +341,7 @@ def _cameras(s: _Scan, roles: Roles, cfg: IngestConfig, rec: Recording, body: st
 
 
 # --------------------------------------------------------------------------- keyframes
-def _nearest(stamps: list[ImageStamp], times: NDArray[np.int64], tol_ns: int
-             ) -> NDArray[np.int64]:
+def _nearest(stamps: list[ImageStamp], times: NDArray[np.int64], tol_ns: int) -> NDArray[np.int64]:
     """Index of the stamp nearest each time, or -1 where none is within tolerance."""
     if not stamps:
         return np.full(times.shape, -1, np.int64)
@@ -360,8 +375,9 @@ class _KeyframeJob:
 
 
 def _encode_jpeg(rgb: NDArray[np.uint8], quality: int) -> bytes:
-    ok, buf = cv2.imencode(".jpg", np.ascontiguousarray(rgb[:, :, ::-1]),
-                           [cv2.IMWRITE_JPEG_QUALITY, quality])
+    ok, buf = cv2.imencode(
+        ".jpg", np.ascontiguousarray(rgb[:, :, ::-1]), [cv2.IMWRITE_JPEG_QUALITY, quality]
+    )
     if not ok:
         raise RuntimeError("OpenCV failed to encode a JPEG")
     return buf.tobytes()
@@ -394,21 +410,27 @@ class _KeyframeWriter:
         self.count = 0
 
     def add(self, job: _KeyframeJob, cam: CameraIntrinsics) -> None:
-        self.rows.append({
-            "recording_id": self.recording_id,
-            "keyframe_index": job.index,
-            "frame_index": job.frame_index,
-            "t_ns": job.t_ns,
-            "image_t_ns": job.image_t_ns,
-            "T_world_camera": job.t_world_camera.reshape(-1).tolist(),
-            "fx": cam.fx, "fy": cam.fy, "cx": cam.cx, "cy": cam.cy,
-            "width": cam.width, "height": cam.height,
-            "color_jpeg": job.parts.get("color"),
-            "depth_png_mm": job.parts["depth"],
-            "semantic_png": None,
-            "segmenter": None,
-            "semantic_groundtruth_png": job.parts.get("semantic"),
-        })
+        self.rows.append(
+            {
+                "recording_id": self.recording_id,
+                "keyframe_index": job.index,
+                "frame_index": job.frame_index,
+                "t_ns": job.t_ns,
+                "image_t_ns": job.image_t_ns,
+                "T_world_camera": job.t_world_camera.reshape(-1).tolist(),
+                "fx": cam.fx,
+                "fy": cam.fy,
+                "cx": cam.cx,
+                "cy": cam.cy,
+                "width": cam.width,
+                "height": cam.height,
+                "color_jpeg": job.parts.get("color"),
+                "depth_png_mm": job.parts["depth"],
+                "semantic_png": None,
+                "segmenter": None,
+                "semantic_groundtruth_png": job.parts.get("semantic"),
+            }
+        )
         self.count += 1
         if len(self.rows) >= KEYFRAME_BATCH:
             self.flush()
@@ -423,9 +445,16 @@ class _KeyframeWriter:
         self.writer.close()
 
 
-def _write_keyframes(rec: Recording, roles: Roles, cfg: IngestConfig, cams: _Cameras,
-                     jobs: list[_KeyframeJob], locs: dict[str, list[Hashable]], path: Path,
-                     recording_id: str) -> int:
+def _write_keyframes(
+    rec: Recording,
+    roles: Roles,
+    cfg: IngestConfig,
+    cams: _Cameras,
+    jobs: list[_KeyframeJob],
+    locs: dict[str, list[Hashable]],
+    path: Path,
+    recording_id: str,
+) -> int:
     """Second pass: fetch, decode, register, clean and encode the keyframes' images."""
     wanted: dict[Hashable, list[tuple[_KeyframeJob, str]]] = defaultdict(list)
     for job in jobs:
@@ -463,14 +492,18 @@ def _encode_part(msg: RawMessage, role: str, cfg: IngestConfig, cams: _Cameras) 
     depth = _fit(decode_depth(msg, cams.depth_unit_m), cams.depth, "depth", msg.topic)
     if cams.t_camera_depth is not None:
         depth = register_depth(depth, cams.depth, cams.camera, cams.t_camera_depth)
-    depth = clean_depth(depth, cfg.depth_max_m, cfg.canny_low, cfg.canny_high,
-                        cfg.canny_dilate_px)
+    depth = clean_depth(depth, cfg.depth_max_m, cfg.canny_low, cfg.canny_high, cfg.canny_dilate_px)
     return encode_depth_png(depth)
 
 
 # --------------------------------------------------------------------------- one recording
-def _frames_table(recording_id: str, grid: Grid, track_id: NDArray[np.int32],
-                  is_kf: NDArray[np.bool_], joints: NDArray[np.float64] | None) -> pa.Table:
+def _frames_table(
+    recording_id: str,
+    grid: Grid,
+    track_id: NDArray[np.int32],
+    is_kf: NDArray[np.bool_],
+    joints: NDArray[np.float64] | None,
+) -> pa.Table:
     n = len(grid)
 
     def vec(a: NDArray[np.float64], k: int) -> pa.Array:
@@ -509,8 +542,14 @@ def _joints_on_grid(s: _Scan, grid: Grid) -> NDArray[np.float64] | None:
     return np.stack([np.interp(g, rel, q[:, j]) for j in range(q.shape[1])], axis=1)
 
 
-def _process(rec: Recording, ds: Dataset, cfg: IngestConfig, recording_id: str,
-             report: RecordingReport, progress: ProgressFn | None) -> dict[str, Any]:
+def _process(
+    rec: Recording,
+    ds: Dataset,
+    cfg: IngestConfig,
+    recording_id: str,
+    report: RecordingReport,
+    progress: ProgressFn | None,
+) -> dict[str, Any]:
     path = str(rec.path)
     drops = report.dropped
     topics = rec.topics()
@@ -537,17 +576,24 @@ def _process(rec: Recording, ds: Dataset, cfg: IngestConfig, recording_id: str,
             raise RecordingError(f"{path}: the depth topic {roles.depth!r} has no message")
         cams = _cameras(scan, roles, cfg, rec, body, path)
         tol = round(cfg.image_tolerance_s * 1e9)
-        near = {role: _nearest(stamps.get(role, []), grid.t_ns, tol)
-                for role in ("color", "depth", "semantic")}
+        near = {
+            role: _nearest(stamps.get(role, []), grid.t_ns, tol)
+            for role in ("color", "depth", "semantic")
+        }
         has = near["depth"] >= 0
         if roles.color:
             has &= near["color"] >= 0
         t_wb = matrix(grid.position_m, grid.orientation_xyzw)
         is_kf, drops.keyframe_without_images = select_keyframes(
-            t_wb @ cams.t_body_camera, grid.segment_id, has, cfg.keyframe_angle_deg,
-            cfg.keyframe_distance_m)
-        track_of_segment = {int(sg): int(tk) for sg, tk in zip(grid.segment_id, track_id,
-                                                               strict=True)}
+            t_wb @ cams.t_body_camera,
+            grid.segment_id,
+            has,
+            cfg.keyframe_angle_deg,
+            cfg.keyframe_distance_m,
+        )
+        track_of_segment = {
+            int(sg): int(tk) for sg, tk in zip(grid.segment_id, track_id, strict=True)
+        }
         for k, fi in enumerate(np.flatnonzero(is_kf)):
             needs = {role for role in ("color", "depth", "semantic") if near[role][fi] >= 0}
             di = int(near["depth"][fi])
@@ -557,8 +603,12 @@ def _process(rec: Recording, ds: Dataset, cfg: IngestConfig, recording_id: str,
             jobs.append(_KeyframeJob(k, int(fi), int(grid.t_ns[fi]), t_img, t_wc, needs=needs))
         for role in ("color", "depth", "semantic"):
             lst = stamps.get(role, [])
-            locs[role] = [lst[int(near[role][j.frame_index])].locator
-                          if near[role][j.frame_index] >= 0 else None for j in jobs]
+            locs[role] = [
+                lst[int(near[role][j.frame_index])].locator
+                if near[role][j.frame_index] >= 0
+                else None
+                for j in jobs
+            ]
 
     for table in ("frames", "keyframes"):
         remove_stale_temporaries(ds.table_path(table, recording_id).parent)
@@ -566,8 +616,11 @@ def _process(rec: Recording, ds: Dataset, cfg: IngestConfig, recording_id: str,
     kf_target = ds.table_path("keyframes", recording_id)
     joints = _joints_on_grid(scan, grid)
     with atomic_path(frames_target) as frames_tmp, atomic_path(kf_target) as kf_tmp:
-        pq.write_table(_frames_table(recording_id, grid, track_id, is_kf, joints), frames_tmp,
-                       compression="zstd")
+        pq.write_table(
+            _frames_table(recording_id, grid, track_id, is_kf, joints),
+            frames_tmp,
+            compression="zstd",
+        )
         if cams is not None and jobs:
             n_kf = _write_keyframes(rec, roles, cfg, cams, jobs, locs, kf_tmp, recording_id)
         else:
@@ -578,16 +631,30 @@ def _process(rec: Recording, ds: Dataset, cfg: IngestConfig, recording_id: str,
     report.segments, report.gaps = grid.segments, grid.gaps
     report.warnings.extend(rec.warnings)
     return {
-        "roles": {k: v for k, v in {
-            "pose": ",".join(roles.pose_tracks) if len(roles.pose_tracks) < 5
-            else f"{len(roles.pose_tracks)} tracks",
-            "color": roles.color, "depth": roles.depth, "semantic": roles.semantic,
-            "joints": roles.joints}.items() if v},
+        "roles": {
+            k: v
+            for k, v in {
+                "pose": ",".join(roles.pose_tracks)
+                if len(roles.pose_tracks) < 5
+                else f"{len(roles.pose_tracks)} tracks",
+                "color": roles.color,
+                "depth": roles.depth,
+                "semantic": roles.semantic,
+                "joints": roles.joints,
+            }.items()
+            if v
+        },
         "joint_names": scan.joint_names,
         "messages_read": scan.messages,
-        "camera": None if cams is None else {
-            "fx": cams.camera.fx, "fy": cams.camera.fy, "cx": cams.camera.cx,
-            "cy": cams.camera.cy, "width": cams.camera.width, "height": cams.camera.height,
+        "camera": None
+        if cams is None
+        else {
+            "fx": cams.camera.fx,
+            "fy": cams.camera.fy,
+            "cx": cams.camera.cx,
+            "cy": cams.camera.cy,
+            "width": cams.camera.width,
+            "height": cams.camera.height,
             "T_body_camera": cams.t_body_camera.reshape(-1).tolist(),
             "depth_registered": cams.t_camera_depth is not None,
             "depth_unit_m": cams.depth_unit_m,
@@ -612,16 +679,23 @@ def ingest_recording(
     t0 = time.perf_counter()
     report = RecordingReport(str(src), rid, "failed")
     try:
-        ds = dataset if isinstance(dataset, Dataset) else Dataset.create_or_open(
-            dataset, cfg.to_dict(), cfg.fps)
+        ds = (
+            dataset
+            if isinstance(dataset, Dataset)
+            else Dataset.create_or_open(dataset, cfg.to_dict(), cfg.fps)
+        )
         if not src.exists():
             raise RecordingError(f"recording {str(src)!r} does not exist")
         with cf.ThreadPoolExecutor(1) as pool:
             sha = pool.submit(sha256_of, src)
             old = ds.marker(rid)
-            if (old and old.get("status") == "done" and not force
-                    and old.get("config_hash") == cfg.hash()
-                    and old.get("source_sha256") == sha.result()):
+            if (
+                old
+                and old.get("status") == "done"
+                and not force
+                and old.get("config_hash") == cfg.hash()
+                and old.get("source_sha256") == sha.result()
+            ):
                 counts = old.get("counts", {})
                 report.status = "skipped"
                 report.frames = int(counts.get("frames", 0))
@@ -633,31 +707,40 @@ def ingest_recording(
                 details = _process(rec, ds, cfg, rid, report, progress)
             report.status = "done"
             report.seconds = time.perf_counter() - t0
-            write_json_atomic(ds.marker_path(rid), {
-                "recording_id": rid,
-                "source": str(src.resolve()),
-                "source_format": rec.format,
-                "source_sha256": sha.result(),
-                "config_hash": cfg.hash(),
-                "config": cfg.to_dict(),
-                "status": "done",
-                "counts": {"frames": report.frames, "keyframes": report.keyframes,
-                           "segments": report.segments, "gaps": report.gaps,
-                           "dropped_messages": report.dropped.as_dict()},
-                "warnings": report.warnings,
-                "tool_version": __version__,
-                "ingested_unix_s": round(time.time(), 3),
-                "seconds": round(report.seconds, 3),
-                **details,
-            })
+            write_json_atomic(
+                ds.marker_path(rid),
+                {
+                    "recording_id": rid,
+                    "source": str(src.resolve()),
+                    "source_format": rec.format,
+                    "source_sha256": sha.result(),
+                    "config_hash": cfg.hash(),
+                    "config": cfg.to_dict(),
+                    "status": "done",
+                    "counts": {
+                        "frames": report.frames,
+                        "keyframes": report.keyframes,
+                        "segments": report.segments,
+                        "gaps": report.gaps,
+                        "dropped_messages": report.dropped.as_dict(),
+                    },
+                    "warnings": report.warnings,
+                    "tool_version": __version__,
+                    "ingested_unix_s": round(time.time(), 3),
+                    "seconds": round(report.seconds, 3),
+                    **details,
+                },
+            )
     except EgonavDataError as exc:
         report.status, report.reason = "failed", str(exc)
     except (OSError, MemoryError) as exc:
         report.status, report.reason = "failed", f"{type(exc).__name__}: {exc}"
     except Exception as exc:  # a bug of ours: report it, keep the batch going
         report.status = "failed"
-        report.reason = (f"internal error ({type(exc).__name__}: {exc}); please report it with "
-                         f"this trace: {traceback.format_exc(limit=4).strip()}")
+        report.reason = (
+            f"internal error ({type(exc).__name__}: {exc}); please report it with "
+            f"this trace: {traceback.format_exc(limit=4).strip()}"
+        )
     report.seconds = time.perf_counter() - t0
     return report
 
@@ -679,12 +762,14 @@ def assign_ids(paths: Sequence[Path]) -> list[str]:
     counts: dict[str, int] = defaultdict(int)
     for i in ids:
         counts[i] += 1
-    ids = [_ID_SAFE.sub("_", p.name).strip("._") if counts[i] > 1 else i
-           for i, p in zip(ids, paths, strict=True)]
+    ids = [
+        _ID_SAFE.sub("_", p.name).strip("._") if counts[i] > 1 else i
+        for i, p in zip(ids, paths, strict=True)
+    ]
     depth = 0
     while len(set(ids)) < len(ids) and depth < 32:
         depth += 1
-        counts: dict[str, int] = defaultdict(int)
+        counts = defaultdict(int)
         for i in ids:
             counts[i] += 1
         for k, p in enumerate(paths):
@@ -709,8 +794,9 @@ def parse_shard(spec: str | tuple[int, int] | None) -> tuple[int, int] | None:
 
 def _worker(args: tuple[str, str, dict[str, Any], str, bool]) -> RecordingReport:
     source, root, cfg_dict, rid, force = args
-    return ingest_recording(source, Dataset.open(root), IngestConfig.from_dict(cfg_dict), rid,
-                            force)
+    return ingest_recording(
+        source, Dataset.open(root), IngestConfig.from_dict(cfg_dict), rid, force
+    )
 
 
 def ingest(
@@ -735,18 +821,21 @@ def ingest(
     report = IngestReport(str(output))
     paths, bad = discover_sources(sources)
     report.recordings.extend(
-        RecordingReport(str(p), recording_id_for(p), "failed", reason) for p, reason in bad)
+        RecordingReport(str(p), recording_id_for(p), "failed", reason) for p, reason in bad
+    )
     ids = assign_ids(paths)
     todo = list(zip(paths, ids, strict=True))
     sh = parse_shard(shard)
     if sh is not None:
         todo = [item for k, item in enumerate(todo) if k % sh[1] == sh[0]]
     if workers == 1 or len(todo) <= 1:
-        with tqdm(total=len(todo), unit="rec", disable=not progress, desc="recordings",
-                  position=0) as bar:
+        with tqdm(
+            total=len(todo), unit="rec", disable=not progress, desc="recordings", position=0
+        ) as bar:
             for p, rid in todo:
-                with tqdm(unit="msg", disable=not progress, desc=rid[:30], leave=False,
-                          position=1) as msgs:
+                with tqdm(
+                    unit="msg", disable=not progress, desc=rid[:30], leave=False, position=1
+                ) as msgs:
                     r = ingest_recording(p, ds, cfg, rid, force, msgs.update)
                 report.recordings.append(r)
                 bar.update(1)
@@ -754,8 +843,10 @@ def ingest(
     ctx = mp.get_context("spawn")
     results: dict[int, RecordingReport] = {}
     with cf.ProcessPoolExecutor(min(workers, len(todo)), mp_context=ctx) as pool:
-        futs = {pool.submit(_worker, (str(p), str(ds.root), cfg.to_dict(), rid, force)): k
-                for k, (p, rid) in enumerate(todo)}
+        futs = {
+            pool.submit(_worker, (str(p), str(ds.root), cfg.to_dict(), rid, force)): k
+            for k, (p, rid) in enumerate(todo)
+        }
         with tqdm(total=len(todo), unit="rec", disable=not progress, desc="recordings") as bar:
             for fut in cf.as_completed(futs):
                 k = futs[fut]
@@ -763,8 +854,9 @@ def ingest(
                     results[k] = fut.result()
                 except Exception as exc:  # a worker died (killed, out of memory)
                     p, rid = todo[k]
-                    results[k] = RecordingReport(str(p), rid, "failed",
-                                                 f"worker process failed: {exc}")
+                    results[k] = RecordingReport(
+                        str(p), rid, "failed", f"worker process failed: {exc}"
+                    )
                 bar.update(1)
     report.recordings.extend(results[k] for k in sorted(results))
     return report

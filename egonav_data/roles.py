@@ -10,7 +10,6 @@ from .decode import (
     CAMERA_INFO,
     COMPRESSED,
     FLOAT32,
-    IMAGE,
     IMAGE_TYPES,
     JOINT_STATE,
     ODOMETRY,
@@ -50,8 +49,17 @@ class Roles:
 
     def topics(self) -> set[str]:
         names = {*self.pose_tracks, *self.stream_tf.values()}
-        for t in (self.color, self.depth, self.color_info, self.depth_info, self.semantic,
-                  self.joints, self.tf, self.tf_static, self.depth_units):
+        for t in (
+            self.color,
+            self.depth,
+            self.color_info,
+            self.depth_info,
+            self.semantic,
+            self.joints,
+            self.tf,
+            self.tf_static,
+            self.depth_units,
+        ):
             if t:
                 names.add(t)
         return names
@@ -74,8 +82,9 @@ def _name(t: TopicInfo) -> str:
     return t.name.lower()
 
 
-def _pick_image(role: str, cands: list[TopicInfo], topics: list[TopicInfo],
-                prefer: tuple[str, ...]) -> str | None:
+def _pick_image(
+    role: str, cands: list[TopicInfo], topics: list[TopicInfo], prefer: tuple[str, ...]
+) -> str | None:
     if not cands:
         return None
     raw = [t for t in cands if t.msgtype != COMPRESSED] or cands
@@ -84,8 +93,11 @@ def _pick_image(role: str, cands: list[TopicInfo], topics: list[TopicInfo],
         if hit:
             raw = hit
     if len(raw) > 1:
-        raise _fail(role, f"{len(raw)} topics could be the {role} stream "
-                          f"({', '.join(t.name for t in raw)})", topics)
+        raise _fail(
+            role,
+            f"{len(raw)} topics could be the {role} stream ({', '.join(t.name for t in raw)})",
+            topics,
+        )
     return raw[0].name
 
 
@@ -93,8 +105,9 @@ def _info_for(image: str | None, infos: list[TopicInfo]) -> str | None:
     """The camera_info topic sharing the longest namespace with an image topic."""
     if image is None or not infos:
         return None
-    best = max(infos, key=lambda t: len(os.path.commonprefix([t.name, image])))
-    shared = os.path.commonprefix([best.name, image])
+    # character-wise on purpose: topic names, not file paths
+    best = max(infos, key=lambda t: len(os.path.commonprefix([t.name, image])))  # noqa: RUF071
+    shared = os.path.commonprefix([best.name, image])  # noqa: RUF071
     if len(infos) > 1 and shared.count("/") < 2 and shared != "/":
         return None
     return best.name
@@ -115,7 +128,8 @@ def resolve_roles(
     infos = [t for t in topics if t.msgtype in (CAMERA_INFO, INFO_TYPE)]
     tf = next((t.name for t in topics if t.msgtype == TF and t.name.strip("/") == "tf"), None)
     tf_static = next(
-        (t.name for t in topics if t.msgtype == TF and t.name.strip("/") == "tf_static"), None)
+        (t.name for t in topics if t.msgtype == TF and t.name.strip("/") == "tf_static"), None
+    )
 
     # pose
     pose_topic = config.topics.get("pose")
@@ -125,8 +139,10 @@ def resolve_roles(
         if mt == TF:
             pose_from_tf = True
         elif mt not in POSE_TYPES:
-            raise RoleError(f"--topic pose={pose_topic}: its type {mt} is not a pose type; "
-                            f"supported: {', '.join((*POSE_TYPES, TF))}")
+            raise RoleError(
+                f"--topic pose={pose_topic}: its type {mt} is not a pose type; "
+                f"supported: {', '.join((*POSE_TYPES, TF))}"
+            )
         pose_tracks: tuple[str, ...] = (pose_topic,)
     elif extras.multi_track:
         pose_tracks = tuple(t.name for t in topics if t.msgtype in POSE_TYPES)
@@ -138,8 +154,12 @@ def resolve_roles(
                 pose_tracks = (cands[0].name,)
                 break
             if len(cands) > 1:
-                raise _fail("pose", f"{len(cands)} {mt} topics could be the pose stream "
-                                    f"({', '.join(t.name for t in cands)}) in {path}", topics)
+                raise _fail(
+                    "pose",
+                    f"{len(cands)} {mt} topics could be the pose stream "
+                    f"({', '.join(t.name for t in cands)}) in {path}",
+                    topics,
+                )
         if not pose_tracks and tf is not None:
             pose_tracks, pose_from_tf = (tf,), True
 
@@ -150,9 +170,15 @@ def resolve_roles(
         cands = [t for t in images if "depth" in _name(t) and "colorized" not in _name(t)]
         depth = _pick_image("depth", cands, topics, ("aligned", "image_raw", "image/data"))
     if color is None:
-        cands = [t for t in images if t.name != depth and "depth" not in _name(t)
-                 and not any(w in _name(t) for w in ("semantic", "label", "segment", "infra",
-                                                     "confidence"))]
+        cands = [
+            t
+            for t in images
+            if t.name != depth
+            and "depth" not in _name(t)
+            and not any(
+                w in _name(t) for w in ("semantic", "label", "segment", "infra", "confidence")
+            )
+        ]
         named = [t for t in cands if "color" in _name(t) or "rgb" in _name(t)]
         color = _pick_image("color", named or cands, topics, ("image_raw", "image/data", "rect"))
     semantic = config.topics.get("semantic")
@@ -163,9 +189,16 @@ def resolve_roles(
     color_info = config.topics.get("color_info") or _info_for(color, infos)
     depth_info = config.topics.get("depth_info") or _info_for(depth, infos)
     joints = config.topics.get("joints") or next(
-        (t.name for t in topics if t.msgtype == JOINT_STATE), None)
-    depth_units = next((t.name for t in topics if t.msgtype == FLOAT32
-                        and t.name.endswith("/option/Depth Units/value")), None)
+        (t.name for t in topics if t.msgtype == JOINT_STATE), None
+    )
+    depth_units = next(
+        (
+            t.name
+            for t in topics
+            if t.msgtype == FLOAT32 and t.name.endswith("/option/Depth Units/value")
+        ),
+        None,
+    )
     stream_tf: dict[str, str] = {}
     for img in (color, depth):
         if img and img.endswith("/image/data"):
@@ -174,19 +207,36 @@ def resolve_roles(
                 stream_tf[img] = cand
 
     return Roles(
-        pose_tracks=pose_tracks, pose_from_tf=pose_from_tf, color=color, depth=depth,
-        color_info=color_info, depth_info=depth_info, semantic=semantic, joints=joints,
-        tf=tf, tf_static=tf_static, depth_units=depth_units, stream_tf=stream_tf,
+        pose_tracks=pose_tracks,
+        pose_from_tf=pose_from_tf,
+        color=color,
+        depth=depth,
+        color_info=color_info,
+        depth_info=depth_info,
+        semantic=semantic,
+        joints=joints,
+        tf=tf,
+        tf_static=tf_static,
+        depth_units=depth_units,
+        stream_tf=stream_tf,
     )
 
 
 def require_roles(roles: Roles, config: IngestConfig, topics: list[TopicInfo], path: str) -> None:
     """The roles ingest cannot do without, given the config."""
     if not roles.pose_tracks and not config.static_pose:
-        raise _fail("pose", f"no pose topic found in {path} (nav_msgs/Odometry, "
-                            "geometry_msgs/PoseStamped, PoseWithCovarianceStamped, "
-                            "TransformStamped, or /tf)", topics,
-                    "or pass --static-pose for a camera that stood still")
+        raise _fail(
+            "pose",
+            f"no pose topic found in {path} (nav_msgs/Odometry, "
+            "geometry_msgs/PoseStamped, PoseWithCovarianceStamped, "
+            "TransformStamped, or /tf)",
+            topics,
+            "or pass --static-pose for a camera that stood still",
+        )
     if not config.pose_only and roles.depth is None:
-        raise _fail("depth", f"no depth image topic found in {path}", topics,
-                    "or pass --pose-only to ingest the trajectory alone")
+        raise _fail(
+            "depth",
+            f"no depth image topic found in {path}",
+            topics,
+            "or pass --pose-only to ingest the trajectory alone",
+        )

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 from dataclasses import dataclass
 
 import numpy as np
@@ -83,7 +84,7 @@ def to_grid(track: PoseTrack, step_ns: int, max_gap_ns: int, first_segment: int 
     breaks = np.flatnonzero(np.diff(t) > max_gap_ns) + 1
     bounds = np.r_[0, breaks, t.size]
     parts: list[tuple[NDArray[np.int64], NDArray[np.float64], Rotation]] = []
-    for a, b in zip(bounds[:-1], bounds[1:], strict=True):
+    for a, b in itertools.pairwise(bounds):
         ts = t[a:b]
         g0 = -(-int(ts[0]) // step_ns) * step_ns
         g = np.arange(g0, int(ts[-1]) + 1, step_ns, dtype=np.int64)
@@ -93,8 +94,11 @@ def to_grid(track: PoseTrack, step_ns: int, max_gap_ns: int, first_segment: int 
         grel = (g - ts[0]).astype(np.float64)
         pos = np.stack([np.interp(grel, rel, track.position_m[a:b, k]) for k in range(3)], 1)
         rots = Rotation.from_quat(track.orientation_xyzw[a:b])
-        rot = Slerp(rel, rots)(grel) if ts.size > 1 else Rotation.from_quat(
-            np.repeat(track.orientation_xyzw[a:a + 1], g.size, axis=0))
+        rot = (
+            Slerp(rel, rots)(grel)
+            if ts.size > 1
+            else Rotation.from_quat(np.repeat(track.orientation_xyzw[a : a + 1], g.size, axis=0))
+        )
         parts.append((g, pos, rot))
     if not parts:
         return empty_grid()
@@ -129,7 +133,9 @@ def _angular_velocity(rot: Rotation, dt: float) -> NDArray[np.float64]:
     return out
 
 
-def interpolate_pose(track: PoseTrack, t_ns: int) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+def interpolate_pose(
+    track: PoseTrack, t_ns: int
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
     """T_W_B at one time inside the track: (3,) position and (4,) quaternion."""
     t = track.t_ns
     i = int(np.clip(np.searchsorted(t, t_ns), 1, t.size - 1)) if t.size > 1 else 0

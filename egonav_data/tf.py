@@ -30,7 +30,8 @@ class TfTree:
             return False
         if static:
             self.static[(parent, child)] = matrix(
-                np.array(sample.position_m), np.array(sample.orientation_xyzw))
+                np.array(sample.position_m), np.array(sample.orientation_xyzw)
+            )
         else:
             self.dynamic[(parent, child)].append(sample)
         return True

@@ -98,12 +98,7 @@ class DropCounts:
 
     def total(self) -> int:
         """Messages dropped (keyframe candidates that had no images are not messages)."""
-        return (
-            self.duplicate
-            + self.out_of_order
-            + self.invalid_pose
-            + self.undecodable
-        )
+        return self.duplicate + self.out_of_order + self.invalid_pose + self.undecodable
 
     def as_dict(self) -> dict[str, int]:
         return {
@@ -191,7 +186,5 @@ class IngestReport:
             if d:
                 lines.append(f"  {r.recording_id}: dropped {d}")
             lines.extend(f"  {r.recording_id}: warning: {w}" for w in r.warnings)
-        lines.extend(
-            f"  FAILED {r.source}: {r.reason}" for r in self.by_status("failed")
-        )
+        lines.extend(f"  FAILED {r.source}: {r.reason}" for r in self.by_status("failed"))
         return "\n".join(lines)

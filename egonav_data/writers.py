@@ -34,13 +34,17 @@ class Messages:
         self.ros1 = ros1
         self.store = get_typestore(Stores.ROS1_NOETIC if ros1 else Stores.LATEST)
         if "tf2_msgs/msg/TFMessage" not in self.store.types:  # ROS 1 store lacks tf2_msgs
-            self.store.register(get_types_from_msg(
-                "geometry_msgs/TransformStamped[] transforms", "tf2_msgs/msg/TFMessage"))
+            self.store.register(
+                get_types_from_msg(
+                    "geometry_msgs/TransformStamped[] transforms", "tf2_msgs/msg/TFMessage"
+                )
+            )
         self.T = self.store.types
 
     def header(self, t_ns: int, frame_id: str) -> Any:
-        stamp = self.T["builtin_interfaces/msg/Time"](sec=t_ns // 1_000_000_000,
-                                                      nanosec=t_ns % 1_000_000_000)
+        stamp = self.T["builtin_interfaces/msg/Time"](
+            sec=t_ns // 1_000_000_000, nanosec=t_ns % 1_000_000_000
+        )
         if self.ros1:
             return self.T["std_msgs/msg/Header"](seq=0, stamp=stamp, frame_id=frame_id)
         return self.T["std_msgs/msg/Header"](stamp=stamp, frame_id=frame_id)
@@ -48,40 +52,62 @@ class Messages:
     def _pose(self, p: NDArray[np.float64], q: NDArray[np.float64]) -> Any:
         return self.T["geometry_msgs/msg/Pose"](
             position=self.T["geometry_msgs/msg/Point"](x=float(p[0]), y=float(p[1]), z=float(p[2])),
-            orientation=self._quat(q))
+            orientation=self._quat(q),
+        )
 
     def _quat(self, q: NDArray[np.float64]) -> Any:
-        return self.T["geometry_msgs/msg/Quaternion"](x=float(q[0]), y=float(q[1]),
-                                                      z=float(q[2]), w=float(q[3]))
+        return self.T["geometry_msgs/msg/Quaternion"](
+            x=float(q[0]), y=float(q[1]), z=float(q[2]), w=float(q[3])
+        )
 
     def _vec(self, v: NDArray[np.float64]) -> Any:
         return self.T["geometry_msgs/msg/Vector3"](x=float(v[0]), y=float(v[1]), z=float(v[2]))
 
-    def odometry(self, t_ns: int, frame: str, child: str, p: NDArray[np.float64],
-                 q: NDArray[np.float64], v: NDArray[np.float64], w: NDArray[np.float64]) -> Any:
+    def odometry(
+        self,
+        t_ns: int,
+        frame: str,
+        child: str,
+        p: NDArray[np.float64],
+        q: NDArray[np.float64],
+        v: NDArray[np.float64],
+        w: NDArray[np.float64],
+    ) -> Any:
         cov = np.zeros(36)
         return self.T["nav_msgs/msg/Odometry"](
-            header=self.header(t_ns, frame), child_frame_id=child,
-            pose=self.T["geometry_msgs/msg/PoseWithCovariance"](pose=self._pose(p, q),
-                                                                 covariance=cov),
+            header=self.header(t_ns, frame),
+            child_frame_id=child,
+            pose=self.T["geometry_msgs/msg/PoseWithCovariance"](
+                pose=self._pose(p, q), covariance=cov
+            ),
             twist=self.T["geometry_msgs/msg/TwistWithCovariance"](
                 twist=self.T["geometry_msgs/msg/Twist"](linear=self._vec(v), angular=self._vec(w)),
-                covariance=cov.copy()))
+                covariance=cov.copy(),
+            ),
+        )
 
-    def pose_stamped(self, t_ns: int, frame: str, p: NDArray[np.float64],
-                     q: NDArray[np.float64]) -> Any:
-        return self.T["geometry_msgs/msg/PoseStamped"](header=self.header(t_ns, frame),
-                                                       pose=self._pose(p, q))
+    def pose_stamped(
+        self, t_ns: int, frame: str, p: NDArray[np.float64], q: NDArray[np.float64]
+    ) -> Any:
+        return self.T["geometry_msgs/msg/PoseStamped"](
+            header=self.header(t_ns, frame), pose=self._pose(p, q)
+        )
 
-    def tf(self, t_ns: int, edges: list[tuple[str, str, NDArray[np.float64], NDArray[np.float64]]]
-           ) -> Any:
+    def tf(
+        self, t_ns: int, edges: list[tuple[str, str, NDArray[np.float64], NDArray[np.float64]]]
+    ) -> Any:
         """A TFMessage of (parent, child, translation (3,), quaternion xyzw (4,)) edges."""
         out = []
         for parent, child, p, q in edges:
-            out.append(self.T["geometry_msgs/msg/TransformStamped"](
-                header=self.header(t_ns, parent), child_frame_id=child,
-                transform=self.T["geometry_msgs/msg/Transform"](translation=self._vec(p),
-                                                               rotation=self._quat(q))))
+            out.append(
+                self.T["geometry_msgs/msg/TransformStamped"](
+                    header=self.header(t_ns, parent),
+                    child_frame_id=child,
+                    transform=self.T["geometry_msgs/msg/Transform"](
+                        translation=self._vec(p), rotation=self._quat(q)
+                    ),
+                )
+            )
         return self.T["tf2_msgs/msg/TFMessage"](transforms=out)
 
     def image(self, t_ns: int, frame: str, array: NDArray[Any], encoding: str) -> Any:
@@ -90,18 +116,41 @@ class Messages:
         h, w = a.shape[:2]
         step = a.strides[0]
         return self.T["sensor_msgs/msg/Image"](
-            header=self.header(t_ns, frame), height=h, width=w, encoding=encoding,
-            is_bigendian=0, step=step, data=a.view(np.uint8).reshape(-1))
+            header=self.header(t_ns, frame),
+            height=h,
+            width=w,
+            encoding=encoding,
+            is_bigendian=0,
+            step=step,
+            data=a.view(np.uint8).reshape(-1),
+        )
 
-    def camera_info(self, t_ns: int, frame: str, width: int, height: int, fx: float, fy: float,
-                    cx: float, cy: float) -> Any:
+    def camera_info(
+        self,
+        t_ns: int,
+        frame: str,
+        width: int,
+        height: int,
+        fx: float,
+        fy: float,
+        cx: float,
+        cy: float,
+    ) -> Any:
         k = np.array([fx, 0, cx, 0, fy, cy, 0, 0, 1], dtype=np.float64)
         r = np.eye(3).reshape(-1)
         p = np.array([fx, 0, cx, 0, 0, fy, cy, 0, 0, 0, 1, 0], dtype=np.float64)
-        roi = self.T["sensor_msgs/msg/RegionOfInterest"](x_offset=0, y_offset=0, height=0,
-                                                         width=0, do_rectify=False)
-        fields = {"header": self.header(t_ns, frame), "height": height, "width": width,
-                  "distortion_model": "plumb_bob", "binning_x": 0, "binning_y": 0, "roi": roi}
+        roi = self.T["sensor_msgs/msg/RegionOfInterest"](
+            x_offset=0, y_offset=0, height=0, width=0, do_rectify=False
+        )
+        fields = {
+            "header": self.header(t_ns, frame),
+            "height": height,
+            "width": width,
+            "distortion_model": "plumb_bob",
+            "binning_x": 0,
+            "binning_y": 0,
+            "roi": roi,
+        }
         names = ("D", "K", "R", "P") if self.ros1 else ("d", "k", "r", "p")
         fields.update(dict(zip(names, (np.zeros(5), k, r, p), strict=True)))
         return self.T["sensor_msgs/msg/CameraInfo"](**fields)
@@ -109,8 +158,12 @@ class Messages:
     def joint_state(self, t_ns: int, names: list[str], positions: NDArray[np.float64]) -> Any:
         z = np.zeros(len(names))
         return self.T["sensor_msgs/msg/JointState"](
-            header=self.header(t_ns, ""), name=list(names), position=np.asarray(positions, float),
-            velocity=z, effort=z.copy())
+            header=self.header(t_ns, ""),
+            name=list(names),
+            position=np.asarray(positions, float),
+            velocity=z,
+            effort=z.copy(),
+        )
 
     def serialize(self, msg: Any, msgtype: str) -> bytes:
         if self.ros1:
@@ -127,8 +180,13 @@ class RecordingWriter:
     `add(topic, msgtype, t_ns, msg)` takes messages built with `.msgs` (log time = t_ns).
     """
 
-    def __init__(self, path: str | Path, fmt: str = "mcap", compression: str = "zstd",
-                 chunk_size: int = 1 << 20) -> None:
+    def __init__(
+        self,
+        path: str | Path,
+        fmt: str = "mcap",
+        compression: str = "zstd",
+        chunk_size: int = 1 << 20,
+    ) -> None:
         if fmt not in FORMATS:
             raise ConfigError(f"format must be one of {', '.join(FORMATS)}, got {fmt!r}")
         self.path = Path(path)
@@ -138,8 +196,11 @@ class RecordingWriter:
         self._tmp = self._atomic.__enter__()
         self._conns: dict[str, Any] = {}
         if fmt == "mcap":
-            comp = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4,
-                    "none": CompressionType.NONE}[compression]
+            comp = {
+                "zstd": CompressionType.ZSTD,
+                "lz4": CompressionType.LZ4,
+                "none": CompressionType.NONE,
+            }[compression]
             self._fh = self._tmp.open("wb")
             self._mcap = McapWriter(self._fh, chunk_size=chunk_size, compression=comp)
             self._mcap.start(profile="ros2", library="egonav")
@@ -159,19 +220,23 @@ class RecordingWriter:
             if topic not in self._conns:
                 if msgtype not in self._schemas:
                     self._schemas[msgtype] = self._mcap.register_schema(
-                        msgtype, "ros2msg", self.msgs.definition(msgtype).encode())
-                self._conns[topic] = self._mcap.register_channel(topic, "cdr",
-                                                                 self._schemas[msgtype])
+                        msgtype, "ros2msg", self.msgs.definition(msgtype).encode()
+                    )
+                self._conns[topic] = self._mcap.register_channel(
+                    topic, "cdr", self._schemas[msgtype]
+                )
             self._mcap.add_message(self._conns[topic], t_ns, data, t_ns)
         elif self.format == "ros1-bag":
             if topic not in self._conns:
-                self._conns[topic] = self._bag1.add_connection(topic, msgtype,
-                                                               typestore=self.msgs.store)
+                self._conns[topic] = self._bag1.add_connection(
+                    topic, msgtype, typestore=self.msgs.store
+                )
             self._bag1.write(self._conns[topic], t_ns, data)
         else:
             if topic not in self._conns:
-                self._conns[topic] = self._bag2.add_connection(topic, msgtype,
-                                                               typestore=self.msgs.store)
+                self._conns[topic] = self._bag2.add_connection(
+                    topic, msgtype, typestore=self.msgs.store
+                )
             self._bag2.write(self._conns[topic], t_ns, data)
 
     def close(self, ok: bool = True) -> None:
@@ -199,6 +264,7 @@ class RecordingWriter:
     def __enter__(self) -> RecordingWriter:
         return self
 
-    def __exit__(self, t: type[BaseException] | None, e: BaseException | None,
-                 tb: TracebackType | None) -> None:
+    def __exit__(
+        self, t: type[BaseException] | None, e: BaseException | None, tb: TracebackType | None
+    ) -> None:
         self.close(ok=t is None)

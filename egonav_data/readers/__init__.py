@@ -122,11 +122,17 @@ def discover_sources(paths: Iterable[str | Path]) -> tuple[list[Path], list[tupl
             if inside:
                 found.extend(inside)
             else:
-                bad.append((p, f"folder {str(p)!r} holds no supported recording. Supported: "
-                               f"{SUPPORTED}"))
+                bad.append(
+                    (p, f"folder {str(p)!r} holds no supported recording. Supported: {SUPPORTED}")
+                )
         else:
-            bad.append((p, f"{str(p)!r} is a file of no supported recording format. "
-                           f"Supported: {SUPPORTED}"))
+            bad.append(
+                (
+                    p,
+                    f"{str(p)!r} is a file of no supported recording format. "
+                    f"Supported: {SUPPORTED}",
+                )
+            )
     unique = sorted({f.resolve(): f for f in found}.values(), key=lambda f: str(f))
     return unique, bad
 

@@ -150,9 +150,7 @@ def _read_rows(path: Path, ncols: int) -> NDArray[np.float64]:
             continue
         parts = line.replace(",", " ").split()
         if len(parts) < ncols:
-            raise RecordingError(
-                f"{path}: line {line!r} has {len(parts)} fields, expected {ncols}"
-            )
+            raise RecordingError(f"{path}: line {line!r} has {len(parts)} fields, expected {ncols}")
         try:
             rows.append([float(v) for v in parts[:ncols]])
         except ValueError:
@@ -268,7 +266,11 @@ def _heading(t_s: NDArray[np.float64], xy: NDArray[np.float64]) -> NDArray[np.fl
     n = xy.shape[0]
     if n < 2:
         return np.zeros(n)
-    v = np.gradient(xy, t_s, axis=0) if np.all(np.diff(t_s) > 0) else np.diff(xy, axis=0, prepend=xy[:1])
+    v = (
+        np.gradient(xy, t_s, axis=0)
+        if np.all(np.diff(t_s) > 0)
+        else np.diff(xy, axis=0, prepend=xy[:1])
+    )
     speed = np.linalg.norm(v, axis=1)
     yaw = np.arctan2(v[:, 1], v[:, 0])
     moving = speed > 0.1

@@ -11,7 +11,7 @@ import struct
 from collections import defaultdict
 from collections.abc import Collection, Hashable, Iterable, Iterator
 from pathlib import Path
-from typing import BinaryIO
+from typing import BinaryIO, cast
 
 import lz4.frame
 import zstandard
@@ -21,7 +21,14 @@ from ..types import MessageEncoding, RawMessage, TopicInfo
 from .base import RecordingBase, normalize_msgtype
 
 MAGIC = b"\x89MCAP0\r\n"
-OP_HEADER, OP_FOOTER, OP_SCHEMA, OP_CHANNEL, OP_MESSAGE, OP_CHUNK = 0x01, 0x02, 0x03, 0x04, 0x05, 0x06
+OP_HEADER, OP_FOOTER, OP_SCHEMA, OP_CHANNEL, OP_MESSAGE, OP_CHUNK = (
+    0x01,
+    0x02,
+    0x03,
+    0x04,
+    0x05,
+    0x06,
+)
 OP_STATISTICS, OP_DATA_END = 0x0B, 0x0F
 _U8_U64 = struct.Struct("<BQ")
 _MSG_HEAD = struct.Struct("<HIQQ")  # channel_id, sequence, log_time, publish_time
@@ -34,6 +41,12 @@ def _string(buf: memoryview | bytes, off: int) -> tuple[str, int]:
     (n,) = struct.unpack_from("<I", buf, off)
     off += 4
     return bytes(buf[off : off + n]).decode("utf-8", "replace"), off + n
+
+
+def _pair(loc: Hashable) -> tuple[int, int]:
+    """A locator of this reader: (chunk offset or -1, record offset)."""
+    pair = cast(tuple[int, int], loc)
+    return int(pair[0]), int(pair[1])
 
 
 class _Channel:
@@ -241,7 +254,7 @@ class McapRecording(RecordingBase):
     def fetch(self, locators: Iterable[Hashable]) -> Iterator[RawMessage]:
         by_chunk: dict[int, list[int]] = defaultdict(list)
         for loc in locators:
-            chunk_pos, rec_off = loc  # type: ignore[misc]
+            chunk_pos, rec_off = _pair(loc)
             by_chunk[chunk_pos].append(rec_off)
         if not self._channels:
             self.topics()
@@ -250,7 +263,7 @@ class McapRecording(RecordingBase):
             if chunk_pos < 0:
                 for rec_off in offsets:
                     self._fh.seek(rec_off)
-                    op, length = _U8_U64.unpack(self._fh.read(9))
+                    _op, length = _U8_U64.unpack(self._fh.read(9))
                     yield self._message_at(self._fh.read(length), 0, length, (-1, rec_off))
                 continue
             self._fh.seek(chunk_pos)

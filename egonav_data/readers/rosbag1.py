@@ -11,7 +11,7 @@ import struct
 from collections import defaultdict
 from collections.abc import Collection, Hashable, Iterable, Iterator
 from pathlib import Path
-from typing import BinaryIO
+from typing import BinaryIO, cast
 
 import lz4.frame
 
@@ -39,6 +39,12 @@ def _fields(buf: memoryview | bytes, start: int, end: int) -> dict[str, memoryvi
             raise ValueError("header field without '='")
         out[bytes(field[:eq]).decode()] = field[eq + 1 :]
     return out
+
+
+def _pair(loc: Hashable) -> tuple[int, int]:
+    """A locator of this reader: (chunk offset or -1, record offset)."""
+    pair = cast(tuple[int, int], loc)
+    return int(pair[0]), int(pair[1])
 
 
 class Ros1BagRecording(RecordingBase):
@@ -127,8 +133,6 @@ class Ros1BagRecording(RecordingBase):
                     self.warnings.append(f"{self.path}: chunk at byte {pos} is corrupt ({exc})")
             elif op in (OP_CONNECTION, OP_MSG):
                 yield op, -1, pos, h, memoryview(data)
-            elif op == OP_INDEX or op == OP_CHUNK_INFO:
-                pass
             pos += size
 
     def _inner(
@@ -231,7 +235,7 @@ class Ros1BagRecording(RecordingBase):
     def fetch(self, locators: Iterable[Hashable]) -> Iterator[RawMessage]:
         by_chunk: dict[int, list[int]] = defaultdict(list)
         for loc in locators:
-            chunk_pos, rec_off = loc  # type: ignore[misc]
+            chunk_pos, rec_off = _pair(loc)
             by_chunk[chunk_pos].append(rec_off)
         if not self._conns:
             self.topics()

@@ -5,12 +5,12 @@ from __future__ import annotations
 import sqlite3
 from collections.abc import Collection, Hashable, Iterable, Iterator
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 from ruamel.yaml import YAML
 
 from ..errors import RecordingError
-from ..types import RawMessage, TopicInfo
+from ..types import MessageEncoding, RawMessage, TopicInfo
 from .base import RecordingBase, normalize_msgtype
 from .mcap import McapRecording
 
@@ -50,7 +50,9 @@ class Ros2BagRecording(RecordingBase):
             files = sorted(folder.glob("*.db3" if self._storage == "sqlite3" else "*.mcap"))
         missing = [str(f) for f in files if not f.exists()]
         if missing:
-            raise RecordingError(f"{folder}: bag files listed in metadata.yaml are missing: {missing}")
+            raise RecordingError(
+                f"{folder}: bag files listed in metadata.yaml are missing: {missing}"
+            )
         if self._storage not in ("sqlite3", "mcap"):
             raise RecordingError(
                 f"{folder}: storage {self._storage!r} is not supported (sqlite3, mcap)"
@@ -66,7 +68,9 @@ class Ros2BagRecording(RecordingBase):
                     db = sqlite3.connect(f"file:{f}?mode=ro", uri=True)
                     db.execute("SELECT count(*) FROM topics").fetchone()
                 except sqlite3.DatabaseError as exc:
-                    raise RecordingError(f"{f} is not a readable rosbag2 sqlite3 file: {exc}") from None
+                    raise RecordingError(
+                        f"{f} is not a readable rosbag2 sqlite3 file: {exc}"
+                    ) from None
                 self._dbs.append(db)
 
     def close(self) -> None:
@@ -97,7 +101,7 @@ class Ros2BagRecording(RecordingBase):
             for tid, (name, msgtype, ser) in self._db_topics(db).items():
                 prev = merged.get(name)
                 n = int(counts.get(tid, 0)) + (prev.count or 0 if prev else 0)
-                enc = "cdr" if ser == "cdr" else "native"
+                enc: MessageEncoding = "cdr" if ser == "cdr" else "native"
                 merged[name] = TopicInfo(name, msgtype, enc, n)
         return list(merged.values())
 
@@ -105,17 +109,28 @@ class Ros2BagRecording(RecordingBase):
         wanted = None if topics is None else set(topics)
         for i, m in enumerate(self._mcaps):
             for msg in m.messages(wanted):
-                yield RawMessage(msg.topic, msg.msgtype, msg.log_time_ns, msg.data, msg.encoding,
-                                 (i, msg.locator))
+                yield RawMessage(
+                    msg.topic,
+                    msg.msgtype,
+                    msg.log_time_ns,
+                    msg.data,
+                    msg.encoding,
+                    (i, msg.locator),
+                )
             self.warnings.extend(w for w in m.warnings if w not in self.warnings)
         for i, db in enumerate(self._dbs):
             tmap = self._db_topics(db)
-            ids = [t for t, (name, _, ser) in tmap.items()
-                   if ser == "cdr" and (wanted is None or name in wanted)]
+            ids = [
+                t
+                for t, (name, _, ser) in tmap.items()
+                if ser == "cdr" and (wanted is None or name in wanted)
+            ]
             if not ids:
                 continue
-            q = (f"SELECT id, topic_id, timestamp, data FROM messages WHERE topic_id IN "
-                 f"({','.join('?' * len(ids))}) ORDER BY timestamp, id")
+            q = (
+                f"SELECT id, topic_id, timestamp, data FROM messages WHERE topic_id IN "
+                f"({','.join('?' * len(ids))}) ORDER BY timestamp, id"
+            )
             try:
                 for rid, tid, ts, data in db.execute(q, ids):
                     name, msgtype, _ = tmap[tid]
@@ -126,21 +141,29 @@ class Ros2BagRecording(RecordingBase):
     def fetch(self, locators: Iterable[Hashable]) -> Iterator[RawMessage]:
         by_file: dict[int, list[Any]] = {}
         for loc in locators:
-            fi, inner = loc  # type: ignore[misc]
-            by_file.setdefault(fi, []).append(inner)
+            pair = cast(tuple[int, Any], loc)
+            by_file.setdefault(int(pair[0]), []).append(pair[1])
         for fi, inner_locs in sorted(by_file.items()):
             if self._mcaps:
                 for msg in self._mcaps[fi].fetch(inner_locs):
-                    yield RawMessage(msg.topic, msg.msgtype, msg.log_time_ns, msg.data,
-                                     msg.encoding, (fi, msg.locator))
+                    yield RawMessage(
+                        msg.topic,
+                        msg.msgtype,
+                        msg.log_time_ns,
+                        msg.data,
+                        msg.encoding,
+                        (fi, msg.locator),
+                    )
                 continue
             db = self._dbs[fi]
             tmap = self._db_topics(db)
             ids = sorted(int(r) for r in inner_locs)
             for start in range(0, len(ids), 500):
                 part = ids[start : start + 500]
-                q = (f"SELECT id, topic_id, timestamp, data FROM messages WHERE id IN "
-                     f"({','.join('?' * len(part))}) ORDER BY id")
+                q = (
+                    f"SELECT id, topic_id, timestamp, data FROM messages WHERE id IN "
+                    f"({','.join('?' * len(part))}) ORDER BY id"
+                )
                 for rid, tid, ts, data in db.execute(q, part):
                     name, msgtype, _ = tmap[tid]
                     yield RawMessage(name, msgtype, int(ts), data, "cdr", (fi, int(rid)))

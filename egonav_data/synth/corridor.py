@@ -29,7 +29,11 @@ DEPTH_TOPIC = "/camera/camera/aligned_depth_to_color/image_raw"
 DEPTH_INFO_TOPIC = "/camera/camera/aligned_depth_to_color/camera_info"
 SEMANTIC_TOPIC = "/camera/camera/semantic/image_raw"
 BODY_FRAME, CAMERA_LINK, OPTICAL_FRAME, WORLD_FRAME = (
-    "base_link", "camera_link", "camera_color_optical_frame", "odom")
+    "base_link",
+    "camera_link",
+    "camera_color_optical_frame",
+    "odom",
+)
 CAMERA_HEIGHT_ABOVE_BODY_M = 0.15
 CAMERA_FORWARD_M = 0.10
 CAMERA_PITCH_DOWN_DEG = 12.0
@@ -72,15 +76,20 @@ class CorridorScene:
         x = 4.0
         while x < length_m - 2:
             side = rng.choice([-1.0, 1.0])
-            depth, width, height = rng.uniform(0.3, 0.6), rng.uniform(0.4, 1.0), rng.uniform(0.5, 1.2)
+            depth, width, height = (
+                rng.uniform(0.3, 0.6),
+                rng.uniform(0.4, 1.0),
+                rng.uniform(0.5, 1.2),
+            )
             y_in = 1.6 - depth
             y0, y1 = (y_in, 1.6) if side > 0 else (-1.6, -y_in)
             boxes.append((x, y0, 0.0, x + width, y1, height))
             x += rng.uniform(3.0, 7.0)
         return cls(length_m, 1.6, np.array(boxes, dtype=np.float64).reshape(-1, 6))
 
-    def cast(self, origin: NDArray[np.float64], dirs: NDArray[np.float64], max_m: float = 30.0
-             ) -> tuple[NDArray[np.float64], NDArray[np.int64]]:
+    def cast(
+        self, origin: NDArray[np.float64], dirs: NDArray[np.float64], max_m: float = 30.0
+    ) -> tuple[NDArray[np.float64], NDArray[np.int64]]:
         """Ray parameters t (N,) from one origin (3,) to the first hit (inf: none) and its class."""
         n = dirs.shape[0]
         d = np.where(np.abs(dirs) < 1e-12, 1e-12, dirs)
@@ -111,17 +120,26 @@ class CorridorScene:
         """Whether points (N, 2) lie inside a wall or a box (grown by `margin_m`)."""
         out = np.abs(xy[:, 1]) > self.half_width_m - margin_m
         for b in self.boxes:
-            out |= ((xy[:, 0] > b[0] - margin_m) & (xy[:, 0] < b[3] + margin_m)
-                    & (xy[:, 1] > b[1] - margin_m) & (xy[:, 1] < b[4] + margin_m))
+            out |= (
+                (xy[:, 0] > b[0] - margin_m)
+                & (xy[:, 0] < b[3] + margin_m)
+                & (xy[:, 1] > b[1] - margin_m)
+                & (xy[:, 1] < b[4] + margin_m)
+            )
         return out
 
 
-_PALETTE = {FLOOR: (120, 120, 128), WALL: (205, 190, 160), OBSTACLE: (170, 60, 50),
-            OTHER: (40, 40, 48)}
+_PALETTE = {
+    FLOOR: (120, 120, 128),
+    WALL: (205, 190, 160),
+    OBSTACLE: (170, 60, 50),
+    OTHER: (40, 40, 48),
+}
 
 
-def _shade(points: NDArray[np.float64], cls: NDArray[np.int64], t: NDArray[np.float64]
-           ) -> NDArray[np.uint8]:
+def _shade(
+    points: NDArray[np.float64], cls: NDArray[np.int64], t: NDArray[np.float64]
+) -> NDArray[np.uint8]:
     """Class colour with a texture (tiles on the floor, stripes on walls) and distance fog."""
     rgb = np.zeros((cls.size, 3), np.float64)
     for c, col in _PALETTE.items():
@@ -157,8 +175,9 @@ def plan_walk(scene: CorridorScene, spec: SynthSpec, rng: np.random.Generator) -
         y_goal += side * 0.6 * w
     y_goal += 0.25 * np.sin(2 * np.pi * x / 9.0 + rng.uniform(0, 2 * np.pi))
     k = max(1, int(spec.pose_hz * 0.6))
-    y = np.convolve(np.pad(y_goal, (k, k), mode="edge"), np.ones(2 * k + 1) / (2 * k + 1),
-                    mode="valid")
+    y = np.convolve(
+        np.pad(y_goal, (k, k), mode="edge"), np.ones(2 * k + 1) / (2 * k + 1), mode="valid"
+    )
     bob = 0.03 * np.sin(2 * np.pi * 1.9 * t)
     z = BODY_HEIGHT_M + bob
     yaw = np.arctan2(np.gradient(y, dt), np.gradient(x, dt))
@@ -175,9 +194,16 @@ def t_body_camera() -> NDArray[np.float64]:
     return out
 
 
-def render(scene: CorridorScene, t_world_camera: NDArray[np.float64], fx: float, fy: float,
-           cx: float, cy: float, width: int, height: int
-           ) -> tuple[NDArray[np.uint8], NDArray[np.uint16], NDArray[np.uint8]]:
+def render(
+    scene: CorridorScene,
+    t_world_camera: NDArray[np.float64],
+    fx: float,
+    fy: float,
+    cx: float,
+    cy: float,
+    width: int,
+    height: int,
+) -> tuple[NDArray[np.uint8], NDArray[np.uint16], NDArray[np.uint8]]:
     """Colour (H, W, 3) uint8 RGB, depth (H, W) uint16 mm (0 beyond 20 m), classes (H, W)."""
     u, v = np.meshgrid(np.arange(width) + 0.5, np.arange(height) + 0.5)
     d_cam = np.stack([(u - cx) / fx, (v - cy) / fy, np.ones_like(u)], axis=-1).reshape(-1, 3)
@@ -191,8 +217,9 @@ def render(scene: CorridorScene, t_world_camera: NDArray[np.float64], fx: float,
     return rgb, depth.reshape(height, width), cls.astype(np.uint8).reshape(height, width)
 
 
-def write_corridor_recording(path: str | Path, spec: SynthSpec | None = None,
-                             fmt: str = "mcap") -> dict[str, Any]:
+def write_corridor_recording(
+    path: str | Path, spec: SynthSpec | None = None, fmt: str = "mcap"
+) -> dict[str, Any]:
     """Write a synthetic recording and its ground-truth sidecar `<path>.json`; returns the truth."""
     spec = spec or SynthSpec()
     rng = np.random.default_rng(spec.seed)
@@ -212,17 +239,36 @@ def write_corridor_recording(path: str | Path, spec: SynthSpec | None = None,
     yaw_rate = np.gradient(np.unwrap(walk.yaw_rad), dt)
     with RecordingWriter(path, fmt) as w:
         m = w.msgs
-        w.add("/tf_static", "tf2_msgs/msg/TFMessage", start_ns, m.tf(start_ns, [
-            (BODY_FRAME, CAMERA_LINK, t_bc[:3, 3], r_link.as_quat()),
-            (CAMERA_LINK, OPTICAL_FRAME, np.zeros(3), (r_link.inv() * q_bc).as_quat()),
-        ]))
+        w.add(
+            "/tf_static",
+            "tf2_msgs/msg/TFMessage",
+            start_ns,
+            m.tf(
+                start_ns,
+                [
+                    (BODY_FRAME, CAMERA_LINK, t_bc[:3, 3], r_link.as_quat()),
+                    (CAMERA_LINK, OPTICAL_FRAME, np.zeros(3), (r_link.inv() * q_bc).as_quat()),
+                ],
+            ),
+        )
         frame_every = spec.pose_hz / spec.rgbd_hz
         next_frame = 0.0
         for i in range(walk.t_s.size):
             t_ns = start_ns + round(walk.t_s[i] * 1e9)
-            w.add(ODOM_TOPIC, "nav_msgs/msg/Odometry", t_ns, m.odometry(
-                t_ns, WORLD_FRAME, BODY_FRAME, walk.position_m[i], quat[i], vel[i],
-                np.array([0.0, 0.0, yaw_rate[i]])))
+            w.add(
+                ODOM_TOPIC,
+                "nav_msgs/msg/Odometry",
+                t_ns,
+                m.odometry(
+                    t_ns,
+                    WORLD_FRAME,
+                    BODY_FRAME,
+                    walk.position_m[i],
+                    quat[i],
+                    vel[i],
+                    np.array([0.0, 0.0, yaw_rate[i]]),
+                ),
+            )
             if i + 1e-9 < next_frame:
                 continue
             next_frame += frame_every
@@ -233,23 +279,41 @@ def write_corridor_recording(path: str | Path, spec: SynthSpec | None = None,
             info = m.camera_info(t_ns, OPTICAL_FRAME, spec.width, spec.height, fx, fy, cx, cy)
             w.add(COLOR_INFO_TOPIC, "sensor_msgs/msg/CameraInfo", t_ns, info)
             w.add(DEPTH_INFO_TOPIC, "sensor_msgs/msg/CameraInfo", t_ns, info)
-            w.add(COLOR_TOPIC, "sensor_msgs/msg/Image", t_ns,
-                  m.image(t_ns, OPTICAL_FRAME, rgb, "rgb8"))
-            w.add(DEPTH_TOPIC, "sensor_msgs/msg/Image", t_ns,
-                  m.image(t_ns, OPTICAL_FRAME, depth, "16UC1"))
+            w.add(
+                COLOR_TOPIC,
+                "sensor_msgs/msg/Image",
+                t_ns,
+                m.image(t_ns, OPTICAL_FRAME, rgb, "rgb8"),
+            )
+            w.add(
+                DEPTH_TOPIC,
+                "sensor_msgs/msg/Image",
+                t_ns,
+                m.image(t_ns, OPTICAL_FRAME, depth, "16UC1"),
+            )
             if spec.semantic:
-                w.add(SEMANTIC_TOPIC, "sensor_msgs/msg/Image", t_ns,
-                      m.image(t_ns, OPTICAL_FRAME, cls, "mono8"))
+                w.add(
+                    SEMANTIC_TOPIC,
+                    "sensor_msgs/msg/Image",
+                    t_ns,
+                    m.image(t_ns, OPTICAL_FRAME, cls, "mono8"),
+                )
     truth = {
         "spec": asdict(spec),
         "format": fmt,
         "start_ns": start_ns,
-        "scene": {"kind": "corridor", "length_m": scene.length_m,
-                  "half_width_m": scene.half_width_m, "boxes": scene.boxes.tolist()},
+        "scene": {
+            "kind": "corridor",
+            "length_m": scene.length_m,
+            "half_width_m": scene.half_width_m,
+            "boxes": scene.boxes.tolist(),
+        },
         "intrinsics": {"fx": fx, "fy": fy, "cx": cx, "cy": cy},
         "T_body_camera": t_bc.tolist(),
-        "route": {"t_s": walk.t_s[:: max(1, int(spec.pose_hz / 20))].tolist(),
-                  "position_m": walk.position_m[:: max(1, int(spec.pose_hz / 20))].tolist()},
+        "route": {
+            "t_s": walk.t_s[:: max(1, int(spec.pose_hz / 20))].tolist(),
+            "position_m": walk.position_m[:: max(1, int(spec.pose_hz / 20))].tolist(),
+        },
     }
     side = Path(str(path) + ".json")
     side.write_text(json.dumps(truth))

@@ -1,0 +1,1 @@
+"""Command-line front ends: thin click commands over the library functions."""

@@ -1,0 +1,115 @@
+"""egonav-demo: the whole pipeline on a synthetic recording made on the spot."""
+
+from __future__ import annotations
+
+import sys
+import time
+from pathlib import Path
+
+import click
+import numpy as np
+
+from egonav_data.config import IngestConfig
+from egonav_data.dataset import load_frames, load_keyframes
+from egonav_data.ingest import ingest
+from egonav_data.synth import SynthSpec, write_corridor_recording
+
+from .common import EXIT_FAILED, handle_errors
+
+
+def _resolution(value: str) -> tuple[int, int]:
+    w, sep, h = value.lower().partition("x")
+    if not sep or not w.isdigit() or not h.isdigit():
+        raise click.BadParameter(f"{value!r} is not WIDTHxHEIGHT, e.g. 424x240")
+    return int(w), int(h)
+
+
+def plot_trajectory(
+    frames: dict[str, np.ndarray], keyframes: dict[str, np.ndarray], path: Path
+) -> None:
+    """Top view of the 20 Hz trajectory with the keyframes' camera positions and headings."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(10, 3.5))
+    p = frames["position_m"]
+    ax.plot(p[:, 0], p[:, 1], "-", lw=1, color="0.3", label="20 Hz frames")
+    t_wc = keyframes["T_world_camera"]
+    if len(t_wc):
+        c = t_wc[:, :3, 3]
+        fwd = t_wc[:, :3, 2]
+        ax.quiver(
+            c[:, 0],
+            c[:, 1],
+            fwd[:, 0],
+            fwd[:, 1],
+            color="tab:red",
+            scale=25,
+            width=0.003,
+            label="keyframes (camera heading)",
+        )
+    ax.set_aspect("equal")
+    ax.set_xlabel("x (m)")
+    ax.set_ylabel("y (m)")
+    ax.legend(loc="upper right", fontsize=8)
+    ax.set_title("Trajectory in the world frame, top view")
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+@click.command(context_settings={"help_option_names": ["-h", "--help"]})
+@click.option(
+    "-o",
+    "--output",
+    default=Path("demo_out"),
+    show_default=True,
+    type=click.Path(path_type=Path),
+    help="Folder for the recording and dataset.",
+)
+@click.option("--duration", default=30.0, show_default=True, type=float, help="Seconds.")
+@click.option("--resolution", default="424x240", show_default=True, help="WIDTHxHEIGHT.")
+@click.option("--seed", default=0, show_default=True, type=int)
+@handle_errors
+def main(output: Path, duration: float, resolution: str, seed: int) -> None:
+    """Make a synthetic walk, ingest it, and summarise the dataset.
+
+    Writes OUTPUT/recordings/corridor_seed<SEED>.mcap (with a ground-truth sidecar),
+    OUTPUT/dataset/ and OUTPUT/trajectory.png.
+    """
+    width, height = _resolution(resolution)
+    rec_dir = output / "recordings"
+    rec_dir.mkdir(parents=True, exist_ok=True)
+    rec = rec_dir / f"corridor_seed{seed}.mcap"
+    t0 = time.perf_counter()
+    spec = SynthSpec(duration_s=duration, width=width, height=height, seed=seed)
+    click.echo(
+        f"[1/2] synthetic recording: {duration:g} s walk, {width}x{height} RGB-D at "
+        f"{spec.rgbd_hz:g} Hz, poses at {spec.pose_hz:g} Hz -> {rec}"
+    )
+    write_corridor_recording(rec, spec)
+    t1 = time.perf_counter()
+    click.echo(f"      {rec.stat().st_size / 1e6:.1f} MB in {t1 - t0:.1f} s")
+    dataset = output / "dataset"
+    click.echo(f"[2/2] egonav-ingest {rec} -o {dataset}")
+    report = ingest([rec], dataset, IngestConfig(), progress=sys.stderr.isatty())
+    t2 = time.perf_counter()
+    click.echo(report.summary())
+    if not report.ok:
+        sys.exit(EXIT_FAILED)
+    frames = load_frames(dataset)
+    kfs = load_keyframes(dataset)
+    p = frames["position_m"]
+    path_m = float(np.linalg.norm(np.diff(p, axis=0), axis=1).sum()) if len(p) > 1 else 0.0
+    speed = np.linalg.norm(frames["velocity_mps"][:, :2], axis=1)
+    click.echo(f"      ingest took {t2 - t1:.1f} s")
+    click.echo(
+        f"dataset: {len(p)} frames at 20 Hz over {path_m:.1f} m, mean walking speed "
+        f"{speed.mean():.2f} m/s, {len(kfs['t_ns'])} keyframes "
+        f"({len(kfs['t_ns']) / max(duration, 1e-9):.2f} per s)"
+    )
+    plot = output / "trajectory.png"
+    plot_trajectory(frames, kfs, plot)
+    click.echo(f"plot: {plot}")

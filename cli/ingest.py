@@ -1,0 +1,133 @@
+"""egonav-ingest: recordings into a dataset (frames + keyframes)."""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+import click
+
+from egonav_data.config import WORLD_UP_AXES, IngestConfig
+from egonav_data.ingest import ingest
+
+from .common import EXIT_FAILED, handle_errors, parse_topics
+
+
+@click.command(context_settings={"help_option_names": ["-h", "--help"]})
+@click.argument("sources", nargs=-1, required=True, type=click.Path(path_type=Path))
+@click.option(
+    "-o",
+    "--output",
+    required=True,
+    type=click.Path(path_type=Path),
+    help="Dataset folder (made if new; a re-run adds to it).",
+)
+@click.option(
+    "--config",
+    "config_file",
+    type=click.Path(path_type=Path),
+    help="TOML file with an [ingest] table (see docs/ingest.md).",
+)
+@click.option(
+    "--topic",
+    "topics",
+    multiple=True,
+    metavar="ROLE=TOPIC",
+    help="Use TOPIC for ROLE (pose, color, depth, color_info, depth_info, semantic, "
+    "joints). Repeatable.",
+)
+@click.option(
+    "--world-up",
+    type=click.Choice([*WORLD_UP_AXES, "x", "y", "z"]),
+    help="Axis of the pose source's world that points up, e.g. -y for 7-Scenes/TUM.",
+)
+@click.option(
+    "--workers",
+    default=1,
+    show_default=True,
+    type=click.IntRange(1, 256),
+    help="Recordings ingested in parallel processes.",
+)
+@click.option(
+    "--shard",
+    metavar="I/N",
+    help="Take every N-th recording starting at I (0-based), for job arrays.",
+)
+@click.option("--force", is_flag=True, help="Redo recordings already in the dataset.")
+@click.option("--pose-only", is_flag=True, help="Ingest trajectories alone (no images needed).")
+@click.option(
+    "--static-pose",
+    is_flag=True,
+    help="The recording has no pose: the camera stood still at the origin.",
+)
+@click.option(
+    "--time-source",
+    type=click.Choice(["header", "log"]),
+    help="Message time: header.stamp (default) or the log time.",
+)
+@click.option(
+    "--report",
+    type=click.Path(path_type=Path),
+    help="Also write the full report as JSON to this file.",
+)
+@click.option("-q", "--quiet", is_flag=True, help="No progress bars.")
+@handle_errors
+def main(
+    sources: tuple[Path, ...],
+    output: Path,
+    config_file: Path | None,
+    topics: tuple[str, ...],
+    world_up: str | None,
+    workers: int,
+    shard: str | None,
+    force: bool,
+    pose_only: bool,
+    static_pose: bool,
+    time_source: str | None,
+    report: Path | None,
+    quiet: bool,
+) -> None:
+    """Ingest SOURCES (recording files or folders of them) into the dataset at OUTPUT.
+
+    Reads MCAP, ROS 1 bags (rs-record too), ROS 2 bag folders, TUM RGB-D and 7-Scenes folders,
+    TUM trajectories and ETH/UCY tracks. Recordings already ingested with the same source and
+    config are skipped. Exit 0 when every recording is done, 1 when any failed.
+    """
+    cfg = IngestConfig.from_toml(config_file) if config_file else IngestConfig()
+    changes: dict[str, object] = {}
+    if topics:
+        changes["topics"] = {**cfg.topics, **parse_topics(topics)}
+    if world_up:
+        changes["world_up"] = world_up
+    if pose_only:
+        changes["pose_only"] = True
+    if static_pose:
+        changes["static_pose"] = True
+    if time_source:
+        changes["time_source"] = time_source
+    if changes:
+        cfg = IngestConfig.from_dict({**cfg.to_dict(), **changes})
+    result = ingest(
+        sources,
+        output,
+        cfg,
+        workers=workers,
+        shard=shard,
+        force=force,
+        progress=not quiet and sys.stderr.isatty(),
+    )
+    click.echo(result.summary())
+    if report:
+        report.write_text(
+            json.dumps(
+                {
+                    "dataset": result.dataset,
+                    "totals": result.totals(),
+                    "recordings": [r.as_dict() for r in result.recordings],
+                },
+                indent=2,
+            )
+        )
+    if not result.ok:
+        sys.exit(EXIT_FAILED)
