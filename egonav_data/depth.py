@@ -39,28 +39,55 @@ def register_depth(
 ) -> NDArray[np.float32]:
     """Depth seen from the colour camera: (Hc, Wc) float32 m, nearest point per pixel, 0 empty.
 
-    depth_m: (Hd, Wd) float32 in the depth camera; t_color_depth: (4, 4) T_Cc_Cd.
+    depth_m: (Hd, Wd) float32 in the depth camera; t_color_depth: (4, 4) T_Cc_Cd. Each depth
+    pixel is splatted over the colour pixels its footprint covers (both corners projected at
+    its depth), so a colour camera of longer focal length gets no holes between samples.
     """
     v, u = np.nonzero(depth_m > 0)
     z = depth_m[v, u].astype(np.float64)
-    x = (u - depth_camera.cx) / depth_camera.fx * z
-    y = (v - depth_camera.cy) / depth_camera.fy * z
-    pts = t_color_depth[:3, :3] @ np.stack([x, y, z]) + t_color_depth[:3, 3:4]
-    zc = pts[2]
+
+    def project(du: float, dv: float) -> tuple[NDArray[np.float64], ...]:
+        x = (u + du - depth_camera.cx) / depth_camera.fx * z
+        y = (v + dv - depth_camera.cy) / depth_camera.fy * z
+        pts = t_color_depth[:3, :3] @ np.stack([x, y, z]) + t_color_depth[:3, 3:4]
+        zc = np.maximum(pts[2], 1e-9)
+        return (
+            pts[0] / zc * color_camera.fx + color_camera.cx,
+            pts[1] / zc * color_camera.fy + color_camera.cy,
+            pts[2],
+        )
+
+    corners = [project(du, dv) for du in (-0.5, 0.5) for dv in (-0.5, 0.5)]
+    uc, vc, zc = project(0.0, 0.0)
+    eps = 0.02  # footprints of neighbours overlap a little: no cracks between them
+    lo_u = np.ceil(np.minimum.reduce([c[0] for c in corners]) - eps)
+    hi_u = np.floor(np.maximum.reduce([c[0] for c in corners]) + eps)
+    lo_v = np.ceil(np.minimum.reduce([c[1] for c in corners]) - eps)
+    hi_v = np.floor(np.maximum.reduce([c[1] for c in corners]) + eps)
+    tiny_u, tiny_v = hi_u < lo_u, hi_v < lo_v  # footprint smaller than a pixel: nearest pixel
+    lo_u[tiny_u] = hi_u[tiny_u] = np.round(uc[tiny_u])
+    lo_v[tiny_v] = hi_v[tiny_v] = np.round(vc[tiny_v])
+    span = int(
+        min(4, max(1, np.max(hi_u - lo_u, initial=0) + 1, np.max(hi_v - lo_v, initial=0) + 1))
+    )
+    w, h = color_camera.width, color_camera.height
+    lin_parts, z_parts = [], []
     front = zc > 1e-6
-    uc = np.floor(pts[0, front] / zc[front] * color_camera.fx + color_camera.cx + 0.5)
-    vc = np.floor(pts[1, front] / zc[front] * color_camera.fy + color_camera.cy + 0.5)
-    zc = zc[front]
-    inside = (uc >= 0) & (uc < color_camera.width) & (vc >= 0) & (vc < color_camera.height)
-    lin = (vc[inside] * color_camera.width + uc[inside]).astype(np.int64)
-    zc = zc[inside]
-    out = np.zeros(color_camera.height * color_camera.width, dtype=np.float32)
+    for dv in range(span):
+        for du in range(span):
+            tu, tv = lo_u + du, lo_v + dv
+            ok = front & (tu <= hi_u) & (tv <= hi_v) & (tu >= 0) & (tu < w) & (tv >= 0) & (tv < h)
+            lin_parts.append((tv[ok] * w + tu[ok]).astype(np.int64))
+            z_parts.append(zc[ok])
+    lin = np.concatenate(lin_parts) if lin_parts else np.zeros(0, np.int64)
+    zs = np.concatenate(z_parts) if z_parts else np.zeros(0)
+    out = np.zeros(h * w, dtype=np.float32)
     if lin.size:
-        order = np.lexsort((zc, lin))
-        lin_s, z_s = lin[order], zc[order]
+        order = np.lexsort((zs, lin))
+        lin_s, z_s = lin[order], zs[order]
         first = np.r_[True, lin_s[1:] != lin_s[:-1]]
         out[lin_s[first]] = z_s[first]
-    return out.reshape(color_camera.height, color_camera.width)
+    return out.reshape(h, w)
 
 
 def encode_depth_png(depth_m: NDArray[np.float32]) -> bytes:

@@ -1,0 +1,133 @@
+"""One synthetic walk in every container: the same dataset, the right values, SPEC's layout."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pyarrow as pa
+import pyarrow.dataset as pads
+import pyarrow.parquet as pq
+
+from egonav_data import Dataset, ingest, load_frames, load_keyframes
+from egonav_data.dataset import decode_color_jpeg
+from egonav_data.depth import decode_depth_png
+from egonav_data.geometry import matrix
+from egonav_data.synth.corridor import CorridorScene, render
+
+
+def test_same_walk_same_dataset_from_mcap_ros1_and_ros2(
+    tiny_recordings: dict[str, Path], tmp_path: Path
+) -> None:
+    report = ingest(list(tiny_recordings.values()), tmp_path / "ds")
+    assert report.ok, report.summary()
+    ids = Dataset.open(tmp_path / "ds").recording_ids()
+    frames = [load_frames(tmp_path / "ds", [i]) for i in ids]
+    kfs = [load_keyframes(tmp_path / "ds", [i], images=True) for i in ids]
+    for f, k in zip(frames[1:], kfs[1:], strict=True):
+        np.testing.assert_array_equal(f["t_ns"], frames[0]["t_ns"])
+        np.testing.assert_allclose(f["position_m"], frames[0]["position_m"], atol=1e-12)
+        np.testing.assert_array_equal(k["frame_index"], kfs[0]["frame_index"])
+        assert list(k["depth_png_mm"]) == list(kfs[0]["depth_png_mm"])
+        assert list(k["color_jpeg"]) == list(kfs[0]["color_jpeg"])
+
+
+def test_ingest_recovers_the_route_and_the_rendered_images(tiny_mcap: Path, tmp_path: Path) -> None:
+    rec = ingest([tiny_mcap], tmp_path / "ds").recordings[0]
+    assert rec.status == "done", rec.reason
+    truth = json.loads(Path(str(tiny_mcap) + ".json").read_text())
+    f = load_frames(tmp_path / "ds")
+    t_s = (f["t_ns"] - truth["start_ns"]) / 1e9
+    rt, rp = np.array(truth["route"]["t_s"]), np.array(truth["route"]["position_m"])
+    want = np.stack([np.interp(t_s, rt, rp[:, k]) for k in range(3)], axis=1)
+    assert np.abs(f["position_m"] - want).max() < 0.01
+    # the keyframe holds the scene as the camera saw it: depth equals a fresh render where valid
+    k = load_keyframes(tmp_path / "ds", images=True)
+    assert rec.keyframes == len(k["t_ns"]) >= 3
+    scene = CorridorScene(
+        truth["scene"]["length_m"],
+        truth["scene"]["half_width_m"],
+        np.array(truth["scene"]["boxes"]).reshape(-1, 6),
+    )
+    i = 1
+    intr = truth["intrinsics"]
+    _rgb, depth_mm, _cls = render(
+        scene,
+        k["T_world_camera"][i],
+        intr["fx"],
+        intr["fy"],
+        intr["cx"],
+        intr["cy"],
+        int(k["width"][i]),
+        int(k["height"][i]),
+    )
+    got = decode_depth_png(k["depth_png_mm"][i])
+    valid = got > 0
+    assert valid.mean() > 0.5
+    np.testing.assert_allclose(got[valid], depth_mm[valid] / 1000.0, atol=0.002)
+    rgb = decode_color_jpeg(k["color_jpeg"][i])
+    assert rgb.shape == (int(k["height"][i]), int(k["width"][i]), 3)
+    # T_world_camera is the body pose at the image time times the /tf_static extrinsic
+    t_bc = np.array(truth["T_body_camera"])
+    fi = int(k["frame_index"][0])
+    t_wb = matrix(f["position_m"][fi], f["orientation_xyzw"][fi])
+    np.testing.assert_allclose(k["T_world_camera"][0], t_wb @ t_bc, atol=1e-6)
+
+
+def _fixed_list_of_double(t: pa.DataType, size: int) -> None:
+    assert pa.types.is_fixed_size_list(t) and t.list_size == size
+    assert pa.types.is_float64(t.value_type)
+
+
+def test_layout_and_columns_follow_the_spec(tiny_mcap: Path, tmp_path: Path) -> None:
+    root = tmp_path / "ds"
+    ingest([tiny_mcap], root)
+    info = json.loads((root / "meta/info.json").read_text())
+    assert info["format_version"] == 1 and info["fps"] == 20.0
+    assert info["class_names"] == [
+        "floor",
+        "stair",
+        "door",
+        "wall",
+        "obstacle",
+        "human",
+        "terrain",
+        "other",
+    ]
+    marker = json.loads((root / "meta/recordings/walk.json").read_text())
+    for key in ("recording_id", "source", "source_sha256", "config_hash", "status", "counts"):
+        assert key in marker
+    assert marker["status"] == "done" and len(marker["source_sha256"]) == 64
+    frames = pq.read_table(root / "frames/recording_id=walk/part-0.parquet")
+    types = {f.name: str(f.type) for f in frames.schema}
+    assert types["recording_id"] == "string" and types["frame_index"] == "int32"
+    assert types["t_ns"] == "int64" and types["segment_id"] == "int32"
+    for name, size in (
+        ("position_m", 3),
+        ("orientation_xyzw", 4),
+        ("velocity_mps", 3),
+        ("angular_velocity_radps", 3),
+    ):
+        _fixed_list_of_double(frames.schema.field(name).type, size)
+    assert types["is_keyframe"] == "bool" and types["keyframe_index"] == "int32"
+    kf = pq.read_table(root / "keyframes/recording_id=walk/part-0.parquet")
+    ktypes = {f.name: str(f.type) for f in kf.schema}
+    _fixed_list_of_double(kf.schema.field("T_world_camera").type, 16)
+    for name in ("color_jpeg", "depth_png_mm", "semantic_png"):
+        assert ktypes[name] == "binary"
+    assert ktypes["segmenter"] == "string" and ktypes["width"] == "int32"
+    assert (
+        pq.ParquetFile(root / "frames/recording_id=walk/part-0.parquet")
+        .metadata.row_group(0)
+        .column(0)
+        .compression
+        == "ZSTD"
+    )
+    # hive partitioning: other tools read the folder as it is
+    ds = pads.dataset(root / "frames", format="parquet", partitioning="hive")
+    assert ds.count_rows() == frames.num_rows
+    # frame_index is 0.. within the recording, 20 Hz
+    fi = frames.column("frame_index").to_numpy()
+    assert fi.tolist() == list(range(len(fi)))
+    assert np.all(np.diff(frames.column("t_ns").to_numpy()) == 50_000_000)
