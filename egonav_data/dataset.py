@@ -98,18 +98,24 @@ def write_json_atomic(target: Path, data: Any) -> None:
         tmp.write_text(json.dumps(data, indent=2, sort_keys=True) + "\n")
 
 
-def remove_stale_temporaries(folder: Path, older_than_s: float = 0.0) -> int:
-    """Delete temporaries left by killed runs in `folder`; returns how many."""
+def remove_stale_temporaries(folder: Path, name: str = "") -> int:
+    """Delete temporaries of `name` (all if empty) left in `folder` by killed runs; how many."""
     n = 0
     if not folder.is_dir():
         return 0
-    now = time.time()
     for p in folder.iterdir():
-        if p.name.startswith(TMP_PREFIX) and now - p.stat().st_mtime >= older_than_s:
+        if p.name.startswith(TMP_PREFIX + name):
             with contextlib.suppress(FileNotFoundError):
                 p.unlink()
                 n += 1
     return n
+
+
+def _creation_leftover(p: Path) -> bool:
+    """What a creator racing us leaves before info.json exists: meta/ with temporaries only."""
+    return (
+        p.name == "meta" and p.is_dir() and all(q.name.startswith(TMP_PREFIX) for q in p.iterdir())
+    )
 
 
 class Dataset:
@@ -149,7 +155,7 @@ class Dataset:
             return cls.open(r)
         if r.exists() and not r.is_dir():
             raise DatasetError(f"output {str(r)!r} is a file; give a folder for the dataset")
-        if r.is_dir() and any(p for p in r.iterdir() if p.name != "meta"):
+        if r.is_dir() and any(not _creation_leftover(p) for p in r.iterdir()):
             raise DatasetError(
                 f"output folder {str(r)!r} is not empty and is not an EgoNav dataset (no "
                 f"{INFO_PATH}); choose a new or empty folder"
@@ -200,6 +206,13 @@ class Dataset:
 
     def marker_path(self, recording_id: str) -> Path:
         return self.root / RECORDINGS_DIR / f"{recording_id}.json"
+
+    def remove_temporaries(self, recording_id: str) -> int:
+        """Temporaries a killed run left for this recording (its partitions, its marker)."""
+        n = remove_stale_temporaries(self.marker_path(recording_id).parent, f"{recording_id}.json.")
+        for table in TABLES:
+            n += remove_stale_temporaries(self.table_path(table, recording_id).parent)
+        return n
 
     def marker(self, recording_id: str) -> dict[str, Any] | None:
         p = self.marker_path(recording_id)

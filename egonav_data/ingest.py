@@ -34,7 +34,6 @@ from .dataset import (
     KEYFRAMES_SCHEMA,
     Dataset,
     atomic_path,
-    remove_stale_temporaries,
     write_json_atomic,
 )
 from .decode import (
@@ -135,7 +134,8 @@ def _scan(
                     if not s.tf.add(sample, static):
                         drops.invalid_pose += 1
             elif topic in info_roles:
-                s.intrinsics.setdefault(info_roles[topic], decode_camera_info(de, msg))
+                if info_roles[topic] not in s.intrinsics:
+                    s.intrinsics[info_roles[topic]] = decode_camera_info(de, msg)
             elif topic in stream_tf_topics:
                 (sample,) = decode_transforms(de, msg, cfg.time_source)
                 s.stream_tf[stream_tf_topics[topic]] = matrix(
@@ -158,7 +158,7 @@ def _scan(
     if progress is not None and tick:
         progress(tick)
     for topic, why in undecodable.items():
-        rec.warnings.append(f"{topic}: some messages could not be decoded ({why})")
+        rec.warn(f"{topic}: some messages could not be decoded ({why})")
     return s
 
 
@@ -309,7 +309,7 @@ def _cameras(
         elif cam_frame and depth_frame and cam_frame != depth_frame:
             t_cd = s.tf.static_transform(cam_frame, depth_frame)
         if t_cd is None and depth_cam != color_cam:
-            rec.warnings.append(
+            rec.warn(
                 "colour and depth have different camera models but no extrinsic between them; "
                 "depth is resampled as if the cameras coincided"
             )
@@ -326,6 +326,14 @@ def _cameras(
     elif cfg.static_pose:
         t_bc = optical_extrinsic()
     else:
+        if not body and cam_frame:
+            roots = [r for r in s.tf.roots() if s.tf.path(r, cam_frame) is not None]
+            if len(roots) == 1:
+                body = roots[0]
+                rec.warn(
+                    f"the pose topic names no body frame; taking the tf root {body!r} "
+                    "(set pose_frame to choose another)"
+                )
         found = s.tf.static_transform(body, cam_frame) if body and cam_frame else None
         if found is None:
             raise RoleError(
@@ -610,8 +618,6 @@ def _process(
                 for j in jobs
             ]
 
-    for table in ("frames", "keyframes"):
-        remove_stale_temporaries(ds.table_path(table, recording_id).parent)
     frames_target = ds.table_path("frames", recording_id)
     kf_target = ds.table_path("keyframes", recording_id)
     joints = _joints_on_grid(scan, grid)
@@ -678,6 +684,7 @@ def ingest_recording(
     rid = recording_id or recording_id_for(src)
     t0 = time.perf_counter()
     report = RecordingReport(str(src), rid, "failed")
+    opened: Recording | None = None
     try:
         ds = (
             dataset
@@ -686,6 +693,7 @@ def ingest_recording(
         )
         if not src.exists():
             raise RecordingError(f"recording {str(src)!r} does not exist")
+        ds.remove_temporaries(rid)
         with cf.ThreadPoolExecutor(1) as pool:
             sha = pool.submit(sha256_of, src)
             old = ds.marker(rid)
@@ -704,6 +712,7 @@ def ingest_recording(
                 report.gaps = int(counts.get("gaps", 0))
                 return report
             with open_recording(src) as rec:
+                opened = rec
                 details = _process(rec, ds, cfg, rid, report, progress)
             report.status = "done"
             report.seconds = time.perf_counter() - t0
@@ -741,6 +750,11 @@ def ingest_recording(
             f"internal error ({type(exc).__name__}: {exc}); please report it with "
             f"this trace: {traceback.format_exc(limit=4).strip()}"
         )
+    if report.status == "failed" and opened is not None:
+        damage = [w for w in opened.warnings if "corrupt" in w or "truncated" in w]
+        if damage:
+            report.reason += f" (the file is damaged: {'; '.join(damage)})"
+        report.warnings.extend(w for w in opened.warnings if w not in report.warnings)
     report.seconds = time.perf_counter() - t0
     return report
 
@@ -799,6 +813,16 @@ def _worker(args: tuple[str, str, dict[str, Any], str, bool]) -> RecordingReport
     )
 
 
+def _pool_context() -> mp.context.BaseContext:
+    """Workers forked from a server that has imported the pipeline once: they start at once,
+    and nothing of the caller's threads (pyarrow's pools, progress bars) is forked."""
+    if "forkserver" in mp.get_all_start_methods():
+        ctx = mp.get_context("forkserver")
+        ctx.set_forkserver_preload(["egonav_data.ingest"])
+        return ctx
+    return mp.get_context("spawn")
+
+
 def ingest(
     sources: Iterable[str | Path],
     output: str | Path,
@@ -817,6 +841,7 @@ def ingest(
     cfg = config or IngestConfig()
     if workers < 1:
         raise ConfigError(f"workers must be at least 1, got {workers}")
+    sh = parse_shard(shard)
     ds = Dataset.create_or_open(output, cfg.to_dict(), cfg.fps)
     report = IngestReport(str(output))
     paths, bad = discover_sources(sources)
@@ -825,7 +850,6 @@ def ingest(
     )
     ids = assign_ids(paths)
     todo = list(zip(paths, ids, strict=True))
-    sh = parse_shard(shard)
     if sh is not None:
         todo = [item for k, item in enumerate(todo) if k % sh[1] == sh[0]]
     if workers == 1 or len(todo) <= 1:
@@ -840,7 +864,7 @@ def ingest(
                 report.recordings.append(r)
                 bar.update(1)
         return report
-    ctx = mp.get_context("spawn")
+    ctx = _pool_context()
     results: dict[int, RecordingReport] = {}
     with cf.ProcessPoolExecutor(min(workers, len(todo)), mp_context=ctx) as pool:
         futs = {

@@ -35,6 +35,8 @@ class Recording(Protocol):
 
     def extras(self) -> RecordingExtras: ...
 
+    def warn(self, message: str) -> None: ...
+
     def definitions(self) -> dict[str, str]: ...
 
     def close(self) -> None: ...
@@ -71,6 +73,11 @@ class RecordingBase:
 
     def extras(self) -> RecordingExtras:
         return RecordingExtras()
+
+    def warn(self, message: str) -> None:
+        """Note a problem once, however many passes over the file meet it."""
+        if message not in self.warnings:
+            self.warnings.append(message)
 
     def definitions(self) -> dict[str, str]:
         """msgtype -> message definition text, where the container stores them."""

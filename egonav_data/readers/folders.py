@@ -112,7 +112,7 @@ class SevenScenesRecording(_ListRecording):
         else:
             fx = fy = 585.0
             cx, cy = 320.0, 240.0
-            self.warnings.append(f"{folder}: no camera-intrinsics.txt, using 7-Scenes' 585/320/240")
+            self.warn(f"{folder}: no camera-intrinsics.txt, using 7-Scenes' 585/320/240")
         poses = sorted(folder.glob("frame-*.pose.txt"))
         if not poses:
             raise RecordingError(f"{folder} has no frame-NNNNNN.pose.txt files")
@@ -223,7 +223,7 @@ class TumFolderRecording(_ListRecording):
                 msgs.append(_native(topic, IMAGE_TYPE, round(float(stamp) * 1e9), img, rel))
         intr = CameraIntrinsics(525.0, 525.0, 319.5, 239.5, 640, 480)
         msgs.insert(0, _native("/camera_info", INFO_TYPE, 0, NativeCameraInfo(intr), "info"))
-        self.warnings.append(
+        self.warn(
             f"{folder}: TUM folders carry no intrinsics; using 525/525/319.5/239.5 unless the "
             "config sets intrinsics"
         )

@@ -126,7 +126,7 @@ class McapRecording(RecordingBase):
         while True:
             head = fh.read(9)
             if len(head) == 0:
-                self.warnings.append(f"{self.path}: file ends without a footer (truncated?)")
+                self.warn(f"{self.path}: file ends without a footer (truncated?)")
                 return
             if len(head) < 9:
                 self._cut(pos)
@@ -142,9 +142,7 @@ class McapRecording(RecordingBase):
                 except RecordingError:
                     raise
                 except Exception as exc:
-                    self.warnings.append(
-                        f"{self.path}: chunk at byte {pos} is corrupt ({exc}); skipped it"
-                    )
+                    self.warn(f"{self.path}: chunk at byte {pos} is corrupt ({exc}); skipped it")
                     pos += 9 + length
                     continue
                 yield from self._inner(records, pos)
@@ -165,13 +163,13 @@ class McapRecording(RecordingBase):
             op, length = _U8_U64.unpack_from(mv, o)
             start, end = o + 9, o + 9 + length
             if end > n:
-                self.warnings.append(f"{self.path}: chunk at byte {chunk_pos} ends mid-record")
+                self.warn(f"{self.path}: chunk at byte {chunk_pos} ends mid-record")
                 return
             yield op, chunk_pos, o, mv, start, end
             o = end
 
     def _cut(self, pos: int) -> None:
-        self.warnings.append(
+        self.warn(
             f"{self.path}: truncated or corrupt at byte {pos} of {self._size}; "
             "kept every message before it"
         )

@@ -117,7 +117,7 @@ class Ros1BagRecording(RecordingBase):
                 h, data = rec
                 op = bytes(h["op"])[0]
             except (ValueError, KeyError, struct.error):
-                self.warnings.append(
+                self.warn(
                     f"{self.path}: truncated or corrupt at byte {pos} of {self._size}; "
                     "kept every message before it"
                 )
@@ -130,7 +130,7 @@ class Ros1BagRecording(RecordingBase):
                 except RecordingError:
                     raise
                 except Exception as exc:
-                    self.warnings.append(f"{self.path}: chunk at byte {pos} is corrupt ({exc})")
+                    self.warn(f"{self.path}: chunk at byte {pos} is corrupt ({exc})")
             elif op in (OP_CONNECTION, OP_MSG):
                 yield op, -1, pos, h, memoryview(data)
             pos += size
@@ -143,14 +143,14 @@ class Ros1BagRecording(RecordingBase):
             rec_off = o
             (hlen,) = _U32.unpack_from(mv, o)
             if o + 8 + hlen > n:
-                self.warnings.append(f"{self.path}: chunk at byte {chunk_pos} ends mid-record")
+                self.warn(f"{self.path}: chunk at byte {chunk_pos} ends mid-record")
                 return
             h = _fields(mv, o + 4, o + 4 + hlen)
             o += 4 + hlen
             (dlen,) = _U32.unpack_from(mv, o)
             o += 4
             if o + dlen > n:
-                self.warnings.append(f"{self.path}: chunk at byte {chunk_pos} ends mid-record")
+                self.warn(f"{self.path}: chunk at byte {chunk_pos} ends mid-record")
                 return
             yield bytes(h["op"])[0], chunk_pos, rec_off, h, mv[o : o + dlen]
             o += dlen

@@ -117,7 +117,8 @@ class Ros2BagRecording(RecordingBase):
                     msg.encoding,
                     (i, msg.locator),
                 )
-            self.warnings.extend(w for w in m.warnings if w not in self.warnings)
+            for w in m.warnings:
+                self.warn(w)
         for i, db in enumerate(self._dbs):
             tmap = self._db_topics(db)
             ids = [
@@ -136,7 +137,7 @@ class Ros2BagRecording(RecordingBase):
                     name, msgtype, _ = tmap[tid]
                     yield RawMessage(name, msgtype, int(ts), data, "cdr", (i, int(rid)))
             except sqlite3.DatabaseError as exc:
-                self.warnings.append(f"{self._files[i]}: read stopped by a database error: {exc}")
+                self.warn(f"{self._files[i]}: read stopped by a database error: {exc}")
 
     def fetch(self, locators: Iterable[Hashable]) -> Iterator[RawMessage]:
         by_file: dict[int, list[Any]] = {}

@@ -14,6 +14,7 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
+import cv2
 import numpy as np
 from numpy.typing import NDArray
 from scipy.spatial.transform import Rotation
@@ -52,8 +53,12 @@ class SynthSpec:
     seed: int = 0
     speed_mps: float = 1.3
     semantic: bool = True
+    render_downscale: int = 1
+    """Render at 1/n of the resolution and upscale (a fast preview quality for benchmarks)."""
 
     def __post_init__(self) -> None:
+        if not (1 <= self.render_downscale <= 8):
+            raise ConfigError(f"render_downscale must be in 1..8, got {self.render_downscale}")
         if not (0 < self.duration_s <= 3600):
             raise ConfigError(f"duration must be in (0, 3600] s, got {self.duration_s}")
         if not (16 <= self.width <= 4096 and 16 <= self.height <= 4096):
@@ -217,6 +222,27 @@ def render(
     return rgb, depth.reshape(height, width), cls.astype(np.uint8).reshape(height, width)
 
 
+def _render_scaled(
+    scene: CorridorScene,
+    t_wc: NDArray[np.float64],
+    fx: float,
+    fy: float,
+    cx: float,
+    cy: float,
+    spec: SynthSpec,
+) -> tuple[NDArray[np.uint8], NDArray[np.uint16], NDArray[np.uint8]]:
+    n = spec.render_downscale
+    if n == 1:
+        return render(scene, t_wc, fx, fy, cx, cy, spec.width, spec.height)
+    w, h = spec.width // n, spec.height // n
+    rgb, depth, cls = render(scene, t_wc, fx / n, fy / n, cx / n, cy / n, w, h)
+    size = (spec.width, spec.height)
+    big_rgb: NDArray[np.uint8] = cv2.resize(rgb, size, interpolation=cv2.INTER_LINEAR)
+    big_depth: NDArray[np.uint16] = cv2.resize(depth, size, interpolation=cv2.INTER_NEAREST)
+    big_cls: NDArray[np.uint8] = cv2.resize(cls, size, interpolation=cv2.INTER_NEAREST)
+    return big_rgb, big_depth, big_cls
+
+
 def write_corridor_recording(
     path: str | Path, spec: SynthSpec | None = None, fmt: str = "mcap"
 ) -> dict[str, Any]:
@@ -275,7 +301,7 @@ def write_corridor_recording(
             t_wb = np.eye(4)
             t_wb[:3, :3] = rot[i].as_matrix()
             t_wb[:3, 3] = walk.position_m[i]
-            rgb, depth, cls = render(scene, t_wb @ t_bc, fx, fy, cx, cy, spec.width, spec.height)
+            rgb, depth, cls = _render_scaled(scene, t_wb @ t_bc, fx, fy, cx, cy, spec)
             info = m.camera_info(t_ns, OPTICAL_FRAME, spec.width, spec.height, fx, fy, cx, cy)
             w.add(COLOR_INFO_TOPIC, "sensor_msgs/msg/CameraInfo", t_ns, info)
             w.add(DEPTH_INFO_TOPIC, "sensor_msgs/msg/CameraInfo", t_ns, info)
