@@ -237,9 +237,9 @@ def _render_scaled(
     w, h = spec.width // n, spec.height // n
     rgb, depth, cls = render(scene, t_wc, fx / n, fy / n, cx / n, cy / n, w, h)
     size = (spec.width, spec.height)
-    big_rgb: NDArray[np.uint8] = cv2.resize(rgb, size, interpolation=cv2.INTER_LINEAR)
-    big_depth: NDArray[np.uint16] = cv2.resize(depth, size, interpolation=cv2.INTER_NEAREST)
-    big_cls: NDArray[np.uint8] = cv2.resize(cls, size, interpolation=cv2.INTER_NEAREST)
+    big_rgb = np.asarray(cv2.resize(rgb, size, interpolation=cv2.INTER_LINEAR), np.uint8)
+    big_depth = np.asarray(cv2.resize(depth, size, interpolation=cv2.INTER_NEAREST), np.uint16)
+    big_cls = np.asarray(cv2.resize(cls, size, interpolation=cv2.INTER_NEAREST), np.uint8)
     return big_rgb, big_depth, big_cls
 
 
