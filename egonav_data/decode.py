@@ -243,8 +243,13 @@ def _align(off: int, n: int) -> int:
     return 4 + ((off - 4 + n - 1) // n) * n
 
 
-def _parse_image(msg: RawMessage) -> tuple[ImageHeader, int, bool, memoryview]:
-    """(header, step, is_bigendian, pixel bytes) of a raw sensor_msgs Image or CompressedImage."""
+def _parse_image(
+    msg: RawMessage, header_only: bool = False
+) -> tuple[ImageHeader, int, bool, memoryview]:
+    """(header, step, is_bigendian, pixel bytes) of a raw sensor_msgs Image or CompressedImage.
+
+    With `header_only` the payload may be cut after the header (a peeked message) and the
+    pixel bytes returned are whatever is there."""
     buf = memoryview(msg.data)
     compressed = msg.msgtype == COMPRESSED
     try:
@@ -285,7 +290,7 @@ def _parse_image(msg: RawMessage) -> tuple[ImageHeader, int, bool, memoryview]:
             pixels = buf[o + 9 : o + 9 + n]
     except (struct.error, IndexError, UnicodeDecodeError) as exc:
         raise DecodeError(f"malformed image message on {msg.topic!r}: {exc}") from None
-    if len(pixels) < step * h or step < w:
+    if not header_only and (len(pixels) < step * h or step < w):
         raise DecodeError(
             f"image on {msg.topic!r} is cut short: {len(pixels)} bytes for {h} rows of {step}"
         )
@@ -296,7 +301,7 @@ def image_header(msg: RawMessage) -> ImageHeader:
     if msg.encoding == "native":
         img: NativeImage = msg.data
         return ImageHeader(msg.log_time_ns, "", img.path.suffix.lstrip("."), True)
-    return _parse_image(msg)[0]
+    return _parse_image(msg, header_only=True)[0]
 
 
 def check_encoding(hdr: ImageHeader, kind: str, topic: str) -> None:

@@ -10,7 +10,10 @@ from __future__ import annotations
 
 import concurrent.futures as cf
 import multiprocessing as mp
+import os
 import re
+import sys
+import threading
 import time
 import traceback
 from collections import defaultdict
@@ -106,7 +109,7 @@ def _scan(
     stream_tf_topics = {v: k for k, v in roles.stream_tf.items()}
     undecodable: dict[str, str] = {}
     tick = 0
-    for msg in rec.messages(roles.topics()):
+    for msg in rec.messages(roles.topics(), peek=set(image_roles)):
         s.messages += 1
         tick += 1
         if progress is not None and tick >= 500:
@@ -814,9 +817,20 @@ def _worker(args: tuple[str, str, dict[str, Any], str, bool]) -> RecordingReport
 
 
 def _pool_context() -> mp.context.BaseContext:
-    """Workers forked from a server that has imported the pipeline once: they start at once,
-    and nothing of the caller's threads (pyarrow's pools, progress bars) is forked."""
-    if "forkserver" in mp.get_all_start_methods():
+    """How worker processes start: `EGONAV_MP_START` (fork, forkserver, spawn) if set; else
+    fork where it is safe and cheap (Linux, no other Python thread running: the workers start
+    at once with the pipeline already imported), else forkserver, else spawn."""
+    methods = mp.get_all_start_methods()
+    chosen = os.environ.get("EGONAV_MP_START", "")
+    if chosen:
+        if chosen not in methods:
+            raise ConfigError(
+                f"EGONAV_MP_START={chosen!r} is not a start method here; use one of {methods}"
+            )
+        return mp.get_context(chosen)
+    if sys.platform.startswith("linux") and threading.active_count() == 1:
+        return mp.get_context("fork")
+    if "forkserver" in methods:
         ctx = mp.get_context("forkserver")
         ctx.set_forkserver_preload(["egonav_data.ingest"])
         return ctx

@@ -162,3 +162,41 @@ def test_pose_and_camera_info(msgs: Messages) -> None:
         848,
         480,
     )
+
+
+@pytest.mark.parametrize("frame", ["", "a", "ab", "abc", "abcd", "odom_frame_1"])
+def test_fast_pose_parser_equals_the_general_one(msgs: Messages, frame: str) -> None:
+    """Header strings of every length: the in-place parser must find the pose where the
+    general deserializer does (CDR aligns doubles to 8 bytes)."""
+    from egonav_data.decode import POSE_COV, POSE_STAMPED, _fast_pose
+
+    de = Deserializer()
+    p, q = np.array([1.25, -2.5, 3.0]), np.array([0.1, -0.2, 0.3, np.sqrt(0.86)])
+    cov = msgs.T["geometry_msgs/msg/PoseWithCovarianceStamped"](
+        header=msgs.header(T_NS, frame),
+        pose=msgs.T["geometry_msgs/msg/PoseWithCovariance"](
+            pose=msgs._pose(p, q), covariance=np.zeros(36)
+        ),
+    )
+    cases = [
+        (
+            "nav_msgs/msg/Odometry",
+            msgs.odometry(T_NS, frame, frame + "x", p, q, np.zeros(3), np.zeros(3)),
+        ),
+        (POSE_STAMPED, msgs.pose_stamped(T_NS, frame, p, q)),
+        (POSE_COV, cov),
+    ]
+    for msgtype, msg in cases:
+        raw = _raw(msgs, msg, msgtype)
+        fast = _fast_pose(raw, "header")
+        assert fast is not None
+        general = de(raw)
+        pose = general.pose.pose if hasattr(general.pose, "pose") else general.pose
+        assert fast.position_m == (pose.position.x, pose.position.y, pose.position.z)
+        assert fast.orientation_xyzw == (
+            pose.orientation.x,
+            pose.orientation.y,
+            pose.orientation.z,
+            pose.orientation.w,
+        )
+        assert fast.frame_id == frame and fast.t_ns == T_NS

@@ -131,3 +131,64 @@ def test_layout_and_columns_follow_the_spec(tiny_mcap: Path, tmp_path: Path) -> 
     fi = frames.column("frame_index").to_numpy()
     assert fi.tolist() == list(range(len(fi)))
     assert np.all(np.diff(frames.column("t_ns").to_numpy()) == 50_000_000)
+
+
+def _recompress(src: Path, dst: Path, compression: str) -> None:
+    from mcap.reader import make_reader
+    from mcap.writer import CompressionType
+    from mcap.writer import Writer as McapWriter
+
+    kinds = {"none": CompressionType.NONE, "lz4": CompressionType.LZ4, "zstd": CompressionType.ZSTD}
+    with src.open("rb") as fi, dst.open("wb") as fo:
+        w = McapWriter(fo, compression=kinds[compression], chunk_size=50_000)
+        w.start(profile="ros2", library="test")
+        schemas: dict[int, int] = {}
+        channels: dict[int, int] = {}
+        for schema, channel, message in make_reader(fi).iter_messages():
+            if schema is not None and schema.id not in schemas:
+                schemas[schema.id] = w.register_schema(schema.name, schema.encoding, schema.data)
+            if channel.id not in channels:
+                channels[channel.id] = w.register_channel(
+                    channel.topic, channel.message_encoding, schemas[channel.schema_id]
+                )
+            w.add_message(
+                channels[channel.id], message.log_time, message.data, message.publish_time
+            )
+        w.finish()
+
+
+def test_chunk_compressions_give_the_same_dataset(tiny_mcap: Path, tmp_path: Path) -> None:
+    """zstd and lz4 chunks are streamed (images past their header never decompressed on the
+    first pass), uncompressed ones sliced: the dataset is the same byte for byte."""
+    paths = []
+    for kind in ("none", "lz4", "zstd"):
+        p = tmp_path / f"walk_{kind}.mcap"
+        _recompress(tiny_mcap, p, kind)
+        paths.append(p)
+    report = ingest(paths, tmp_path / "ds")
+    assert report.ok, report.summary()
+    tables = [
+        pq.read_table(tmp_path / f"ds/{t}/recording_id={p.stem}/part-0.parquet").drop(
+            ["recording_id"]
+        )
+        for p in paths
+        for t in ("frames", "keyframes")
+    ]
+    for i in range(2, len(tables)):
+        assert tables[i].equals(tables[i % 2]), i
+
+
+def test_peeked_messages_carry_their_headers(tiny_mcap: Path) -> None:
+    from egonav_data import open_recording
+    from egonav_data.decode import image_header
+    from egonav_data.readers.mcap import PEEK_BYTES
+
+    topic = "/camera/camera/color/image_raw"
+    with open_recording(tiny_mcap) as r:
+        full = [m for m in r.messages([topic])]
+        peek = [m for m in r.messages([topic], peek=[topic])]
+        again = list(r.fetch([m.locator for m in peek[:3]]))
+    assert len(full) == len(peek) > 10
+    assert all(len(p.data) <= PEEK_BYTES < len(f.data) for p, f in zip(peek, full, strict=True))
+    assert [image_header(p) for p in peek] == [image_header(f) for f in full]
+    assert [bytes(m.data) for m in again] == [bytes(m.data) for m in full[:3]]

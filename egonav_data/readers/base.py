@@ -29,7 +29,13 @@ class Recording(Protocol):
 
     def topics(self) -> list[TopicInfo]: ...
 
-    def messages(self, topics: Collection[str] | None = None) -> Iterator[RawMessage]: ...
+    def messages(
+        self, topics: Collection[str] | None = None, peek: Collection[str] = ()
+    ) -> Iterator[RawMessage]:
+        """Messages of `topics` (all if None) in file order. For topics in `peek` a reader may
+        give only the first few KiB of each payload (enough for headers): big images are
+        then not decompressed on this pass."""
+        ...
 
     def fetch(self, locators: Iterable[Hashable]) -> Iterator[RawMessage]: ...
 

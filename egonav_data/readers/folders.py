@@ -80,7 +80,9 @@ class _ListRecording(RecordingBase):
             counts[(m.topic, m.msgtype)] = counts.get((m.topic, m.msgtype), 0) + 1
         return [TopicInfo(t, mt, "native", n) for (t, mt), n in counts.items()]
 
-    def messages(self, topics: Collection[str] | None = None) -> Iterator[RawMessage]:
+    def messages(
+        self, topics: Collection[str] | None = None, peek: Collection[str] = ()
+    ) -> Iterator[RawMessage]:
         wanted = None if topics is None else set(topics)
         return (m for m in self._msgs if wanted is None or m.topic in wanted)
 

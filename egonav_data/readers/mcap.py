@@ -9,9 +9,9 @@ from __future__ import annotations
 
 import struct
 from collections import defaultdict
-from collections.abc import Collection, Hashable, Iterable, Iterator
+from collections.abc import Callable, Collection, Hashable, Iterable, Iterator
 from pathlib import Path
-from typing import BinaryIO, cast
+from typing import Any, BinaryIO, cast
 
 import lz4.frame
 import zstandard
@@ -35,6 +35,8 @@ _MSG_HEAD = struct.Struct("<HIQQ")  # channel_id, sequence, log_time, publish_ti
 _CHUNK_HEAD = struct.Struct("<QQQI")  # start, end, uncompressed size, crc
 _ENCODINGS: dict[str, MessageEncoding] = {"cdr": "cdr", "ros1": "ros1"}
 _MAX_RECORD = 1 << 34  # a length beyond 16 GiB is corruption, not data
+PEEK_BYTES = 4096
+"""How much of a peeked message's payload `messages(peek=...)` gives: enough for any header."""
 
 
 def _string(buf: memoryview | bytes, off: int) -> tuple[str, int]:
@@ -47,6 +49,37 @@ def _pair(loc: Hashable) -> tuple[int, int]:
     """A locator of this reader: (chunk offset or -1, record offset)."""
     pair = cast(tuple[int, int], loc)
     return int(pair[0]), int(pair[1])
+
+
+class _ChunkStream:
+    """The records of one compressed chunk, decompressed only as far as they are read."""
+
+    def __init__(self, size: int, zstd: Any = None, lz4_data: memoryview | None = None) -> None:
+        self.size = size
+        self._zstd = zstd
+        self._lz4 = lz4.frame.LZ4FrameDecompressor() if lz4_data is not None else None
+        self._lz4_input: bytes | memoryview = lz4_data if lz4_data is not None else b""
+
+    def read(self, n: int) -> bytes:
+        parts, got = [], 0
+        while got < n:
+            if self._zstd is not None:
+                part = self._zstd.read(n - got)
+            else:
+                assert self._lz4 is not None
+                part = self._lz4.decompress(self._lz4_input, max_length=n - got)
+                self._lz4_input = b""
+            if not part:
+                raise ValueError("chunk ends before its stated size")
+            parts.append(part)
+            got += len(part)
+        return parts[0] if len(parts) == 1 else b"".join(parts)
+
+    def skip(self, n: int) -> None:
+        while n > 0:
+            step = min(n, 1 << 20)
+            self.read(step)
+            n -= step
 
 
 class _Channel:
@@ -115,11 +148,15 @@ class McapRecording(RecordingBase):
         (n,) = struct.unpack_from("<Q", mv, o)
         return self._decompress(compression, mv[o + 8 : o + 8 + n], size), 0
 
-    def _scan(self) -> Iterator[tuple[int, int, int, memoryview | bytes, int, int]]:
+    def _scan(
+        self, lazy: Callable[[int], bool] | None = None
+    ) -> Iterator[tuple[int, int, int, memoryview | bytes, int, int]]:
         """Every record, chunks opened: (op, chunk_offset, record_offset, buffer, start, end).
 
         chunk_offset is -1 for records outside chunks. Stops with a warning at a cut or at
-        corruption, having yielded everything before it.
+        corruption, having yielded everything before it. `lazy(channel_id)` marks messages of
+        which only the first PEEK_BYTES of payload are wanted: compressed chunks are then
+        decompressed as a stream, and not at all past such a message that ends the chunk.
         """
         fh, pos = self._fh, 8
         fh.seek(pos)
@@ -138,14 +175,16 @@ class McapRecording(RecordingBase):
             if op == OP_CHUNK:
                 content = fh.read(length)
                 try:
-                    records, _ = self._chunk_records(content)
+                    stream = self._chunk_stream(content) if lazy is not None else None
+                    if stream is None or lazy is None:
+                        records, _ = self._chunk_records(content)
+                        yield from self._inner(records, pos)
+                    else:
+                        yield from self._inner_lazy(stream, pos, lazy)
                 except RecordingError:
                     raise
                 except Exception as exc:
                     self.warn(f"{self.path}: chunk at byte {pos} is corrupt ({exc}); skipped it")
-                    pos += 9 + length
-                    continue
-                yield from self._inner(records, pos)
             elif op in (OP_SCHEMA, OP_CHANNEL, OP_MESSAGE):
                 content = fh.read(length)
                 yield op, -1, pos, content, 0, length
@@ -167,6 +206,47 @@ class McapRecording(RecordingBase):
                 return
             yield op, chunk_pos, o, mv, start, end
             o = end
+
+    def _chunk_stream(self, content: bytes) -> _ChunkStream | None:
+        """A streaming reader of a compressed chunk's records; None for uncompressed ones."""
+        mv = memoryview(content)
+        _start, _end, size, _crc = _CHUNK_HEAD.unpack_from(mv, 0)
+        compression, o = _string(mv, _CHUNK_HEAD.size)
+        (n,) = struct.unpack_from("<Q", mv, o)
+        data = mv[o + 8 : o + 8 + n]
+        if compression == "zstd":
+            return _ChunkStream(size, zstd=self._zstd.stream_reader(data))
+        if compression == "lz4":
+            return _ChunkStream(size, lz4_data=data)
+        return None
+
+    def _inner_lazy(
+        self, stream: _ChunkStream, chunk_pos: int, lazy: Callable[[int], bool]
+    ) -> Iterator[tuple[int, int, int, memoryview | bytes, int, int]]:
+        pos, size = 0, stream.size
+        while pos + 9 <= size:
+            head = stream.read(9)
+            op, length = _U8_U64.unpack(head)
+            end = pos + 9 + length
+            if end > size:
+                self.warn(f"{self.path}: chunk at byte {chunk_pos} ends mid-record")
+                return
+            if op == OP_MESSAGE and length >= _MSG_HEAD.size:
+                mhead = stream.read(_MSG_HEAD.size)
+                (cid,) = struct.unpack_from("<H", mhead, 0)
+                payload = length - _MSG_HEAD.size
+                if lazy(cid) and payload > PEEK_BYTES:
+                    data = mhead + stream.read(PEEK_BYTES)
+                    yield op, chunk_pos, pos, data, 0, len(data)
+                    if end == size:
+                        return  # the rest of the chunk is this payload: never decompressed
+                    stream.skip(payload - PEEK_BYTES)
+                else:
+                    data = mhead + stream.read(payload)
+                    yield op, chunk_pos, pos, data, 0, length
+            else:
+                yield op, chunk_pos, pos, stream.read(length), 0, length
+            pos = end
 
     def _cut(self, pos: int) -> None:
         self.warn(
@@ -235,9 +315,20 @@ class McapRecording(RecordingBase):
             seen[ch.topic] = TopicInfo(ch.topic, ch.msgtype, ch.encoding or "native", n)
         return list(seen.values())
 
-    def messages(self, topics: Collection[str] | None = None) -> Iterator[RawMessage]:
+    def messages(
+        self, topics: Collection[str] | None = None, peek: Collection[str] = ()
+    ) -> Iterator[RawMessage]:
         wanted = None if topics is None else set(topics)
-        for op, chunk_pos, rec_off, buf, start, end in self._scan():
+        peeked = set(peek)
+        channels = self._channels
+
+        def lazy(cid: int) -> bool:
+            ch = channels.get(cid)
+            return ch is not None and (
+                ch.topic in peeked or (wanted is not None and ch.topic not in wanted)
+            )
+
+        for op, chunk_pos, rec_off, buf, start, end in self._scan(lazy if peeked else None):
             if op != OP_MESSAGE:
                 self._register(op, buf, start)
                 continue
@@ -266,7 +357,15 @@ class McapRecording(RecordingBase):
                 continue
             self._fh.seek(chunk_pos)
             _op, length = _U8_U64.unpack(self._fh.read(9))
-            records, _ = self._chunk_records(self._fh.read(length))
+            try:
+                records, _ = self._chunk_records(self._fh.read(length))
+            except RecordingError:
+                raise
+            except Exception as exc:
+                raise RecordingError(
+                    f"{self.path}: the chunk at byte {chunk_pos}, which holds keyframe images, "
+                    f"is corrupt ({exc})"
+                ) from None
             mv = memoryview(records)
             for rec_off in offsets:
                 _op, rlen = _U8_U64.unpack_from(mv, rec_off)

@@ -208,7 +208,9 @@ class Ros1BagRecording(RecordingBase):
             merged[topic] = TopicInfo(topic, msgtype, "ros1", n)
         return list(merged.values())
 
-    def messages(self, topics: Collection[str] | None = None) -> Iterator[RawMessage]:
+    def messages(
+        self, topics: Collection[str] | None = None, peek: Collection[str] = ()
+    ) -> Iterator[RawMessage]:
         wanted = None if topics is None else set(topics)
         for op, chunk_pos, rec_off, h, data in self._scan():
             if op == OP_CONNECTION:
@@ -251,7 +253,15 @@ class Ros1BagRecording(RecordingBase):
             rec = self._read_record(chunk_pos)
             if rec is None:
                 continue
-            buf = self._decompress(rec[0], rec[1])
+            try:
+                buf = self._decompress(rec[0], rec[1])
+            except RecordingError:
+                raise
+            except Exception as exc:
+                raise RecordingError(
+                    f"{self.path}: the chunk at byte {chunk_pos}, which holds keyframe images, "
+                    f"is corrupt ({exc})"
+                ) from None
             wanted_offsets = set(by_chunk[chunk_pos])
             for op, _cp, rec_off, h, data in self._inner(buf, chunk_pos):
                 if op == OP_MSG and rec_off in wanted_offsets:

@@ -105,10 +105,12 @@ class Ros2BagRecording(RecordingBase):
                 merged[name] = TopicInfo(name, msgtype, enc, n)
         return list(merged.values())
 
-    def messages(self, topics: Collection[str] | None = None) -> Iterator[RawMessage]:
+    def messages(
+        self, topics: Collection[str] | None = None, peek: Collection[str] = ()
+    ) -> Iterator[RawMessage]:
         wanted = None if topics is None else set(topics)
         for i, m in enumerate(self._mcaps):
-            for msg in m.messages(wanted):
+            for msg in m.messages(wanted, peek):
                 yield RawMessage(
                     msg.topic,
                     msg.msgtype,
