@@ -94,7 +94,7 @@ def message_time(msg: RawMessage, header_ns: int | None, time_source: str) -> in
     return msg.log_time_ns
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, slots=True)
 class PoseSample:
     """One pose: T_W_B at t_ns. position_m (3,), orientation_xyzw (4,)."""
 

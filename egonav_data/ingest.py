@@ -16,6 +16,7 @@ import sys
 import threading
 import time
 import traceback
+from array import array
 from collections import defaultdict
 from collections.abc import Callable, Hashable, Iterable, Sequence
 from dataclasses import dataclass, field
@@ -77,11 +78,31 @@ KEYFRAME_BATCH = 8
 
 
 # --------------------------------------------------------------------------- pass 1
+class _PoseColumns:
+    """Pose samples as flat typed arrays: 64 bytes a sample, an hour at 200 Hz in 46 MB."""
+
+    def __init__(self) -> None:
+        self.t = array("q")
+        self.values = array("d")
+        self.child_frame_id = ""
+
+    def add(self, p: PoseSample) -> None:
+        self.t.append(p.t_ns)
+        self.values.extend(p.position_m)
+        self.values.extend(p.orientation_xyzw)
+        if not self.child_frame_id and p.child_frame_id:
+            self.child_frame_id = p.child_frame_id
+
+    def arrays(self) -> tuple[NDArray[np.int64], NDArray[np.float64], NDArray[np.float64]]:
+        v = np.frombuffer(self.values, dtype=np.float64).reshape(-1, 7)
+        return np.frombuffer(self.t, dtype=np.int64).copy(), v[:, :3].copy(), v[:, 3:].copy()
+
+
 @dataclass
 class _Scan:
     """What the first pass learns."""
 
-    poses: dict[str, list[PoseSample]] = field(default_factory=lambda: defaultdict(list))
+    poses: dict[str, _PoseColumns] = field(default_factory=lambda: defaultdict(_PoseColumns))
     tf: TfTree = field(default_factory=TfTree)
     stamps: dict[str, list[ImageStamp]] = field(default_factory=lambda: defaultdict(list))
     frame_ids: dict[str, str] = field(default_factory=dict)
@@ -126,7 +147,7 @@ def _scan(
                 t = message_time(msg, hdr.t_ns, cfg.time_source)
                 s.stamps[role].append(ImageStamp(t, msg.locator))
             elif topic in pose_topics:
-                s.poses[topic].append(decode_pose(de, msg, cfg.time_source))
+                s.poses[topic].add(decode_pose(de, msg, cfg.time_source))
             elif (
                 topic == roles.tf
                 or topic == roles.tf_static
@@ -191,18 +212,9 @@ def _tracks(
         raw.append((tr.t_ns, tr.position_m, tr.orientation_xyzw))
     else:
         for topic in roles.pose_tracks:
-            samples = s.poses.get(topic, [])
-            if not body:
-                body = next((p.child_frame_id for p in samples if p.child_frame_id), "")
-            raw.append(
-                (
-                    np.array([p.t_ns for p in samples], dtype=np.int64).reshape(-1),
-                    np.array([p.position_m for p in samples], dtype=np.float64).reshape(-1, 3),
-                    np.array([p.orientation_xyzw for p in samples], dtype=np.float64).reshape(
-                        -1, 4
-                    ),
-                )
-            )
+            cols = s.poses.get(topic, _PoseColumns())
+            body = body or cols.child_frame_id
+            raw.append(cols.arrays())
     r_up = world_up_rotation(cfg.world_up)
     up = Rotation.from_matrix(r_up)
     tracks = []
