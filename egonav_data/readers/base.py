@@ -101,6 +101,29 @@ class RecordingBase:
         self.close()
 
 
+class ScanningRecording(RecordingBase):
+    """A file read record by record: topics from its index where it has one, else by a scan."""
+
+    _topics: list[TopicInfo] | None
+    _defs: dict[str, str]
+
+    def _topics_quick(self) -> list[TopicInfo] | None:
+        """Topics from the file's index or summary; None when it has none (a cut file)."""
+        raise NotImplementedError
+
+    def _topics_by_scan(self) -> list[TopicInfo]:
+        raise NotImplementedError
+
+    def topics(self) -> list[TopicInfo]:
+        if self._topics is None:
+            self._topics = self._topics_quick() or self._topics_by_scan()
+        return self._topics
+
+    def definitions(self) -> dict[str, str]:
+        self.topics()
+        return dict(self._defs)
+
+
 def normalize_msgtype(name: str) -> str:
     """`nav_msgs/Odometry` and `nav_msgs/msg/Odometry` both become `nav_msgs/msg/Odometry`."""
     parts = name.strip().split("/")

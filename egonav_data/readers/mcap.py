@@ -18,7 +18,7 @@ import zstandard
 
 from ..errors import RecordingError
 from ..types import MessageEncoding, RawMessage, TopicInfo
-from .base import RecordingBase, normalize_msgtype
+from .base import ScanningRecording, normalize_msgtype
 
 MAGIC = b"\x89MCAP0\r\n"
 OP_HEADER, OP_FOOTER, OP_SCHEMA, OP_CHANNEL, OP_MESSAGE, OP_CHUNK = (
@@ -89,7 +89,7 @@ class _Channel:
         self.topic, self.msgtype, self.encoding = topic, msgtype, encoding
 
 
-class McapRecording(RecordingBase):
+class McapRecording(ScanningRecording):
     """One `.mcap` file. Schemas named `pkg/msg/Type` (ROS 2) or `pkg/Type` (ROS 1)."""
 
     format = "mcap"
@@ -255,17 +255,7 @@ class McapRecording(RecordingBase):
         )
 
     # ---------------------------------------------------------------- public
-    def definitions(self) -> dict[str, str]:
-        if self._topics is None:
-            self.topics()
-        return dict(self._defs)
-
-    def topics(self) -> list[TopicInfo]:
-        if self._topics is None:
-            self._topics = self._topics_from_summary() or self._topics_by_scan()
-        return self._topics
-
-    def _topics_from_summary(self) -> list[TopicInfo] | None:
+    def _topics_quick(self) -> list[TopicInfo] | None:
         fh, size = self._fh, self._size
         if size < 8 + 9 + 20 + 8:
             return None

@@ -17,7 +17,7 @@ import lz4.frame
 
 from ..errors import RecordingError
 from ..types import RawMessage, TopicInfo
-from .base import RecordingBase, normalize_msgtype
+from .base import ScanningRecording, normalize_msgtype
 
 MAGIC = b"#ROSBAG V2.0\n"
 OP_MSG, OP_BAG_HEADER, OP_INDEX, OP_CHUNK, OP_CHUNK_INFO, OP_CONNECTION = 2, 3, 4, 5, 6, 7
@@ -47,7 +47,7 @@ def _pair(loc: Hashable) -> tuple[int, int]:
     return int(pair[0]), int(pair[1])
 
 
-class Ros1BagRecording(RecordingBase):
+class Ros1BagRecording(ScanningRecording):
     """One ROS 1 `.bag` file."""
 
     format = "rosbag1"
@@ -156,17 +156,7 @@ class Ros1BagRecording(RecordingBase):
             o += dlen
 
     # ---------------------------------------------------------------- public
-    def definitions(self) -> dict[str, str]:
-        if self._topics is None:
-            self.topics()
-        return dict(self._defs)
-
-    def topics(self) -> list[TopicInfo]:
-        if self._topics is None:
-            self._topics = self._topics_from_index() or self._topics_by_scan()
-        return self._topics
-
-    def _topics_from_index(self) -> list[TopicInfo] | None:
+    def _topics_quick(self) -> list[TopicInfo] | None:
         rec = self._read_record(len(MAGIC))
         if rec is None or bytes(rec[0].get("op", b"\0"))[0] != OP_BAG_HEADER:
             return None

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import sqlite3
 from collections.abc import Collection, Hashable, Iterable, Iterator
+from dataclasses import replace
 from pathlib import Path
 from typing import Any, cast
 
@@ -111,14 +112,7 @@ class Ros2BagRecording(RecordingBase):
         wanted = None if topics is None else set(topics)
         for i, m in enumerate(self._mcaps):
             for msg in m.messages(wanted, peek):
-                yield RawMessage(
-                    msg.topic,
-                    msg.msgtype,
-                    msg.log_time_ns,
-                    msg.data,
-                    msg.encoding,
-                    (i, msg.locator),
-                )
+                yield replace(msg, locator=(i, msg.locator))
             for w in m.warnings:
                 self.warn(w)
         for i, db in enumerate(self._dbs):
@@ -149,14 +143,7 @@ class Ros2BagRecording(RecordingBase):
         for fi, inner_locs in sorted(by_file.items()):
             if self._mcaps:
                 for msg in self._mcaps[fi].fetch(inner_locs):
-                    yield RawMessage(
-                        msg.topic,
-                        msg.msgtype,
-                        msg.log_time_ns,
-                        msg.data,
-                        msg.encoding,
-                        (fi, msg.locator),
-                    )
+                    yield replace(msg, locator=(fi, msg.locator))
                 continue
             db = self._dbs[fi]
             tmap = self._db_topics(db)
