@@ -2,8 +2,10 @@
 
 from __future__ import annotations
 
+import json
 import sys
 import time
+from dataclasses import asdict
 from pathlib import Path
 
 import click
@@ -33,8 +35,11 @@ def plot_trajectory(
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, ax = plt.subplots(figsize=(10, 3.5))
     p = frames["position_m"]
+    span = np.ptp(p[:, :2], axis=0) if len(p) else np.ones(2)
+    width = 10.0
+    height = float(np.clip(width * (span[1] + 2) / (span[0] + 2), 2.5, 10.0))
+    fig, ax = plt.subplots(figsize=(width, height + 1.2))
     ax.plot(p[:, 0], p[:, 1], "-", lw=1, color="0.3", label="20 Hz frames")
     t_wc = keyframes["T_world_camera"]
     if len(t_wc):
@@ -50,13 +55,12 @@ def plot_trajectory(
             width=0.003,
             label="keyframes (camera heading)",
         )
-    ax.set_aspect("equal")
+    ax.set_aspect("equal", adjustable="datalim")
     ax.set_xlabel("x (m)")
     ax.set_ylabel("y (m)")
-    ax.legend(loc="upper right", fontsize=8)
+    ax.legend(loc="upper left", bbox_to_anchor=(0.0, -0.18), ncol=2, fontsize=8, frameon=False)
     ax.set_title("Trajectory in the world frame, top view")
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
+    fig.savefig(path, dpi=120, bbox_inches="tight")
     plt.close(fig)
 
 
@@ -89,12 +93,20 @@ def main(output: Path, duration: float, resolution: str, seed: int) -> None:
         f"[1/2] synthetic recording: {duration:g} s walk, {width}x{height} RGB-D at "
         f"{spec.rgbd_hz:g} Hz, poses at {spec.pose_hz:g} Hz -> {rec}"
     )
-    write_corridor_recording(rec, spec)
+    sidecar = Path(str(rec) + ".json")
+    if (
+        rec.exists()
+        and sidecar.exists()
+        and json.loads(sidecar.read_text()).get("spec") == asdict(spec)
+    ):
+        click.echo("      (made by an earlier run with the same settings; reused)")
+    else:
+        write_corridor_recording(rec, spec)
     t1 = time.perf_counter()
     click.echo(f"      {rec.stat().st_size / 1e6:.1f} MB in {t1 - t0:.1f} s")
     dataset = output / "dataset"
     click.echo(f"[2/2] egonav-ingest {rec} -o {dataset}")
-    report = ingest([rec], dataset, IngestConfig(), progress=sys.stderr.isatty())
+    report = ingest([rec], dataset, IngestConfig(), force=True, progress=sys.stderr.isatty())
     t2 = time.perf_counter()
     click.echo(report.summary())
     if not report.ok:

@@ -7,8 +7,13 @@ cd "$(dirname "$0")/.."
 if ! ldconfig -p 2>/dev/null | grep -q 'libusb-1.0.so.0'; then
   echo "setup: installing libusb-1.0-0 (needed by open3d)" >&2
   if [ "$(id -u)" = 0 ]; then SUDO=""; else SUDO="sudo"; fi
-  $SUDO apt-get update -qq >/dev/null
-  DEBIAN_FRONTEND=noninteractive $SUDO apt-get install -y -qq libusb-1.0-0 >/dev/null
+  log=$(mktemp)
+  if ! { $SUDO apt-get update -qq && DEBIAN_FRONTEND=noninteractive $SUDO apt-get install -y -qq libusb-1.0-0; } >"$log" 2>&1; then
+    cat "$log" >&2
+    echo "setup: could not install libusb-1.0-0; install it by hand (apt-get install libusb-1.0-0)" >&2
+    exit 1
+  fi
+  rm -f "$log"
 fi
 
 PYTHON=${PYTHON:-python3}
@@ -21,10 +26,18 @@ stamp=.venv/.egonav-setup
 want=$(cat pyproject.toml scripts/setup.sh | sha256sum | cut -d' ' -f1)
 if [ ! -f "$stamp" ] || [ "$(cat "$stamp")" != "$want" ]; then
   echo "setup: installing dependencies into .venv (a few minutes the first time)" >&2
-  .venv/bin/python -m pip install -q --disable-pip-version-check --upgrade pip 2>&1 | grep -v '^WARNING: Location' || true
-  # the CPU build of torch, pinned: an unpinned torch would pull a several-GB CUDA build
-  .venv/bin/python -m pip install -q --disable-pip-version-check torch==2.13.0 2>&1 | grep -v '^WARNING: Location' || true
-  .venv/bin/python -m pip install -q --disable-pip-version-check -e '.[dev]' 2>&1 | grep -v '^WARNING: Location' || true
+  pip_quiet() { .venv/bin/python -m pip install -q --disable-pip-version-check "$@" 2>&1 \
+      | grep -v -e '^WARNING: Location' -e 'Editable installation' -e '^ *!!$' || true; }
+  pip_quiet --upgrade pip
+  # torch pinned to 2.13.0. Where a CPU wheel is on hand (this project's machines) pip takes
+  # it; elsewhere set EGONAV_TORCH_INDEX=https://download.pytorch.org/whl/cpu for the CPU build
+  # (PyPI's Linux wheels of torch are CUDA builds of several GB).
+  if [ -n "${EGONAV_TORCH_INDEX:-}" ]; then
+    pip_quiet --index-url "$EGONAV_TORCH_INDEX" torch==2.13.0
+  else
+    pip_quiet torch==2.13.0
+  fi
+  pip_quiet -e '.[dev]'
   .venv/bin/python -c "import torch, open3d, egonav_data" >/dev/null
   echo "$want" > "$stamp"
 fi
