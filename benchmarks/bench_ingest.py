@@ -53,11 +53,11 @@ def run(code: str, *args: str) -> list[float]:
 
 
 def make_recording(path: Path, duration: float, width: int, height: int) -> None:
-    from egonav_data.synth import SynthSpec, write_corridor_recording
+    from egonav_data.synth import SynthConfig, write_synthetic_recording
 
     if path.exists():
         return
-    spec = SynthSpec(
+    spec = SynthConfig(
         duration_s=duration,
         width=width,
         height=height,
@@ -67,7 +67,7 @@ def make_recording(path: Path, duration: float, width: int, height: int) -> None
         render_downscale=2,
     )
     t = time.perf_counter()
-    write_corridor_recording(path, spec)
+    write_synthetic_recording(path, spec)
     print(
         f"wrote {path} ({path.stat().st_size / 1e9:.2f} GB) in {time.perf_counter() - t:.0f} s",
         flush=True,

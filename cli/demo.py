@@ -14,7 +14,7 @@ import numpy as np
 from egonav_data.config import IngestConfig
 from egonav_data.dataset import load_frames, load_keyframes
 from egonav_data.ingest import ingest
-from egonav_data.synth import SynthSpec, write_corridor_recording
+from egonav_data.synth import SynthConfig, write_synthetic_recording
 
 from .common import EXIT_FAILED, handle_errors
 
@@ -80,15 +80,15 @@ def plot_trajectory(
 def main(output: Path, duration: float, resolution: str, seed: int) -> None:
     """Make a synthetic walk, ingest it, and summarise the dataset.
 
-    Writes OUTPUT/recordings/corridor_seed<SEED>.mcap (with a ground-truth sidecar),
+    Writes OUTPUT/recordings/walk_seed<SEED>.mcap (with a ground-truth sidecar),
     OUTPUT/dataset/ and OUTPUT/trajectory.png.
     """
     width, height = _resolution(resolution)
     rec_dir = output / "recordings"
     rec_dir.mkdir(parents=True, exist_ok=True)
-    rec = rec_dir / f"corridor_seed{seed}.mcap"
+    rec = rec_dir / f"walk_seed{seed}.mcap"
     t0 = time.perf_counter()
-    spec = SynthSpec(duration_s=duration, width=width, height=height, seed=seed)
+    spec = SynthConfig(duration_s=duration, width=width, height=height, seed=seed)
     click.echo(
         f"[1/2] synthetic recording: {duration:g} s walk, {width}x{height} RGB-D at "
         f"{spec.rgbd_hz:g} Hz, poses at {spec.pose_hz:g} Hz -> {rec}"
@@ -97,11 +97,11 @@ def main(output: Path, duration: float, resolution: str, seed: int) -> None:
     if (
         rec.exists()
         and sidecar.exists()
-        and json.loads(sidecar.read_text()).get("spec") == asdict(spec)
+        and json.loads(sidecar.read_text()).get("config") == asdict(spec)
     ):
         click.echo("      (made by an earlier run with the same settings; reused)")
     else:
-        write_corridor_recording(rec, spec)
+        write_synthetic_recording(rec, spec, preview=3)
     t1 = time.perf_counter()
     click.echo(f"      {rec.stat().st_size / 1e6:.1f} MB in {t1 - t0:.1f} s")
     dataset = output / "dataset"
@@ -124,4 +124,4 @@ def main(output: Path, duration: float, resolution: str, seed: int) -> None:
     )
     plot = output / "trajectory.png"
     plot_trajectory(frames, kfs, plot)
-    click.echo(f"plot: {plot}")
+    click.echo(f"plots: {plot}, {rec}.top.png (the scene), {rec}.frames.png (camera frames)")

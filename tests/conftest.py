@@ -6,7 +6,7 @@ from pathlib import Path
 
 import pytest
 
-from egonav_data.synth import SynthSpec, write_corridor_recording
+from egonav_data.synth import SynthConfig, write_synthetic_recording
 
 REAL = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "real"
 
@@ -19,14 +19,14 @@ def real(*parts: str) -> Path:
     return p
 
 
-TINY = SynthSpec(duration_s=4.0, width=96, height=64, rgbd_hz=10.0, pose_hz=100.0)
+TINY = SynthConfig(duration_s=4.0, width=96, height=64, rgbd_hz=10.0, pose_hz=100.0)
 
 
 @pytest.fixture(scope="session")
 def tiny_mcap(tmp_path_factory: pytest.TempPathFactory) -> Path:
     """A 4 s synthetic walk: MCAP, 96x64 RGB-D at 10 Hz, odometry at 100 Hz, /tf_static."""
     path = tmp_path_factory.mktemp("rec") / "walk.mcap"
-    write_corridor_recording(path, TINY)
+    write_synthetic_recording(path, TINY)
     return path
 
 
@@ -37,5 +37,5 @@ def tiny_recordings(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]
     out = {}
     for fmt, name in (("mcap", "walk.mcap"), ("ros1-bag", "walk.bag"), ("ros2-bag", "walk_ros2")):
         out[fmt] = folder / name
-        write_corridor_recording(out[fmt], TINY, fmt)
+        write_synthetic_recording(out[fmt], TINY, fmt)
     return out

@@ -20,7 +20,7 @@ from egonav_data.config import IngestConfig
 from egonav_data.dataset import Dataset, load_frames
 from egonav_data.errors import DatasetError
 from egonav_data.ingest import ingest, ingest_recording
-from egonav_data.synth.corridor import (
+from egonav_data.synth.recording import (
     BODY_FRAME,
     COLOR_INFO_TOPIC,
     COLOR_TOPIC,
@@ -279,9 +279,18 @@ def test_corrupt_recording_is_never_an_internal_error(
     assert "internal error" not in r.reason
     if r.status == "done":
         assert r.frames > 0
-        assert any("corrupt" in w or "decoded" in w for w in said(r.warnings, tmp_path))
         f = frames_of(tmp_path / "ds")
         assert np.all(np.isfinite(f["position_m"]))
+        warned = any("corrupt" in w or "decoded" in w for w in said(r.warnings, tmp_path))
+        if not warned:
+            # the damage lay in image pixels that no keyframe needed (never decompressed):
+            # then nothing of the dataset may differ from the intact recording's
+            clean = one(tiny_recordings[fmt], tmp_path / "clean")
+            assert clean.status == "done"
+            g = frames_of(tmp_path / "clean")
+            np.testing.assert_array_equal(f["t_ns"], g["t_ns"])
+            np.testing.assert_array_equal(f["position_m"], g["position_m"])
+            np.testing.assert_array_equal(f["is_keyframe"], g["is_keyframe"])
     else:
         assert r.status == "failed"
         assert str(bad) in r.reason
@@ -293,12 +302,19 @@ def test_corrupt_recording_failure_names_the_corruption(
     fmt: str, tiny_recordings: dict[str, Path], tmp_path: Path
 ) -> None:
     """Garbage in the middle: done with a warning, or failed with a reason that says the file is
-    corrupt (not a misleading advice about the config)."""
+    corrupt (not a misleading advice about the config); or, where the garbage fell in pixels
+    of images no keyframe uses (MCAP: never decompressed; ROS 1: bags carry no checksum),
+    done with the same frames as the intact file."""
     bad = spoil(tiny_recordings[fmt], tmp_path / f"bad{tiny_recordings[fmt].suffix}", 0.5)
     r = one(bad, tmp_path / "ds")
     assert "internal error" not in r.reason
     told = said([r.reason, *r.warnings], tmp_path)
-    assert any("corrupt" in s or "truncated" in s for s in told), told
+    if not any("corrupt" in s or "truncated" in s for s in told):
+        assert r.status == "done", told
+        clean = one(tiny_recordings[fmt], tmp_path / "clean")
+        f, g = frames_of(tmp_path / "ds"), frames_of(tmp_path / "clean")
+        assert clean.frames == r.frames
+        np.testing.assert_array_equal(f["position_m"], g["position_m"])
 
 
 # --------------------------------------------------------------------------- batches

@@ -14,7 +14,7 @@ from egonav_data import Dataset, ingest, load_frames, load_keyframes
 from egonav_data.dataset import decode_color_jpeg
 from egonav_data.depth import decode_depth_png
 from egonav_data.geometry import matrix
-from egonav_data.synth.corridor import CorridorScene, render
+from egonav_data.synth import Camera, Renderer, SynthConfig, make_world, write_synthetic_recording
 
 
 def test_same_walk_same_dataset_from_mcap_ros1_and_ros2(
@@ -33,10 +33,14 @@ def test_same_walk_same_dataset_from_mcap_ros1_and_ros2(
         assert list(k["color_jpeg"]) == list(kfs[0]["color_jpeg"])
 
 
-def test_ingest_recovers_the_route_and_the_rendered_images(tiny_mcap: Path, tmp_path: Path) -> None:
-    rec = ingest([tiny_mcap], tmp_path / "ds").recordings[0]
+def test_ingest_recovers_the_route_and_the_rendered_images(tmp_path: Path) -> None:
+    cfg = SynthConfig(
+        duration_s=6.0, width=128, height=80, rgbd_hz=15.0, pose_hz=200.0, seed=4, depth_noise=False
+    )
+    rec_path = tmp_path / "walk.mcap"
+    truth = write_synthetic_recording(rec_path, cfg)
+    rec = ingest([rec_path], tmp_path / "ds").recordings[0]
     assert rec.status == "done", rec.reason
-    truth = json.loads(Path(str(tiny_mcap) + ".json").read_text())
     f = load_frames(tmp_path / "ds")
     t_s = (f["t_ns"] - truth["start_ns"]) / 1e9
     rt, rp = np.array(truth["route"]["t_s"]), np.array(truth["route"]["position_m"])
@@ -45,29 +49,18 @@ def test_ingest_recovers_the_route_and_the_rendered_images(tiny_mcap: Path, tmp_
     # the keyframe holds the scene as the camera saw it: depth equals a fresh render where valid
     k = load_keyframes(tmp_path / "ds", images=True)
     assert rec.keyframes == len(k["t_ns"]) >= 3
-    scene = CorridorScene(
-        truth["scene"]["length_m"],
-        truth["scene"]["half_width_m"],
-        np.array(truth["scene"]["boxes"]).reshape(-1, 6),
-    )
-    i = 1
+    world, _walk = make_world(cfg)
     intr = truth["intrinsics"]
-    _rgb, depth_mm, _cls = render(
-        scene,
-        k["T_world_camera"][i],
-        intr["fx"],
-        intr["fy"],
-        intr["cx"],
-        intr["cy"],
-        int(k["width"][i]),
-        int(k["height"][i]),
-    )
-    got = decode_depth_png(k["depth_png_mm"][i])
-    valid = got > 0
-    assert valid.mean() > 0.5
-    np.testing.assert_allclose(got[valid], depth_mm[valid] / 1000.0, atol=0.002)
-    rgb = decode_color_jpeg(k["color_jpeg"][i])
-    assert rgb.shape == (int(k["height"][i]), int(k["width"][i]), 3)
+    cam = Camera(intr["width"], intr["height"], intr["fx"], intr["fy"], intr["cx"], intr["cy"])
+    renderer = Renderer(world, cam)
+    for i in (1, len(k["t_ns"]) - 1):
+        view = renderer.render(k["T_world_camera"][i])
+        got = decode_depth_png(k["depth_png_mm"][i])
+        valid = (got > 0) & (view.depth_m > 0)
+        assert valid.mean() > 0.25  # the 10 px cleanup band is wide at 128x80
+        np.testing.assert_allclose(got[valid], view.depth_m[valid], atol=0.0011)
+        rgb = decode_color_jpeg(k["color_jpeg"][i])
+        assert rgb.shape == (cam.height, cam.width, 3)
     # T_world_camera is the body pose at the image time times the /tf_static extrinsic
     t_bc = np.array(truth["T_body_camera"])
     fi = int(k["frame_index"][0])

@@ -24,10 +24,10 @@ from egonav_data.config import IngestConfig
 from egonav_data.dataset import TMP_PREFIX, Dataset
 from egonav_data.errors import ConfigError
 from egonav_data.ingest import ingest
-from egonav_data.synth import SynthSpec, write_corridor_recording
+from egonav_data.synth import SynthConfig, write_synthetic_recording
 
 ROOT = Path(__file__).resolve().parents[1]
-SMALL = SynthSpec(duration_s=3.0, width=96, height=64, rgbd_hz=10.0, pose_hz=100.0)
+SMALL = SynthConfig(duration_s=3.0, width=96, height=64, rgbd_hz=10.0, pose_hz=100.0)
 N_RECORDINGS = 6
 CLI = "from egonav_cli.ingest import main; main()"
 
@@ -81,7 +81,7 @@ def sources(tmp_path_factory: pytest.TempPathFactory) -> list[Path]:
     paths = []
     for seed in range(N_RECORDINGS):
         p = folder / f"walk{seed}.mcap"
-        write_corridor_recording(p, dataclasses.replace(SMALL, seed=seed))
+        write_synthetic_recording(p, dataclasses.replace(SMALL, seed=seed))
         paths.append(p)
     return paths
 

@@ -8,6 +8,7 @@ with the offset of its chunk: `fetch` later decompresses only the chunks it need
 from __future__ import annotations
 
 import struct
+import zlib
 from collections import defaultdict
 from collections.abc import Callable, Collection, Hashable, Iterable, Iterator
 from pathlib import Path
@@ -143,10 +144,13 @@ class McapRecording(ScanningRecording):
     def _chunk_records(self, content: bytes) -> tuple[bytes, int]:
         """Decompressed records of a chunk record's content, and where they start (0)."""
         mv = memoryview(content)
-        _start, _end, size, _crc = _CHUNK_HEAD.unpack_from(mv, 0)
+        _start, _end, size, crc = _CHUNK_HEAD.unpack_from(mv, 0)
         compression, o = _string(mv, _CHUNK_HEAD.size)
         (n,) = struct.unpack_from("<Q", mv, o)
-        return self._decompress(compression, mv[o + 8 : o + 8 + n], size), 0
+        records = self._decompress(compression, mv[o + 8 : o + 8 + n], size)
+        if crc and zlib.crc32(records) != crc:
+            raise ValueError("its CRC does not match its content")
+        return records, 0
 
     def _scan(
         self, lazy: Callable[[int], bool] | None = None

@@ -8,6 +8,7 @@ class of SPEC §3.3 and a material for its texture.
 
 from __future__ import annotations
 
+import itertools
 import math
 from dataclasses import dataclass, field
 from typing import Any
@@ -209,53 +210,82 @@ class _Planner:
 
 
 def plan_world(seed: int, route_length_m: float, outdoor_share: float = 0.4) -> World:
-    """Grow a route of segments until it is `route_length_m` long, with forks and stubs."""
-    rng = np.random.default_rng(seed)
+    """Grow a route of segments until it is `route_length_m` long, with forks and stubs.
+
+    Deterministic in `seed`. A plan that runs into itself before it is long enough is thrown
+    away and planned again from the next sub-seed.
+    """
+    for attempt in range(50):
+        rng = np.random.default_rng([seed, attempt])
+        pl = _plan(rng, route_length_m, outdoor_share)
+        if pl is not None:
+            return _rasterise(seed, pl, _route_polyline(pl.segments), rng)
+    raise RuntimeError(f"no world of {route_length_m:.0f} m could be planned from seed {seed}")
+
+
+def _plan(rng: np.random.Generator, route_length_m: float, outdoor_share: float) -> _Planner | None:
     pl = _Planner(rng, outdoor_share)
     pos, heading, z = (0.0, 0.0), 0.0, 0.0
-    indoor = rng.random() > outdoor_share
-    total = 0.0
+    indoor = bool(rng.random() > outdoor_share)
     pl.add(
         Segment("corridor" if indoor else "path", (-3.0, 0.0), 0.0, 3.0, 2.6 if indoor else 2.4, z)
     )
+    total, stuck = 0.0, 0
     while total < route_length_m:
+        if stuck > 12:
+            return None
         roll = rng.random()
         kind = "corridor" if indoor else "path"
         width = float(rng.uniform(2.2, 3.0)) if indoor else float(rng.uniform(2.0, 2.8))
-        if indoor and roll < 0.15 and total > 8:
+        if roll < 0.35 and total > 5:
+            moved = _fork(pl, pos, heading, z, width, kind)
+            if moved is None:
+                stuck += 1
+                continue
+            pos, heading, gained = moved
+            total += gained
+            if rng.random() < 0.3:
+                indoor = not indoor
+            stuck = 0
+            continue
+        if indoor and roll < 0.5 and total > 8:
             n = int(rng.integers(6, 12))
             rise = STEP_RISE_M * n * (1 if rng.random() < 0.5 else -1)
             seg = Segment("stairs", pos, heading, n * STEP_RUN_M, min(width, 2.4), z, rise)
-        elif not indoor and roll < 0.12 and total > 8:
+        elif not indoor and roll < 0.47 and total > 8:
             seg = Segment(
                 "plaza", pos, heading, float(rng.uniform(12, 18)), float(rng.uniform(10, 16)), z
             )
-        elif roll < 0.45 and total > 5:
-            pos, heading = _fork(pl, pos, heading, z, width, kind)
-            indoor = indoor if rng.random() > 0.25 else not indoor
-            continue
         else:
             seg = Segment(kind, pos, heading, float(rng.uniform(5, 12)), width, z)
+        landing = Segment(kind, seg.end, heading, 3.0, width, seg.z1_m)
+        if seg.kind in ("stairs", "plaza") and not pl.free(landing, ignore_last=0):
+            stuck += 1
+            continue
         if not pl.free(seg):
-            pos, heading = _fork(pl, pos, heading, z, width, kind)
+            stuck += 1
             continue
         pl.add(seg)
         total += seg.length_m
         pos, z = seg.end, seg.z1_m
         if seg.kind in ("stairs", "plaza"):
-            pl.add(Segment(kind, pos, heading, 3.0, width, z))
-            total += 3.0
-            pos = pl.segments[-1].end
-    pl.add(Segment("corridor" if indoor else "path", pos, heading, 6.0, 2.6, z))
-    route = _route_polyline(pl.segments)
-    return _rasterise(seed, pl, route, rng)
+            pl.add(landing)
+            total += landing.length_m
+            pos = landing.end
+        stuck = 0
+    end = Segment("corridor" if indoor else "path", pos, heading, 6.0, 2.6, z)
+    if not pl.free(end):
+        return None
+    pl.add(end)
+    return pl
 
 
 def _fork(
     pl: _Planner, pos: tuple[float, float], heading: float, z: float, width: float, kind: str
-) -> tuple[tuple[float, float], float]:
-    """A junction at `pos`: two or three branches; the walker takes one by its probability,
-    the others become stubs. Headings stay within 90 degrees of east so the route goes on."""
+) -> tuple[tuple[float, float], float, float] | None:
+    """A junction at `pos` with two branches: the walker takes one by its probability, the
+    other becomes a stub. Headings stay within 90 degrees of east so the route goes on.
+    Returns (where the chosen branch ends, its heading, route length gained), or None."""
     rng = pl.rng
     fork_kind = str(rng.choice(["T", "Y", "side"], p=[0.4, 0.35, 0.25]))
     rel = {
@@ -263,33 +293,31 @@ def _fork(
         "Y": (-math.pi / 4, math.pi / 4),
         "side": (0.0, float(rng.choice([-math.pi / 2, math.pi / 2]))),
     }[fork_kind]
-    # a square junction box so branches meet cleanly
-    jl = width
-    junction = Segment(kind, pos, heading, jl, width, z)
+    junction = Segment(kind, pos, heading, width, width, z)
+    if not pl.free(junction):
+        return None
+    before = len(pl.segments)
     centre = ((pos[0] + junction.end[0]) / 2, (pos[1] + junction.end[1]) / 2)
     headings = [_wrap(heading + r) for r in rel]
     probs = rng.dirichlet([2.0] * len(headings))
-    allowed = [abs(h) <= math.pi / 2 + 1e-6 for h in headings]
     options = []
-    for h, ok in zip(headings, allowed, strict=True):
+    for h in headings:
         start = (centre[0] + width / 2 * math.cos(h), centre[1] + width / 2 * math.sin(h))
         seg = Segment(kind, start, h, float(rng.uniform(6, 10)), width, z)
-        options.append((seg, ok and pl.free(seg, ignore_last=0)))
-    if not pl.free(junction):
-        # no room: go straight on with a plain segment
-        return pos, heading
-    pl.add(junction)
-    choosable = [i for i, (_s, ok) in enumerate(options) if ok]
+        fp = _footprint(seg, -0.05)
+        clear = not any(_overlaps(fp, _footprint(o, 0.3)) for o in pl.segments[: before - 1])
+        options.append((seg, clear, clear and abs(h) <= math.pi / 2 + 1e-6))
+    choosable = [i for i, (_s, _clear, ok) in enumerate(options) if ok]
     if not choosable:
-        pl.segments.pop()
-        return pos, heading
+        return None
     p = np.array([probs[i] for i in choosable])
     chosen = int(choosable[int(rng.choice(len(choosable), p=p / p.sum()))])
+    pl.add(junction)
     pl.forks.append(
         Fork(centre, fork_kind, tuple(headings), tuple(float(v) for v in probs), chosen)
     )
-    for i, (seg, _ok) in enumerate(options):
-        if i != chosen and pl.free(seg, ignore_last=0):
+    for i, (seg, clear, _ok) in enumerate(options):
+        if i != chosen and clear:
             pl.add(
                 Segment(
                     seg.kind,
@@ -302,7 +330,11 @@ def _fork(
                 )
             )
     pl.add(options[chosen][0])
-    return options[chosen][0].end, options[chosen][0].heading_rad
+    return (
+        options[chosen][0].end,
+        options[chosen][0].heading_rad,
+        width + options[chosen][0].length_m,
+    )
 
 
 def _wrap(a: float) -> float:
@@ -463,8 +495,209 @@ def _thing(
 ) -> Thing:
     cls, along, across, height, color = _THINGS[kind]
     jitter = rng.integers(-25, 26, 3)
-    col = tuple(int(np.clip(v + j, 0, 255)) for v, j in zip(color, jitter, strict=True))
+    r, g, b = (int(np.clip(v + j, 0, 255)) for v, j in zip(color, jitter, strict=True))
     material = M_CLOTH if cls == HUMAN else (M_DOOR if cls == DOOR else M_SOLID)
     return Thing(
-        kind, cls, (float(p[0]), float(p[1])), (along, across, height), heading, z, col, material
-    )  # type: ignore[arg-type]
+        kind,
+        cls,
+        (float(p[0]), float(p[1])),
+        (along, across, height),
+        heading,
+        z,
+        (r, g, b),
+        material,
+    )
+
+
+# ------------------------------------------------------------------------------ mesh
+_BOX_FACES = np.array(
+    [
+        [0, 2, 1],
+        [0, 3, 2],
+        [4, 5, 6],
+        [4, 6, 7],
+        [0, 1, 5],
+        [0, 5, 4],
+        [1, 2, 6],
+        [1, 6, 5],
+        [2, 3, 7],
+        [2, 7, 6],
+        [3, 0, 4],
+        [3, 4, 7],
+    ],
+    np.int32,
+)
+
+
+def _boxes_to_mesh(
+    corners_xy: NDArray[np.float64], z0: NDArray[np.float64], z1: NDArray[np.float64]
+) -> tuple[NDArray[np.float32], NDArray[np.int32]]:
+    """Boxes from (N, 4, 2) footprints (counter-clockwise) and (N,) bottoms and tops."""
+    n = corners_xy.shape[0]
+    v = np.zeros((n, 8, 3), np.float64)
+    v[:, :4, :2] = corners_xy
+    v[:, 4:, :2] = corners_xy
+    v[:, :4, 2] = z0[:, None]
+    v[:, 4:, 2] = z1[:, None]
+    faces = _BOX_FACES[None, :, :] + (np.arange(n) * 8)[:, None, None]
+    return v.reshape(-1, 3).astype(np.float32), faces.reshape(-1, 3).astype(np.int32)
+
+
+def _rectangles(key: NDArray[np.int64]) -> NDArray[np.int64]:
+    """Maximal-ish rectangles of equal non-zero key: rows of (r0, r1, c0, c1, key), inclusive.
+
+    Runs along each row first, then runs of identical runs down the rows."""
+    h = key.shape[0]
+    padded = np.concatenate([np.zeros((h, 1), key.dtype), key, np.zeros((h, 1), key.dtype)], 1)
+    change = np.diff(padded, axis=1) != 0
+    rr, cc = np.nonzero(change)
+    runs = []
+    for r in np.unique(rr):
+        cols = cc[rr == r]
+        for a, b in itertools.pairwise(cols):
+            k = key[r, a]
+            if k != 0:
+                runs.append((r, a, b - 1, k))
+    if not runs:
+        return np.zeros((0, 5), np.int64)
+    arr = np.array(runs, np.int64)
+    order = np.lexsort((arr[:, 0], arr[:, 3], arr[:, 2], arr[:, 1]))
+    arr = arr[order]
+    out = []
+    start = 0
+    for i in range(1, len(arr) + 1):
+        if (
+            i == len(arr)
+            or arr[i, 1] != arr[start, 1]
+            or arr[i, 2] != arr[start, 2]
+            or arr[i, 3] != arr[start, 3]
+            or arr[i, 0] != arr[i - 1, 0] + 1
+        ):
+            out.append((arr[start, 0], arr[i - 1, 0], arr[start, 1], arr[start, 2], arr[start, 3]))
+            start = i
+    return np.array(out, np.int64)
+
+
+def build_mesh(world: World) -> None:
+    """The triangle mesh of the world with per-face class, material and colour."""
+    o = np.array(world.origin)
+    parts: list[
+        tuple[
+            NDArray[np.float64],
+            NDArray[np.float64],
+            NDArray[np.float64],
+            int,
+            int,
+            tuple[int, int, int],
+        ]
+    ] = []
+    hq = np.round(world.height / 0.01).astype(np.int64)  # centimetres
+    kind = world.kind.astype(np.int64)
+
+    def rect_corners(rects: NDArray[np.int64]) -> NDArray[np.float64]:
+        x0 = o[0] + rects[:, 2] * CELL_M
+        x1 = o[0] + (rects[:, 3] + 1) * CELL_M
+        y0 = o[1] + rects[:, 0] * CELL_M
+        y1 = o[1] + (rects[:, 1] + 1) * CELL_M
+        return np.stack(
+            [
+                np.stack([x0, y0], 1),
+                np.stack([x1, y0], 1),
+                np.stack([x1, y1], 1),
+                np.stack([x0, y1], 1),
+            ],
+            axis=1,
+        )
+
+    ground = np.isin(world.kind, (*WALKABLE_KINDS, GRASS))
+    key = np.where(ground, kind * 100_000 + (hq + 50_000), 0)
+    rects = _rectangles(key)
+    spec = {
+        INDOOR: (FLOOR, M_TILE, (150, 150, 158)),
+        PATH: (FLOOR, M_PAVING, (165, 160, 150)),
+        GRASS: (TERRAIN, M_GRASS, (70, 125, 55)),
+        STAIRS: (STAIR, M_STEP, (175, 170, 165)),
+        PLAZA: (FLOOR, M_PAVING, (180, 172, 160)),
+    }
+    for k, (cls, mat, col) in spec.items():
+        sel = rects[rects[:, 4] // 100_000 == k]
+        if len(sel) == 0:
+            continue
+        top = (sel[:, 4] % 100_000 - 50_000) * 0.01
+        bottom = top - (1.0 if k == STAIRS else 0.15)
+        parts.append((rect_corners(sel), bottom, top, cls, mat, col))
+
+    indoor = np.isin(world.kind, INDOOR_KINDS)
+    grown = cv2.dilate(indoor.astype(np.uint8), np.ones((3, 3), np.uint8)) > 0
+    wall = grown & (world.kind == VOID)
+    # a wall cell stands on the highest indoor floor next to it
+    floor_next = cv2.dilate(
+        np.where(indoor, world.height, -1e3).astype(np.float32), np.ones((3, 3), np.uint8)
+    )
+    wq = np.round(floor_next / 0.01).astype(np.int64)
+    rects = _rectangles(np.where(wall, wq + 50_000, 0))
+    if len(rects):
+        base = ((rects[:, 4] - 50_000) * 0.01).astype(np.float64)
+        parts.append(
+            (
+                rect_corners(rects),
+                base - 1.0,
+                base + WALL_HEIGHT_M + 0.1,
+                WALL,
+                M_WALL,
+                (205, 195, 175),
+            )
+        )
+    rects = _rectangles(np.where(grown, wq + 50_000, 0))
+    if len(rects):
+        base = ((rects[:, 4] - 50_000) * 0.01).astype(np.float64)
+        parts.append(
+            (
+                rect_corners(rects),
+                base + WALL_HEIGHT_M,
+                base + WALL_HEIGHT_M + 0.1,
+                OTHER,
+                M_CEILING,
+                (225, 225, 220),
+            )
+        )
+
+    # open ground beyond the mapped area (dirt), so that no view ends in a void below the sky
+    lo_x, lo_y = o
+    hi_x = o[0] + world.kind.shape[1] * CELL_M
+    hi_y = o[1] + world.kind.shape[0] * CELL_M
+    ground_z = float(world.height.min()) - 0.03
+    corners = np.array(
+        [
+            [
+                [lo_x - 60, lo_y - 60],
+                [hi_x + 60, lo_y - 60],
+                [hi_x + 60, hi_y + 60],
+                [lo_x - 60, hi_y + 60],
+            ]
+        ]
+    )
+    parts.append(
+        (corners, np.array([ground_z - 0.1]), np.array([ground_z]), TERRAIN, M_DIRT, (120, 100, 75))
+    )
+
+    for t in world.things:
+        corners = _box_corners_2d(t.center, t.size[0], t.size[1], t.yaw_rad)[None]
+        zt = np.array([t.z_m + t.size[2]])
+        parts.append((corners, np.array([t.z_m]), zt, t.cls, t.material, t.color))
+
+    verts, faces, fcls, fmat, fcol = [], [], [], [], []
+    n = 0
+    for corners, z0, z1, cls, mat, col in parts:
+        v, f = _boxes_to_mesh(corners, np.asarray(z0, np.float64), np.asarray(z1, np.float64))
+        verts.append(v)
+        faces.append(f + n)
+        n += len(v)
+        fcls.append(np.full(len(f), cls, np.uint8))
+        fmat.append(np.full(len(f), mat, np.uint8))
+        fcol.append(np.tile(np.array(col, np.uint8), (len(f), 1)))
+    world.mesh_vertices = np.concatenate(verts)
+    world.mesh_faces = np.concatenate(faces)
+    world.face_class = np.concatenate(fcls)
+    world.face_material = np.concatenate(fmat)
+    world.face_color = np.concatenate(fcol)
