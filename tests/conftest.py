@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from egonav_data.synth import SynthConfig, write_synthetic_recording
@@ -39,3 +40,29 @@ def tiny_recordings(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]
         out[fmt] = folder / name
         write_synthetic_recording(out[fmt], TINY, fmt)
     return out
+
+
+def assert_keyframe_rule(frames: dict, keyframes: dict, max_late: int = 0) -> None:
+    """Keyframes obey SPEC §3.1: the first frame, then the first frame (with images; at most
+    `max_late` frames after) where the camera turned > 15 deg or moved > 1 m since the last."""
+    from egonav_data.geometry import invert, matrix
+    from egonav_data.keyframes import rotation_angle_deg
+
+    kf = keyframes["frame_index"]
+    t_wc = keyframes["T_world_camera"]
+    assert kf[0] == 0
+    t_wb = matrix(frames["position_m"], frames["orientation_xyzw"])
+    t_bc = invert(t_wb[int(kf[0])]) @ t_wc[0]
+    cams = t_wb @ t_bc
+    for j in range(len(kf) - 1):
+        a, b = int(kf[j]), int(kf[j + 1])
+        if frames["segment_id"][a] != frames["segment_id"][b]:
+            continue
+        fired = [
+            i
+            for i in range(a + 1, b + 1)
+            if rotation_angle_deg(cams[a][:3, :3], cams[i][:3, :3]) > 15.0
+            or np.linalg.norm(cams[i][:3, 3] - cams[a][:3, 3]) > 1.0
+        ]
+        assert fired, f"keyframe {j + 1} at frame {b} without the rule firing"
+        assert b - fired[0] <= max_late, (j, b, fired[0])

@@ -16,6 +16,8 @@ from egonav_data.depth import decode_depth_png
 from egonav_data.geometry import matrix
 from egonav_data.synth import Camera, Renderer, SynthConfig, make_world, write_synthetic_recording
 
+from .conftest import assert_keyframe_rule
+
 
 def test_same_walk_same_dataset_from_mcap_ros1_and_ros2(
     tiny_recordings: dict[str, Path], tmp_path: Path
@@ -46,6 +48,7 @@ def test_ingest_recovers_the_route_and_the_rendered_images(tmp_path: Path) -> No
     rt, rp = np.array(truth["route"]["t_s"]), np.array(truth["route"]["position_m"])
     want = np.stack([np.interp(t_s, rt, rp[:, k]) for k in range(3)], axis=1)
     assert np.abs(f["position_m"] - want).max() < 0.01
+    assert_keyframe_rule(f, load_keyframes(tmp_path / "ds"))
     # the keyframe holds the scene as the camera saw it: depth equals a fresh render where valid
     k = load_keyframes(tmp_path / "ds", images=True)
     assert rec.keyframes == len(k["t_ns"]) >= 3

@@ -12,10 +12,9 @@ from egonav_data import Dataset, IngestConfig, ingest, load_frames, load_keyfram
 from egonav_data.dataset import decode_color_jpeg
 from egonav_data.decode import Deserializer, decode_transforms
 from egonav_data.depth import decode_depth_png
-from egonav_data.keyframes import rotation_angle_deg
 from egonav_data.writers import RecordingWriter
 
-from .conftest import real
+from .conftest import assert_keyframe_rule, real
 
 STEP_NS = 50_000_000
 
@@ -48,18 +47,8 @@ def test_sevenscenes_frames_path_and_keyframe_rule(tmp_path: Path) -> None:
     t_wc = k["T_world_camera"]
     assert k["frame_index"][0] == 0
     assert len(t_wc) == rec.keyframes >= 10
-    cams = _frame_cameras(f, t_wc, k["frame_index"])
-    for j in range(len(t_wc) - 1):
-        a, b = int(k["frame_index"][j]), int(k["frame_index"][j + 1])
-        fired = [
-            i
-            for i in range(a + 1, b + 1)
-            if rotation_angle_deg(cams[a][:3, :3], cams[i][:3, :3]) > 15.0
-            or np.linalg.norm(cams[i][:3, 3] - cams[a][:3, 3]) > 1.0
-        ]
-        assert fired, f"keyframe {j + 1} at frame {b} without the rule firing"
-        # images of 7-Scenes here come every 5th frame (6 Hz): at most 4 grid frames late
-        assert b - fired[0] <= 4
+    # 7-Scenes here has images at 6 Hz: a keyframe may come up to 4 grid frames late
+    assert_keyframe_rule(f, k, max_late=4)
     assert np.array_equal(np.flatnonzero(f["is_keyframe"]), k["frame_index"])
     assert f["keyframe_index"][0] == 0 and f["keyframe_index"][-1] == len(t_wc) - 1
     # intrinsics and images
@@ -70,15 +59,6 @@ def test_sevenscenes_frames_path_and_keyframe_rule(tmp_path: Path) -> None:
     assert rgb.shape == (480, 640, 3) and depth.shape == (480, 640)
     valid = depth[depth > 0]
     assert 0.3 < np.median(valid) < 6.0  # a kitchen, in metres
-
-
-def _frame_cameras(f: dict, t_wc_kf: np.ndarray, kf_frames: np.ndarray) -> np.ndarray:
-    """Camera poses at every frame from the body poses and the keyframes' T_B_C."""
-    from egonav_data.geometry import invert, matrix
-
-    t_wb = matrix(f["position_m"], f["orientation_xyzw"])
-    t_bc = invert(t_wb[int(kf_frames[0])]) @ t_wc_kf[0]
-    return t_wb @ t_bc
 
 
 def test_rs_record_bag_intrinsics_depth_units_and_extrinsic(tmp_path: Path) -> None:

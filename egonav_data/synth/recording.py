@@ -191,7 +191,7 @@ def write_synthetic_recording(
             t_wb = np.eye(4)
             t_wb[:3, :3] = rot[i].as_matrix()
             t_wb[:3, 3] = walk.position_m[i]
-            frame = renderer.render(t_wb @ t_bc)
+            frame = renderer.render(t_wb @ t_bc, float(walk.t_s[i]))
             rgb, depth, labels = _upscale(frame.rgb, frame.depth_m, frame.labels, cam)
             depth = noise.depth(depth)
             rgb = noise.color(rgb)

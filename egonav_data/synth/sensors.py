@@ -12,6 +12,7 @@ import open3d as o3d
 from numpy.typing import NDArray
 
 from .world import (
+    HUMAN,
     M_CEILING,
     M_CLOTH,
     M_DIRT,
@@ -23,6 +24,8 @@ from .world import (
     M_WALL,
     OTHER,
     World,
+    _box_corners_2d,
+    _boxes_to_mesh,
     build_mesh,
 )
 
@@ -79,8 +82,9 @@ class Renderer:
             [(u - camera.cx) / camera.fx, (v - camera.cy) / camera.fy, np.ones_like(u)], axis=-1
         ).reshape(-1, 3)
 
-    def render(self, t_world_camera: NDArray[np.float64]) -> Frame:
-        """The clean view from a camera pose (4, 4), optical frame."""
+    def render(self, t_world_camera: NDArray[np.float64], t_s: float | None = None) -> Frame:
+        """The clean view from a camera pose (4, 4), optical frame; at time `t_s` the people
+        walking about are where they are then (without a time, they are left out)."""
         cam = self.camera
         dirs = self._dirs_cam @ t_world_camera[:3, :3].T
         origin = t_world_camera[:3, 3]
@@ -94,12 +98,51 @@ class Renderer:
         normals = hit["primitive_normals"].numpy()
         ok = np.isfinite(t) & (prim != o3d.t.geometry.RaycastingScene.INVALID_ID)
         pi = np.where(ok, prim, 0).astype(np.int64)
-        labels = np.where(ok, self.world.face_class[pi], OTHER).astype(np.uint8)
+        face_class, face_material, face_color = (
+            self.world.face_class,
+            self.world.face_material,
+            self.world.face_color,
+        )
+        if t_s is not None and self.world.movers:
+            mv = self._movers_scene(t_s)
+            hit2 = mv.cast_rays(tensor, nthreads=self.threads)
+            t2 = hit2["t_hit"].numpy()
+            closer = np.isfinite(t2) & (t2 < np.where(ok, t, np.inf))
+            if closer.any():
+                prim2 = hit2["primitive_ids"].numpy().astype(np.int64)
+                n_static = face_class.size
+                t = np.where(closer, t2, t)
+                normals = np.where(closer[:, None], hit2["primitive_normals"].numpy(), normals)
+                pi = np.where(closer, n_static + prim2, pi)
+                ok = ok | closer
+                k = 12 * len(self.world.movers)
+                face_class = np.concatenate([face_class, np.full(k, HUMAN, np.uint8)])
+                face_material = np.concatenate([face_material, np.full(k, M_CLOTH, np.uint8)])
+                colors = np.repeat(
+                    np.array([m.color for m in self.world.movers], np.uint8), 12, axis=0
+                )
+                face_color = np.concatenate([face_color, colors])
+        labels = np.where(ok, face_class[pi], OTHER).astype(np.uint8)
         depth = np.where(ok & (t < MAX_RANGE_M), t, 0.0).astype(np.float32)
         points = origin + dirs * np.where(ok, t, 0.0)[:, None]
-        rgb = _shade(self.world, pi, ok, points, normals, dirs, t)
+        rgb = _shade(face_color, face_material, pi, ok, points, normals, dirs, t)
         shape = (cam.height, cam.width)
         return Frame(rgb.reshape(*shape, 3), depth.reshape(shape), labels.reshape(shape))
+
+    def _movers_scene(self, t_s: float) -> o3d.t.geometry.RaycastingScene:
+        corners, z0, z1 = [], [], []
+        for m in self.world.movers:
+            (x, y), heading = m.position(t_s)
+            corners.append(_box_corners_2d((x, y), m.size[0], m.size[1], heading))
+            z0.append(m.z_m)
+            z1.append(m.z_m + m.size[2])
+        v, f = _boxes_to_mesh(np.array(corners), np.array(z0), np.array(z1))
+        mesh = o3d.t.geometry.TriangleMesh()
+        mesh.vertex.positions = o3d.core.Tensor(v)  # type: ignore[call-overload]
+        mesh.triangle.indices = o3d.core.Tensor(f)  # type: ignore[call-overload]
+        scene = o3d.t.geometry.RaycastingScene()
+        scene.add_triangles(mesh)
+        return scene
 
 
 def _hash01(
@@ -160,7 +203,8 @@ _LIGHT = np.array([0.35, 0.25, 0.9], np.float32) / np.float32(np.linalg.norm([0.
 
 
 def _shade(
-    world: World,
+    face_color: NDArray[np.uint8],
+    face_material: NDArray[np.uint8],
     prim: NDArray[np.int64],
     ok: NDArray[np.bool_],
     p: NDArray[np.float64],
@@ -175,14 +219,14 @@ def _shade(
         ph = prim[hit]
         pts = p[hit].astype(np.float32)
         nh = n[hit]
-        mats = world.face_material[ph]
+        mats = face_material[ph]
         tex = np.ones(hit.size, np.float32)
         for mat in np.unique(mats):
             sel = mats == mat
             tex[sel] = _texture(int(mat), pts[sel], nh[sel])
         lambert = 0.55 + 0.45 * np.abs(nh @ _LIGHT)
         fog = np.clip(1.0 - t[hit] / 45.0, 0.5, 1.0)
-        out[hit] = world.face_color[ph] * (tex * lambert * fog)[:, None]
+        out[hit] = face_color[ph] * (tex * lambert * fog)[:, None]
     miss = np.flatnonzero(~ok)
     if miss.size:
         d = dirs[miss]

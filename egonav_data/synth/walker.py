@@ -147,5 +147,5 @@ def plan_walk(
         roll,
         speed,
         phase,
-        [(a, float(b)) for a, b in zip(starts, pause_len, strict=True)],
+        [(a, float(b)) for a, b in zip(starts, pause_len, strict=True) if a < duration_s],
     )

@@ -85,6 +85,32 @@ class Thing:
     material: int = M_SOLID
 
 
+@dataclass(frozen=True)
+class Mover:
+    """A person walking to and fro along a straight stretch: from `start` to `end` and back
+    at `speed_mps`, `phase_s` into the cycle at t = 0. Size (along, across, height) in m."""
+
+    start: tuple[float, float]
+    end: tuple[float, float]
+    speed_mps: float
+    phase_s: float
+    z_m: float
+    color: tuple[int, int, int]
+    size: tuple[float, float, float] = (0.3, 0.45, 1.72)
+
+    def position(self, t_s: float) -> tuple[tuple[float, float], float]:
+        """Centre (x, y) and heading at time t."""
+        a, b = np.array(self.start), np.array(self.end)
+        length = float(np.linalg.norm(b - a))
+        period = 2 * length / self.speed_mps
+        u = ((t_s + self.phase_s) % period) * self.speed_mps
+        forward = u <= length
+        along = u if forward else 2 * length - u
+        p = a + (b - a) * (along / max(length, 1e-9))
+        heading = math.atan2(b[1] - a[1], b[0] - a[0]) + (0.0 if forward else math.pi)
+        return (float(p[0]), float(p[1])), heading
+
+
 @dataclass
 class World:
     """The grid (kind, floor height, solid), the things in it, the route and its forks."""
@@ -98,6 +124,7 @@ class World:
     things: list[Thing]
     route: NDArray[np.float64]
     """(N, 2) centre line the walker follows, metres."""
+    movers: list[Mover] = field(default_factory=list)
     mesh_vertices: NDArray[np.float32] = field(default_factory=lambda: np.zeros((0, 3), np.float32))
     mesh_faces: NDArray[np.int32] = field(default_factory=lambda: np.zeros((0, 3), np.int32))
     face_class: NDArray[np.uint8] = field(default_factory=lambda: np.zeros(0, np.uint8))
@@ -155,6 +182,7 @@ class World:
             "segments": [vars(s) | {"end": list(s.end)} for s in self.segments],
             "forks": [vars(f) for f in self.forks],
             "things": [vars(t) for t in self.things],
+            "movers": [vars(m) for m in self.movers],
         }
 
 
@@ -237,7 +265,7 @@ def _plan(rng: np.random.Generator, route_length_m: float, outdoor_share: float)
         roll = rng.random()
         kind = "corridor" if indoor else "path"
         width = float(rng.uniform(2.2, 3.0)) if indoor else float(rng.uniform(2.0, 2.8))
-        if roll < 0.35 and total > 5:
+        if roll < 0.35 and total > 2:
             moved = _fork(pl, pos, heading, z, width, kind)
             if moved is None:
                 stuck += 1
@@ -436,6 +464,7 @@ def _rasterise(
         _paint_rect(kind, height, origin, s, value)
     world = World(seed, origin, kind, height, pl.segments, pl.forks, [], route)
     world.things = _furnish(world, rng)
+    world.movers = _movers(world, rng)
     world._clearance = None
     return world
 
@@ -488,6 +517,36 @@ def _furnish(world: World, rng: np.random.Generator) -> list[Thing]:
                 things.append(_thing(kind, p, seg.heading_rad, seg.z0_m, rng))
             a += float(rng.uniform(2.5, 6.0))
     return things
+
+
+MOVER_LANE_M = 0.95
+"""People walking to and fro keep this far beside a stretch's centre line."""
+
+
+def _movers(world: World, rng: np.random.Generator) -> list[Mover]:
+    """People walking up and down some straight stretches, in a lane beside the centre line,
+    clear of the furniture."""
+    out = []
+    for seg in world.segments:
+        if seg.kind not in ("corridor", "path") or seg.length_m < 6 or rng.random() > 0.35:
+            continue
+        if seg.width_m < 2 * MOVER_LANE_M + 0.1:
+            continue
+        side = 1 if rng.random() < 0.5 else -1
+        c, s = math.cos(seg.heading_rad), math.sin(seg.heading_rad)
+        lane = (-side * MOVER_LANE_M * s, side * MOVER_LANE_M * c)
+        a = (seg.start[0] + 1.0 * c + lane[0], seg.start[1] + 1.0 * s + lane[1])
+        b = (seg.end[0] - 1.0 * c + lane[0], seg.end[1] - 1.0 * s + lane[1])
+        pts = np.linspace(a, b, 20)
+        if world.clearance_m(pts).min() < 0.3:
+            continue
+        r, g, bl = (int(v) for v in rng.integers(40, 200, 3))
+        out.append(
+            Mover(
+                a, b, float(rng.uniform(0.9, 1.4)), float(rng.uniform(0, 20)), seg.z0_m, (r, g, bl)
+            )
+        )
+    return out
 
 
 def _thing(

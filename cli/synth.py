@@ -1,0 +1,125 @@
+"""egonav-synth: a synthetic recording that looks like the real thing."""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+import click
+
+from egonav_data.synth import SPLITS, SynthConfig, write_synthetic_recording
+from egonav_data.writers import FORMATS
+
+from .common import handle_errors
+
+
+def parse_resolution(value: str) -> tuple[int, int]:
+    w, sep, h = value.lower().partition("x")
+    if not sep or not w.isdigit() or not h.isdigit():
+        raise click.BadParameter(
+            f"{value!r} is not WIDTHxHEIGHT, e.g. 848x480", param_hint="--resolution"
+        )
+    return int(w), int(h)
+
+
+@click.command(context_settings={"help_option_names": ["-h", "--help"]})
+@click.option(
+    "-o",
+    "--output",
+    required=True,
+    type=click.Path(path_type=Path),
+    help="The recording: FILE.mcap, FILE.bag, or a folder for --format ros2-bag.",
+)
+@click.option("--seed", default=0, show_default=True, type=click.IntRange(0, None))
+@click.option("--duration", default=30.0, show_default=True, type=float, help="Seconds.")
+@click.option("--resolution", default="848x480", show_default=True, help="WIDTHxHEIGHT.")
+@click.option(
+    "--split",
+    type=click.Choice(SPLITS),
+    default="train",
+    show_default=True,
+    help="Scenes of each split come from disjoint seeds.",
+)
+@click.option("--format", "fmt", type=click.Choice(FORMATS), default="mcap", show_default=True)
+@click.option("--rgbd-hz", default=15.0, show_default=True, type=float, help="15 to 30.")
+@click.option("--pose-hz", default=200.0, show_default=True, type=float)
+@click.option(
+    "--outdoor-share",
+    default=0.4,
+    show_default=True,
+    type=float,
+    help="Share of outdoor stretches (paths, plazas) in the route, 0 to 1.",
+)
+@click.option(
+    "--drift",
+    default=0.0,
+    show_default=True,
+    type=float,
+    help="Odometry drift, m per square-root second (0: the truth).",
+)
+@click.option("--joints", is_flag=True, help="Also write leg joint states (/joint_states).")
+@click.option("--no-depth-noise", is_flag=True, help="Perfect depth (for checks).")
+@click.option("--no-semantic", is_flag=True, help="Leave out the ground-truth class topic.")
+@click.option(
+    "--threads",
+    default=0,
+    show_default=True,
+    type=click.IntRange(0, 256),
+    help="Ray-casting threads (0: all cores).",
+)
+@click.option(
+    "--preview",
+    "preview",
+    default=0,
+    show_default=True,
+    type=click.IntRange(0, 12),
+    help="Also write OUTPUT.top.png and OUTPUT.frames.png with this many frames.",
+)
+@handle_errors
+def main(
+    output: Path,
+    seed: int,
+    duration: float,
+    resolution: str,
+    split: str,
+    fmt: str,
+    rgbd_hz: float,
+    pose_hz: float,
+    outdoor_share: float,
+    drift: float,
+    joints: bool,
+    no_depth_noise: bool,
+    no_semantic: bool,
+    threads: int,
+    preview: int,
+) -> None:
+    """Write a synthetic walk: MCAP (ROS 2 CDR) by default, with realsense-ros topics,
+    200 Hz odometry, RGB-D, /tf_static and ground-truth classes, and OUTPUT.json beside it
+    with the truth (scene, route, branch choices, seed). Same settings, same bytes."""
+    width, height = parse_resolution(resolution)
+    cfg = SynthConfig(
+        duration_s=duration,
+        width=width,
+        height=height,
+        rgbd_hz=rgbd_hz,
+        pose_hz=pose_hz,
+        seed=seed,
+        split=split,
+        outdoor_share=outdoor_share,
+        depth_noise=not no_depth_noise,
+        drift_m_per_sqrt_s=drift,
+        joints=joints,
+        semantic=not no_semantic,
+        threads=threads,
+    )
+    t0 = time.perf_counter()
+    truth = write_synthetic_recording(output, cfg, fmt, preview=preview)
+    forks = truth["branch_choices"]
+    click.echo(
+        f"{output}: {duration:g} s, {width}x{height} RGB-D at {rgbd_hz:g} Hz, poses at "
+        f"{pose_hz:g} Hz, {split} scene {cfg.world_seed}, {len(forks)} forks, "
+        f"written in {time.perf_counter() - t0:.1f} s"
+    )
+    click.echo(f"truth: {output}.json")
+    if preview:
+        click.echo(f"preview: {output}.top.png, {output}.frames.png")
