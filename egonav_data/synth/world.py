@@ -35,7 +35,7 @@ M_TILE, M_PAVING, M_GRASS, M_WALL, M_STEP, M_DOOR, M_CEILING, M_SOLID, M_CLOTH, 
 class Segment:
     """A straight piece of the network: centre line from `start`, `heading_rad`, `length_m`."""
 
-    kind: str  # corridor | path | plaza | stairs
+    kind: str  # corridor | path | plaza | stairs | room | doorway
     start: tuple[float, float]
     heading_rad: float
     length_m: float
@@ -57,7 +57,7 @@ class Segment:
 
     @property
     def indoor(self) -> bool:
-        return self.kind in ("corridor", "stairs")
+        return self.kind in ("corridor", "stairs", "room", "doorway")
 
 
 @dataclass(frozen=True)
@@ -280,6 +280,15 @@ def _plan(rng: np.random.Generator, route_length_m: float, outdoor_share: float)
             n = int(rng.integers(6, 12))
             rise = STEP_RISE_M * n * (1 if rng.random() < 0.5 else -1)
             seg = Segment("stairs", pos, heading, n * STEP_RUN_M, min(width, 2.4), z, rise)
+        elif indoor and roll < 0.62 and total > 4:
+            room = _room(pl, pos, heading, z, width)
+            if room is None:
+                stuck += 1
+                continue
+            pos, gained = room
+            total += gained
+            stuck = 0
+            continue
         elif not indoor and roll < 0.47 and total > 8:
             seg = Segment(
                 "plaza", pos, heading, float(rng.uniform(12, 18)), float(rng.uniform(10, 16)), z
@@ -306,6 +315,29 @@ def _plan(rng: np.random.Generator, route_length_m: float, outdoor_share: float)
         return None
     pl.add(end)
     return pl
+
+
+DOORWAY_WIDTH_M = 1.5
+
+
+def _room(
+    pl: _Planner, pos: tuple[float, float], heading: float, z: float, width: float
+) -> tuple[tuple[float, float], float] | None:
+    """A room behind a door: doorway, room, doorway, a stretch of corridor; returns where it
+    ends and the route length it adds, or None where it does not fit."""
+    rng = pl.rng
+    length, room_w = float(rng.uniform(6.0, 9.0)), float(rng.uniform(5.0, 7.5))
+    d_in = Segment("doorway", pos, heading, 0.3, DOORWAY_WIDTH_M, z)
+    room = Segment("room", d_in.end, heading, length, room_w, z)
+    d_out = Segment("doorway", room.end, heading, 0.3, DOORWAY_WIDTH_M, z)
+    after = Segment("corridor", d_out.end, heading, 3.0, width, z)
+    before = len(pl.segments)
+    for seg in (d_in, room, d_out, after):
+        if not pl.free(seg):  # each piece may touch the one before it
+            del pl.segments[before:]
+            return None
+        pl.add(seg)
+    return after.end, 0.6 + length + after.length_m
 
 
 def _fork(
@@ -460,7 +492,14 @@ def _rasterise(
         if s.kind == "path":
             _paint_rect(kind, height, origin, s, GRASS, widen=3.0, only_void=True)
     for s in pl.segments:
-        value = {"corridor": INDOOR, "stairs": STAIRS, "path": PATH, "plaza": PLAZA}[s.kind]
+        value = {
+            "corridor": INDOOR,
+            "stairs": STAIRS,
+            "path": PATH,
+            "plaza": PLAZA,
+            "room": INDOOR,
+            "doorway": INDOOR,
+        }[s.kind]
         _paint_rect(kind, height, origin, s, value)
     world = World(seed, origin, kind, height, pl.segments, pl.forks, [], route)
     world.things = _furnish(world, rng)
@@ -477,6 +516,7 @@ _THINGS = {  # kind: (class, along, across, height, colour, on which segments)
     "person": (HUMAN, 0.45, 0.3, 1.72, (70, 60, 140)),
     "pillar": (WALL, 0.5, 0.5, WALL_HEIGHT_M, (190, 185, 175)),
     "door": (DOOR, 1.0, 0.06, 2.1, (110, 70, 40)),
+    "door_open": (DOOR, 0.9, 0.05, 2.1, (120, 75, 45)),
 }
 
 
@@ -487,10 +527,19 @@ def _furnish(world: World, rng: np.random.Generator) -> list[Thing]:
     def near_fork(p: tuple[float, float]) -> bool:
         return bool(fork_pts.size) and bool(np.min(np.linalg.norm(fork_pts - p, axis=1)) < 3.5)
 
-    for seg in world.segments:
+    for k, seg in enumerate(world.segments):
+        c, s = math.cos(seg.heading_rad), math.sin(seg.heading_rad)
+        if seg.kind == "doorway":
+            # the door stands open into the room, against the wall beside the doorway
+            into_room = k + 1 < len(world.segments) and world.segments[k + 1].kind == "room"
+            base = seg.end if into_room else seg.start
+            ahead = 0.5 if into_room else -0.5
+            side = DOORWAY_WIDTH_M / 2 + 0.05
+            p = (base[0] + ahead * c - side * s, base[1] + ahead * s + side * c)
+            things.append(_thing("door_open", p, seg.heading_rad, seg.z0_m, rng))
+            continue
         if seg.kind == "stairs" or seg.length_m < 4:
             continue
-        c, s = math.cos(seg.heading_rad), math.sin(seg.heading_rad)
         if seg.kind == "plaza":
             for a in np.arange(2.0, seg.length_m - 1.5, 4.0):
                 for side in (-1, 1):
@@ -502,11 +551,10 @@ def _furnish(world: World, rng: np.random.Generator) -> list[Thing]:
         a = float(rng.uniform(1.5, 3.0))
         while a < seg.length_m - 1.5:
             side = 1 if rng.random() < 0.5 else -1
-            options = (
-                ["bench", "bin", "planter", "person"]
-                if seg.kind == "path"
-                else ["bench", "bin", "person", "door", "door"]
-            )
+            options = {
+                "path": ["bench", "bin", "planter", "person"],
+                "room": ["bench", "planter", "bin", "person", "bench"],
+            }.get(seg.kind, ["bench", "bin", "person", "door", "door"])
             kind = str(rng.choice(options))
             depth = _THINGS[kind][2]
             off = side * (seg.width_m / 2 - depth / 2 - (0.0 if kind == "door" else 0.08))
