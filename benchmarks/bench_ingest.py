@@ -52,26 +52,25 @@ def run(code: str, *args: str) -> list[float]:
     return [float(v) for v in out]
 
 
-def make_recording(path: Path, duration: float, width: int, height: int) -> None:
-    from egonav_data.synth import SynthConfig, write_synthetic_recording
+MAKE = """
+import sys
+from egonav_data.synth import SynthConfig, write_synthetic_recording
+w, h = map(int, sys.argv[3].split("x"))
+spec = SynthConfig(duration_s=float(sys.argv[2]), width=w, height=h, rgbd_hz=30.0,
+                   pose_hz=200.0, semantic=False, render_downscale=2)
+write_synthetic_recording(sys.argv[1], spec)
+"""
 
+
+def make_recording(path: Path, duration: float, width: int, height: int) -> None:
+    """In a process of its own, so that its memory does not count in the ingest figures."""
     if path.exists():
         return
-    spec = SynthConfig(
-        duration_s=duration,
-        width=width,
-        height=height,
-        rgbd_hz=30.0,
-        pose_hz=200.0,
-        semantic=False,
-        render_downscale=2,
-    )
     t = time.perf_counter()
-    write_synthetic_recording(path, spec)
-    print(
-        f"wrote {path} ({path.stat().st_size / 1e9:.2f} GB) in {time.perf_counter() - t:.0f} s",
-        flush=True,
-    )
+    subprocess.run([sys.executable, "-c", MAKE, str(path), str(duration), f"{width}x{height}"],
+                   check=True, cwd=ROOT)
+    print(f"wrote {path} ({path.stat().st_size / 1e9:.2f} GB) in {time.perf_counter() - t:.0f} s",
+          flush=True)
 
 
 def main() -> None:

@@ -692,8 +692,12 @@ def ingest_recording(
     recording_id: str | None = None,
     force: bool = False,
     progress: ProgressFn | None = None,
+    threaded_hash: bool = True,
 ) -> RecordingReport:
-    """Ingest one recording into a dataset; never raises for a bad recording (see `.status`)."""
+    """Ingest one recording into a dataset; never raises for a bad recording (see `.status`).
+
+    The source's SHA-256 is computed from the bytes the first pass reads (the file is read
+    once); `threaded_hash` runs it on a thread of its own, worth it while cores are idle."""
     cfg = config or IngestConfig()
     src = Path(source)
     rid = recording_id or recording_id_for(src)
@@ -709,52 +713,51 @@ def ingest_recording(
         if not src.exists():
             raise RecordingError(f"recording {str(src)!r} does not exist")
         ds.remove_temporaries(rid)
-        with cf.ThreadPoolExecutor(1) as pool:
-            sha = pool.submit(sha256_of, src)
-            old = ds.marker(rid)
-            if (
-                old
-                and old.get("status") == "done"
-                and not force
-                and old.get("config_hash") == cfg.hash()
-                and old.get("source_sha256") == sha.result()
-            ):
-                counts = old.get("counts", {})
-                report.status = "skipped"
-                report.frames = int(counts.get("frames", 0))
-                report.keyframes = int(counts.get("keyframes", 0))
-                report.segments = int(counts.get("segments", 0))
-                report.gaps = int(counts.get("gaps", 0))
-                return report
-            with open_recording(src) as rec:
-                opened = rec
-                details = _process(rec, ds, cfg, rid, report, progress)
-            report.status = "done"
-            report.seconds = time.perf_counter() - t0
-            write_json_atomic(
-                ds.marker_path(rid),
-                {
-                    "recording_id": rid,
-                    "source": str(src.resolve()),
-                    "source_format": rec.format,
-                    "source_sha256": sha.result(),
-                    "config_hash": cfg.hash(),
-                    "config": cfg.to_dict(),
-                    "status": "done",
-                    "counts": {
-                        "frames": report.frames,
-                        "keyframes": report.keyframes,
-                        "segments": report.segments,
-                        "gaps": report.gaps,
-                        "dropped_messages": report.dropped.as_dict(),
-                    },
-                    "warnings": report.warnings,
-                    "tool_version": __version__,
-                    "ingested_unix_s": round(time.time(), 3),
-                    "seconds": round(report.seconds, 3),
-                    **details,
+        old = ds.marker(rid)
+        if (
+            old
+            and old.get("status") == "done"
+            and not force
+            and old.get("config_hash") == cfg.hash()
+            and old.get("source_sha256") == sha256_of(src)
+        ):
+            counts = old.get("counts", {})
+            report.status = "skipped"
+            report.frames = int(counts.get("frames", 0))
+            report.keyframes = int(counts.get("keyframes", 0))
+            report.segments = int(counts.get("segments", 0))
+            report.gaps = int(counts.get("gaps", 0))
+            return report
+        with open_recording(src, threaded_hash=threaded_hash) as rec:
+            opened = rec
+            details = _process(rec, ds, cfg, rid, report, progress)
+            digest = rec.sha256()
+        report.status = "done"
+        report.seconds = time.perf_counter() - t0
+        write_json_atomic(
+            ds.marker_path(rid),
+            {
+                "recording_id": rid,
+                "source": str(src.resolve()),
+                "source_format": rec.format,
+                "source_sha256": digest,
+                "config_hash": cfg.hash(),
+                "config": cfg.to_dict(),
+                "status": "done",
+                "counts": {
+                    "frames": report.frames,
+                    "keyframes": report.keyframes,
+                    "segments": report.segments,
+                    "gaps": report.gaps,
+                    "dropped_messages": report.dropped.as_dict(),
                 },
-            )
+                "warnings": report.warnings,
+                "tool_version": __version__,
+                "ingested_unix_s": round(time.time(), 3),
+                "seconds": round(report.seconds, 3),
+                **details,
+            },
+        )
     except EgonavDataError as exc:
         report.status, report.reason = "failed", str(exc)
     except (OSError, MemoryError) as exc:
@@ -821,10 +824,15 @@ def parse_shard(spec: str | tuple[int, int] | None) -> tuple[int, int] | None:
     return int(m.group(1)), int(m.group(2))
 
 
-def _worker(args: tuple[str, str, dict[str, Any], str, bool]) -> RecordingReport:
-    source, root, cfg_dict, rid, force = args
+def _worker(args: tuple[str, str, dict[str, Any], str, bool, bool]) -> RecordingReport:
+    source, root, cfg_dict, rid, force, threaded_hash = args
     return ingest_recording(
-        source, Dataset.open(root), IngestConfig.from_dict(cfg_dict), rid, force
+        source,
+        Dataset.open(root),
+        IngestConfig.from_dict(cfg_dict),
+        rid,
+        force,
+        threaded_hash=threaded_hash,
     )
 
 
@@ -878,6 +886,9 @@ def ingest(
     todo = list(zip(paths, ids, strict=True))
     if sh is not None:
         todo = [item for k, item in enumerate(todo) if k % sh[1] == sh[0]]
+    busy = min(workers, max(len(todo), 1))
+    # a hashing thread pays while a core is idle; with every core ingesting it only competes
+    threaded_hash = busy < (os.cpu_count() or 1)
     if workers == 1 or len(todo) <= 1:
         with tqdm(
             total=len(todo), unit="rec", disable=not progress, desc="recordings", position=0
@@ -886,7 +897,9 @@ def ingest(
                 with tqdm(
                     unit="msg", disable=not progress, desc=rid[:30], leave=False, position=1
                 ) as msgs:
-                    r = ingest_recording(p, ds, cfg, rid, force, msgs.update)
+                    r = ingest_recording(
+                        p, ds, cfg, rid, force, msgs.update, threaded_hash=threaded_hash
+                    )
                 report.recordings.append(r)
                 bar.update(1)
         return report
@@ -894,7 +907,9 @@ def ingest(
     results: dict[int, RecordingReport] = {}
     with cf.ProcessPoolExecutor(min(workers, len(todo)), mp_context=ctx) as pool:
         futs = {
-            pool.submit(_worker, (str(p), str(ds.root), cfg.to_dict(), rid, force)): k
+            pool.submit(
+                _worker, (str(p), str(ds.root), cfg.to_dict(), rid, force, threaded_hash)
+            ): k
             for k, (p, rid) in enumerate(todo)
         }
         with tqdm(total=len(todo), unit="rec", disable=not progress, desc="recordings") as bar:

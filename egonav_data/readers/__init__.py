@@ -87,10 +87,12 @@ def detect_format(path: Path) -> Opener | None:
     return None
 
 
-def open_recording(path: str | Path) -> Recording:
+def open_recording(path: str | Path, *, threaded_hash: bool = True) -> Recording:
     """Open any supported recording; use it as a context manager.
 
     Raises RecordingError naming the path and the supported formats when it is not one.
+    `threaded_hash`: where the reader hashes the file as it reads it (MCAP, ROS 1 bags), do
+    it on a thread of its own.
     """
     p = Path(path)
     if not p.exists():
@@ -100,6 +102,12 @@ def open_recording(path: str | Path) -> Recording:
         kind = "folder" if p.is_dir() else "file"
         raise RecordingError(
             f"{str(p)!r} is a {kind} of no supported recording format. Supported: {SUPPORTED}"
+        )
+    if opener in (McapRecording, Ros1BagRecording):
+        return (
+            McapRecording(p, threaded_hash)
+            if opener is McapRecording
+            else Ros1BagRecording(p, threaded_hash)
         )
     return opener(p)
 

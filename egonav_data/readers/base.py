@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import hashlib
+import queue
+import threading
 from collections.abc import Collection, Hashable, Iterable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
@@ -43,6 +45,10 @@ class Recording(Protocol):
 
     def warn(self, message: str) -> None: ...
 
+    def sha256(self) -> str:
+        """The SHA-256 of the source (a file's bytes; a folder's files in sorted order)."""
+        ...
+
     def definitions(self) -> dict[str, str]: ...
 
     def close(self) -> None: ...
@@ -79,6 +85,9 @@ class RecordingBase:
 
     def extras(self) -> RecordingExtras:
         return RecordingExtras()
+
+    def sha256(self) -> str:
+        return sha256_of(self.path)
 
     def warn(self, message: str) -> None:
         """Note a problem once, however many passes over the file meet it."""
@@ -122,6 +131,75 @@ class ScanningRecording(RecordingBase):
     def definitions(self) -> dict[str, str]:
         self.topics()
         return dict(self._defs)
+
+
+class HashingFile:
+    """A binary file that computes its own SHA-256 from the bytes its reader reads in order.
+
+    Reads that continue where the hashed part ends are hashed (in a thread, so the hash runs
+    beside the parsing, or inline where every core is busy anyway); reads elsewhere (seeks to
+    an index, a second pass) are not. `hexdigest()` reads and hashes whatever was not read,
+    so the digest is the file's whatever the reader did: the file is read once, not twice.
+    """
+
+    def __init__(self, path: Path, threaded: bool = True) -> None:
+        self._fh = path.open("rb")
+        self._size = path.stat().st_size
+        self._hash = hashlib.sha256()
+        self._upto = 0
+        self._queue: queue.Queue[bytes | None] | None = None
+        self._thread: threading.Thread | None = None
+        if threaded:
+            self._queue = queue.Queue(maxsize=16)
+            self._thread = threading.Thread(target=self._drain, daemon=True)
+            self._thread.start()
+
+    def _drain(self) -> None:
+        assert self._queue is not None
+        while (block := self._queue.get()) is not None:
+            self._hash.update(block)
+
+    def _feed(self, data: bytes) -> None:
+        if self._queue is not None:
+            self._queue.put(data)
+        else:
+            self._hash.update(data)
+
+    def read(self, n: int = -1) -> bytes:
+        pos = self._fh.tell()
+        data = self._fh.read(n)
+        end = pos + len(data)
+        if pos <= self._upto < end:
+            self._feed(data[self._upto - pos :] if pos < self._upto else data)
+            self._upto = end
+        return data
+
+    def seek(self, offset: int, whence: int = 0) -> int:
+        return self._fh.seek(offset, whence)
+
+    def tell(self) -> int:
+        return self._fh.tell()
+
+    def hexdigest(self) -> str:
+        """The file's SHA-256, reading the parts not read yet."""
+        pos = self._fh.tell()
+        self._fh.seek(self._upto)
+        while self._upto < self._size:
+            if not self.read(8 << 20):
+                break
+        self._fh.seek(pos)
+        self._stop()
+        return self._hash.hexdigest()
+
+    def _stop(self) -> None:
+        if self._thread is not None and self._queue is not None:
+            self._queue.put(None)
+            self._thread.join()
+            self._thread = None
+
+    def close(self) -> None:
+        self._stop()
+        self._fh.close()
 
 
 def normalize_msgtype(name: str) -> str:

@@ -12,14 +12,14 @@ import zlib
 from collections import defaultdict
 from collections.abc import Callable, Collection, Hashable, Iterable, Iterator
 from pathlib import Path
-from typing import Any, BinaryIO, cast
+from typing import Any, cast
 
 import lz4.frame
 import zstandard
 
 from ..errors import RecordingError
 from ..types import MessageEncoding, RawMessage, TopicInfo
-from .base import ScanningRecording, normalize_msgtype
+from .base import HashingFile, ScanningRecording, normalize_msgtype
 
 MAGIC = b"\x89MCAP0\r\n"
 OP_HEADER, OP_FOOTER, OP_SCHEMA, OP_CHANNEL, OP_MESSAGE, OP_CHUNK = (
@@ -52,6 +52,9 @@ def _pair(loc: Hashable) -> tuple[int, int]:
     return int(pair[0]), int(pair[1])
 
 
+_SKIP_BUFFER = memoryview(bytearray(1 << 20))
+
+
 class _ChunkStream:
     """The records of one compressed chunk, decompressed only as far as they are read."""
 
@@ -77,10 +80,19 @@ class _ChunkStream:
         return parts[0] if len(parts) == 1 else b"".join(parts)
 
     def skip(self, n: int) -> None:
+        """Decompress and drop n bytes (into one reused buffer: no allocation per call)."""
+        if self._zstd is None:
+            while n > 0:
+                step = min(n, 1 << 20)
+                self.read(step)
+                n -= step
+            return
+        view = _SKIP_BUFFER
         while n > 0:
-            step = min(n, 1 << 20)
-            self.read(step)
-            n -= step
+            got = self._zstd.readinto(view[: min(n, len(view))])
+            if not got:
+                raise ValueError("chunk ends before its stated size")
+            n -= got
 
 
 class _Channel:
@@ -95,11 +107,11 @@ class McapRecording(ScanningRecording):
 
     format = "mcap"
 
-    def __init__(self, path: Path) -> None:
+    def __init__(self, path: Path, threaded_hash: bool = True) -> None:
         self.path = path
         self.warnings: list[str] = []
         self._size = path.stat().st_size
-        self._fh: BinaryIO = path.open("rb")
+        self._fh = HashingFile(path, threaded_hash)
         if self._fh.read(8) != MAGIC:
             self._fh.close()
             raise RecordingError(f"{path} is not an MCAP file (bad magic bytes)")
@@ -111,6 +123,9 @@ class McapRecording(ScanningRecording):
 
     def close(self) -> None:
         self._fh.close()
+
+    def sha256(self) -> str:
+        return self._fh.hexdigest()
 
     # ---------------------------------------------------------------- records
     def _register(self, op: int, buf: memoryview | bytes, off: int) -> None:
@@ -195,7 +210,7 @@ class McapRecording(ScanningRecording):
             elif op in (OP_DATA_END, OP_FOOTER):
                 return
             else:
-                fh.seek(length, 1)
+                fh.read(length)  # read, not seek: the file hashes itself as it is read
             pos += 9 + length
 
     def _inner(

@@ -11,13 +11,13 @@ import struct
 from collections import defaultdict
 from collections.abc import Collection, Hashable, Iterable, Iterator
 from pathlib import Path
-from typing import BinaryIO, cast
+from typing import cast
 
 import lz4.frame
 
 from ..errors import RecordingError
 from ..types import RawMessage, TopicInfo
-from .base import ScanningRecording, normalize_msgtype
+from .base import HashingFile, ScanningRecording, normalize_msgtype
 
 MAGIC = b"#ROSBAG V2.0\n"
 OP_MSG, OP_BAG_HEADER, OP_INDEX, OP_CHUNK, OP_CHUNK_INFO, OP_CONNECTION = 2, 3, 4, 5, 6, 7
@@ -52,11 +52,11 @@ class Ros1BagRecording(ScanningRecording):
 
     format = "rosbag1"
 
-    def __init__(self, path: Path) -> None:
+    def __init__(self, path: Path, threaded_hash: bool = True) -> None:
         self.path = path
         self.warnings: list[str] = []
         self._size = path.stat().st_size
-        self._fh: BinaryIO = path.open("rb")
+        self._fh = HashingFile(path, threaded_hash)
         if self._fh.read(len(MAGIC)) != MAGIC:
             self._fh.close()
             raise RecordingError(
@@ -69,6 +69,9 @@ class Ros1BagRecording(ScanningRecording):
 
     def close(self) -> None:
         self._fh.close()
+
+    def sha256(self) -> str:
+        return self._fh.hexdigest()
 
     def _read_record(self, pos: int) -> tuple[dict[str, memoryview | bytes], bytes] | None:
         fh = self._fh
