@@ -67,10 +67,15 @@ def make_recording(path: Path, duration: float, width: int, height: int) -> None
     if path.exists():
         return
     t = time.perf_counter()
-    subprocess.run([sys.executable, "-c", MAKE, str(path), str(duration), f"{width}x{height}"],
-                   check=True, cwd=ROOT)
-    print(f"wrote {path} ({path.stat().st_size / 1e9:.2f} GB) in {time.perf_counter() - t:.0f} s",
-          flush=True)
+    subprocess.run(
+        [sys.executable, "-c", MAKE, str(path), str(duration), f"{width}x{height}"],
+        check=True,
+        cwd=ROOT,
+    )
+    print(
+        f"wrote {path} ({path.stat().st_size / 1e9:.2f} GB) in {time.perf_counter() - t:.0f} s",
+        flush=True,
+    )
 
 
 def main() -> None:
