@@ -75,7 +75,13 @@ def plot_trajectory(
 )
 @click.option("--duration", default=30.0, show_default=True, type=float, help="Seconds.")
 @click.option("--resolution", default="424x240", show_default=True, help="WIDTHxHEIGHT.")
-@click.option("--seed", default=0, show_default=True, type=int)
+@click.option(
+    "--seed",
+    default=2,
+    show_default=True,
+    type=int,
+    help="Scene seed (the default walk has a fork and stairs in its 30 s).",
+)
 @handle_errors
 def main(output: Path, duration: float, resolution: str, seed: int) -> None:
     """Make a synthetic walk, ingest it, and summarise the dataset.
