@@ -95,8 +95,7 @@ def frames_sheet(
         axes[row, 0].imshow(rgb)
         axes[row, 0].set_ylabel(f"t = {t:.1f} s")
         shown = np.where(depth > 0, depth, np.nan)
-        cmap = plt.get_cmap("turbo").copy()
-        cmap.set_bad("black")
+        cmap = plt.get_cmap("turbo").with_extremes(bad="black")
         im = axes[row, 1].imshow(shown, cmap=cmap, vmin=0, vmax=10)
         axes[row, 2].imshow(CLASS_COLORS[labels])
         for ax in axes[row]:
