@@ -22,6 +22,23 @@ def parse_resolution(value: str) -> tuple[int, int]:
     return int(w), int(h)
 
 
+_SUFFIXES = {".mcap": "mcap", ".bag": "ros1-bag"}
+
+
+def _format_for(output: Path, fmt: str | None) -> str:
+    """The container from --format, or from OUTPUT's suffix; a mismatch is a usage error."""
+    implied = _SUFFIXES.get(output.suffix.lower(), "ros2-bag")
+    if fmt is None:
+        return implied
+    if fmt != implied:
+        want = {"mcap": "FILE.mcap", "ros1-bag": "FILE.bag"}.get(fmt, "a folder name")
+        raise click.BadParameter(
+            f"--format {fmt} does not fit {str(output)!r}; name it {want} or leave --format out",
+            param_hint="--format",
+        )
+    return fmt
+
+
 @click.command(context_settings={"help_option_names": ["-h", "--help"]})
 @click.option(
     "-o",
@@ -30,7 +47,13 @@ def parse_resolution(value: str) -> tuple[int, int]:
     type=click.Path(path_type=Path),
     help="The recording: FILE.mcap, FILE.bag, or a folder for --format ros2-bag.",
 )
-@click.option("--seed", default=0, show_default=True, type=click.IntRange(0, None))
+@click.option(
+    "--seed",
+    default=0,
+    show_default=True,
+    type=click.IntRange(0, None),
+    help="Scene seed; with --split it picks the scene.",
+)
 @click.option("--duration", default=30.0, show_default=True, type=float, help="Seconds.")
 @click.option("--resolution", default="848x480", show_default=True, help="WIDTHxHEIGHT.")
 @click.option(
@@ -40,9 +63,15 @@ def parse_resolution(value: str) -> tuple[int, int]:
     show_default=True,
     help="Scenes of each split come from disjoint seeds.",
 )
-@click.option("--format", "fmt", type=click.Choice(FORMATS), default="mcap", show_default=True)
+@click.option(
+    "--format",
+    "fmt",
+    type=click.Choice(FORMATS),
+    default=None,
+    help="Container; default from OUTPUT: .mcap, .bag (ROS 1), else a ROS 2 bag folder.",
+)
 @click.option("--rgbd-hz", default=15.0, show_default=True, type=float, help="15 to 30.")
-@click.option("--pose-hz", default=200.0, show_default=True, type=float)
+@click.option("--pose-hz", default=200.0, show_default=True, type=float, help="Odometry rate.")
 @click.option(
     "--outdoor-share",
     default=0.4,
@@ -82,7 +111,7 @@ def main(
     duration: float,
     resolution: str,
     split: str,
-    fmt: str,
+    fmt: str | None,
     rgbd_hz: float,
     pose_hz: float,
     outdoor_share: float,
@@ -97,6 +126,7 @@ def main(
     200 Hz odometry, RGB-D, /tf_static and ground-truth classes, and OUTPUT.json beside it
     with the truth (scene, route, branch choices, seed). Same settings, same bytes."""
     width, height = parse_resolution(resolution)
+    fmt = _format_for(output, fmt)
     cfg = SynthConfig(
         duration_s=duration,
         width=width,

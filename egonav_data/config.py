@@ -18,7 +18,7 @@ from typing import Any
 
 from .errors import ConfigError
 
-ROLES = ("pose", "color", "depth", "color_info", "depth_info", "semantic", "joints", "imu")
+ROLES = ("pose", "color", "depth", "color_info", "depth_info", "semantic", "joints")
 WORLD_UP_AXES = ("+x", "-x", "+y", "-y", "+z", "-z")
 TIME_SOURCES = ("header", "log")
 

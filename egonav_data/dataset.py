@@ -74,7 +74,7 @@ KEYFRAMES_SCHEMA = pa.schema(
 )
 
 
-def _tmp_name(target: Path) -> Path:
+def temporary_path(target: Path) -> Path:
     tag = f"{socket.gethostname()}-{os.getpid()}-{uuid.uuid4().hex[:8]}"
     return target.parent / f"{TMP_PREFIX}{target.name}.{tag}"
 
@@ -83,7 +83,7 @@ def _tmp_name(target: Path) -> Path:
 def atomic_path(target: Path) -> Iterator[Path]:
     """A temporary path to write; renamed onto `target` on success, removed on failure."""
     target.parent.mkdir(parents=True, exist_ok=True)
-    tmp = _tmp_name(target)
+    tmp = temporary_path(target)
     try:
         yield tmp
         os.replace(tmp, target)
@@ -190,7 +190,7 @@ class Dataset:
             "created_unix_s": round(time.time(), 3),
         }
         (r / "meta").mkdir(parents=True, exist_ok=True)
-        tmp = _tmp_name(r / INFO_PATH)
+        tmp = temporary_path(r / INFO_PATH)
         tmp.write_text(json.dumps(info, indent=2, sort_keys=True) + "\n")
         try:
             os.link(tmp, r / INFO_PATH)  # fails if another process made it first

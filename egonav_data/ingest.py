@@ -386,6 +386,28 @@ def _sorted_unique(stamps: list[ImageStamp], drops: DropCounts) -> list[ImageSta
     return out
 
 
+def _no_keyframe_reason(
+    stamps: dict[str, list[ImageStamp]], roles: Roles, cfg: IngestConfig
+) -> str:
+    """Why no frame could become a keyframe: the images' times and the tolerance."""
+    tol = cfg.image_tolerance_s
+    depth = np.array([s.t_ns for s in stamps.get("depth", [])], dtype=np.int64)
+    color = np.array([s.t_ns for s in stamps.get("color", [])], dtype=np.int64)
+    if roles.color and color.size and depth.size:
+        i = np.clip(np.searchsorted(color, depth), 0, color.size - 1)
+        j = np.clip(i - 1, 0, color.size - 1)
+        gap = np.minimum(np.abs(color[i] - depth), np.abs(color[j] - depth)).min() / 1e9
+        return (
+            f"no keyframe: no frame has colour and depth within image_tolerance_s={tol} s "
+            f"(the closest colour and depth images are {gap:.3f} s apart); raise "
+            "image_tolerance_s in the config"
+        )
+    return (
+        f"no keyframe: no frame has its images within image_tolerance_s={tol} s, or the "
+        "images lie outside the pose stream's time span"
+    )
+
+
 @dataclass
 class _KeyframeJob:
     index: int
@@ -614,6 +636,8 @@ def _process(
             cfg.keyframe_angle_deg,
             cfg.keyframe_distance_m,
         )
+        if not is_kf.any():
+            rec.warn(_no_keyframe_reason(stamps, roles, cfg))
         track_of_segment = {
             int(sg): int(tk) for sg, tk in zip(grid.segment_id, track_id, strict=True)
         }
@@ -727,6 +751,9 @@ def ingest_recording(
             report.keyframes = int(counts.get("keyframes", 0))
             report.segments = int(counts.get("segments", 0))
             report.gaps = int(counts.get("gaps", 0))
+            for k, v in dict(counts.get("dropped_messages", {})).items():
+                if hasattr(report.dropped, k):
+                    setattr(report.dropped, k, int(v))
             return report
         with open_recording(src, threaded_hash=threaded_hash) as rec:
             opened = rec

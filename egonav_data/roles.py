@@ -65,9 +65,12 @@ class Roles:
         return names
 
 
-def describe_topics(topics: list[TopicInfo], limit: int = 60) -> str:
-    items = [f"{t.name} [{t.msgtype}]" for t in topics]
-    more = f", ... {len(items) - limit} more" if len(items) > limit else ""
+def describe_topics(topics: list[TopicInfo], limit: int = 25) -> str:
+    """The topics, those of pose, image and camera types first, at most `limit` of them."""
+    useful = (*POSE_TYPES, *IMAGE_TYPES, CAMERA_INFO, INFO_TYPE, TF, JOINT_STATE)
+    ordered = sorted(topics, key=lambda t: t.msgtype not in useful)
+    items = [f"{t.name} [{t.msgtype}]" for t in ordered]
+    more = f", ... and {len(items) - limit} more of other types" if len(items) > limit else ""
     return ", ".join(items[:limit]) + more if items else "(none)"
 
 

@@ -182,9 +182,9 @@ class IngestReport:
             f"gaps: {t['gaps']}  dropped messages: {t['dropped']}",
         ]
         for r in self.by_status("done"):
-            d = {k: v for k, v in r.dropped.as_dict().items() if v}
+            d = [f"{v} {k.replace('_', ' ')}" for k, v in r.dropped.as_dict().items() if v]
             if d:
-                lines.append(f"  {r.recording_id}: dropped {d}")
+                lines.append(f"  {r.recording_id}: left out: {', '.join(d)}")
             lines.extend(f"  {r.recording_id}: warning: {w}" for w in r.warnings)
         lines.extend(f"  FAILED {r.source}: {r.reason}" for r in self.by_status("failed"))
         return "\n".join(lines)

@@ -6,6 +6,7 @@ Messages are built from rosbags' standard types; `Messages` hides the ROS 1 / RO
 
 from __future__ import annotations
 
+import os
 import shutil
 from pathlib import Path
 from types import TracebackType
@@ -20,7 +21,7 @@ from rosbags.rosbag2 import StoragePlugin
 from rosbags.rosbag2 import Writer as Bag2Writer
 from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 
-from .dataset import atomic_path
+from .dataset import temporary_path
 from .errors import ConfigError
 
 Format = Literal["mcap", "ros1-bag", "ros2-bag"]
@@ -192,8 +193,11 @@ class RecordingWriter:
         self.path = Path(path)
         self.format = fmt
         self.msgs = Messages(ros1=fmt == "ros1-bag")
-        self._atomic = atomic_path(self.path)
-        self._tmp = self._atomic.__enter__()
+        # written under its own name inside a hidden staging folder, renamed into place on
+        # close: a ROS 2 bag's metadata names its .db3 file, so the name must be the final one
+        self._stage = temporary_path(self.path)
+        self._stage.mkdir(parents=True)
+        self._tmp = self._stage / self.path.name
         self._conns: dict[str, Any] = {}
         if fmt == "mcap":
             comp = {
@@ -253,13 +257,10 @@ class RecordingWriter:
             raise
         finally:
             if ok:
-                if self.path.exists() and self.path.is_dir():
+                if self.path.is_dir():
                     shutil.rmtree(self.path)
-                self._atomic.__exit__(None, None, None)
-            else:
-                if self._tmp.is_dir():
-                    shutil.rmtree(self._tmp, ignore_errors=True)
-                self._atomic.__exit__(RuntimeError, RuntimeError("writer failed"), None)
+                os.replace(self._tmp, self.path)
+            shutil.rmtree(self._stage, ignore_errors=True)
 
     def __enter__(self) -> RecordingWriter:
         return self

@@ -26,8 +26,17 @@ stamp=.venv/.egonav-setup
 want=$(cat pyproject.toml scripts/setup.sh | sha256sum | cut -d' ' -f1)
 if [ ! -f "$stamp" ] || [ "$(cat "$stamp")" != "$want" ]; then
   echo "setup: installing dependencies into .venv (a few minutes the first time)" >&2
-  pip_quiet() { .venv/bin/python -m pip install -q --disable-pip-version-check "$@" 2>&1 \
-      | grep -v -e '^WARNING: Location' -e 'Editable installation' -e '^ *!!$' || true; }
+  pip_quiet() {  # pip's output only when it fails
+    local log
+    log=$(mktemp)
+    if ! .venv/bin/python -m pip install -q --disable-pip-version-check "$@" >"$log" 2>&1; then
+      grep -v '^WARNING: Location' "$log" >&2
+      rm -f "$log"
+      echo "setup: pip install $* failed" >&2
+      return 1
+    fi
+    rm -f "$log"
+  }
   pip_quiet --upgrade pip
   # torch pinned to 2.13.0. Where a CPU wheel is on hand (this project's machines) pip takes
   # it; elsewhere set EGONAV_TORCH_INDEX=https://download.pytorch.org/whl/cpu for the CPU build

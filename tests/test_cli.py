@@ -22,8 +22,14 @@ def test_ingest_cli_success_report_and_skip(tiny_mcap: Path, tmp_path: Path) -> 
     assert "1 done" in r.output
     data = json.loads(report.read_text())
     assert data["totals"]["done"] == 1 and data["recordings"][0]["frames"] > 50
-    again = CliRunner().invoke(ingest_main, [str(tiny_mcap), "-o", str(out)])
+    again = CliRunner().invoke(
+        ingest_main, [str(tiny_mcap), "-o", str(out), "--report", str(report)]
+    )
     assert again.exit_code == 0 and "1 skipped" in again.output
+    skipped = json.loads(report.read_text())["recordings"][0]
+    assert skipped["status"] == "skipped"
+    assert skipped["frames"] == data["recordings"][0]["frames"]
+    assert skipped["dropped"] == data["recordings"][0]["dropped"]
 
 
 def test_ingest_cli_flags_reach_the_config(tmp_path: Path) -> None:

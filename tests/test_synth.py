@@ -301,3 +301,22 @@ def test_people_walk_about_and_never_meet_the_wearer() -> None:
         if found >= 2:
             break
     assert found >= 2
+
+
+def test_ros2_bag_same_bytes_and_format_from_the_name(tmp_path: Path) -> None:
+    a, b = tmp_path / "a" / "walk", tmp_path / "b" / "walk"
+    for p in (a, b):
+        write_synthetic_recording(p, SMALL, "ros2-bag")
+    names = sorted(f.name for f in a.iterdir())
+    assert names == ["metadata.yaml", "walk.db3"]  # the bag's files under their final names
+    for name in names:
+        assert (a / name).read_bytes() == (b / name).read_bytes()
+    assert not [p for p in tmp_path.rglob(".tmp-*")]
+    runner = CliRunner()
+    r = runner.invoke(
+        synth_main, ["-o", str(tmp_path / "x.bag"), "--duration", "1", "--resolution", "32x24"]
+    )
+    assert r.exit_code == 0, r.output
+    assert (tmp_path / "x.bag").read_bytes().startswith(b"#ROSBAG V2.0")
+    r = runner.invoke(synth_main, ["-o", str(tmp_path / "y.mcap"), "--format", "ros1-bag"])
+    assert r.exit_code == 2 and "does not fit" in r.output

@@ -3,7 +3,6 @@ ground truth beside it (`<path>.json`). Same config and seed, same bytes."""
 
 from __future__ import annotations
 
-import json
 import math
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -14,6 +13,7 @@ from numpy.typing import NDArray
 from scipy.spatial.transform import Rotation
 
 from .. import __version__
+from ..dataset import write_json_atomic
 from ..errors import ConfigError
 from ..writers import FORMATS, RecordingWriter
 from .sensors import Camera, DepthNoise, Renderer, SensorNoise
@@ -223,8 +223,7 @@ def write_synthetic_recording(
                     m.image(t_ns, OPTICAL_FRAME, labels, "mono8"),
                 )
     truth = _truth(cfg, fmt, world, walk, cam, t_bc, start_ns)
-    sidecar = Path(str(path) + ".json")
-    sidecar.write_text(json.dumps(truth))
+    write_json_atomic(Path(str(path) + ".json"), truth)
     if preview:
         from .preview import frames_sheet, top_view
 
