@@ -36,6 +36,7 @@ IMAGE_TYPES = (IMAGE, COMPRESSED, "egonav/msg/ImageFile")
 
 COLOR_ENCODINGS = ("rgb8", "bgr8", "rgba8", "bgra8", "mono8", "8UC3", "8UC1")
 DEPTH_ENCODINGS = ("16UC1", "mono16", "32FC1")
+LABEL_ENCODINGS = ("mono8", "8UC1")
 
 
 class Deserializer:
@@ -308,7 +309,7 @@ def check_encoding(hdr: ImageHeader, kind: str, topic: str) -> None:
     """Fail early, before any pixel is read, on an encoding the pipeline cannot use."""
     if hdr.compressed:
         return
-    allowed = COLOR_ENCODINGS if kind in ("color", "semantic") else DEPTH_ENCODINGS
+    allowed = {"color": COLOR_ENCODINGS, "semantic": LABEL_ENCODINGS}.get(kind, DEPTH_ENCODINGS)
     if hdr.encoding not in allowed:
         raise DecodeError(
             f"{kind} topic {topic!r} has image encoding {hdr.encoding!r}, which is not "
@@ -374,6 +375,16 @@ def decode_depth(msg: RawMessage, unit_m: float) -> NDArray[np.float32]:
         raw = _imdecode(data[start:], cv2.IMREAD_UNCHANGED, msg.topic)
         if raw.dtype != np.uint16:
             raise DecodeError(f"compressed depth on {msg.topic!r} is not 16-bit ({raw.dtype})")
+        if hdr.encoding.strip().upper().startswith("32FC1"):
+            # image_transport's compressedDepth of float depth: quantised inverse depth, with
+            # depth = A / (v - B) from the 12-byte header {format, depthQuantA, depthQuantB}
+            if start < 12:
+                raise DecodeError(f"compressed 32FC1 depth on {msg.topic!r} lacks its header")
+            quant_a, quant_b = struct.unpack_from("<ff", data, start - 8)
+            v = raw.astype(np.float64)
+            with np.errstate(divide="ignore", invalid="ignore"):
+                d = np.where(v > 0, quant_a / (v - quant_b), 0.0)
+            return np.where(np.isfinite(d) & (d > 0), d, 0.0).astype(np.float32)
         return (raw.astype(np.float32) * np.float32(unit_m)).astype(np.float32)
     check_encoding(hdr, "depth", msg.topic)
     if hdr.encoding == "32FC1":

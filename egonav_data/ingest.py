@@ -61,7 +61,7 @@ from .keyframes import latest_keyframe_index, select_keyframes
 from .readers import Recording, discover_sources, open_recording, sha256_of
 from .readers.folders import optical_extrinsic
 from .roles import Roles, require_roles, resolve_roles
-from .sync import Grid, clean_track, empty_grid, interpolate_pose, to_grid
+from .sync import Grid, clean_track, empty_grid, interpolate_pose, segment_around, to_grid
 from .tf import TfTree
 from .types import (
     CameraIntrinsics,
@@ -106,11 +106,13 @@ class _Scan:
     tf: TfTree = field(default_factory=TfTree)
     stamps: dict[str, list[ImageStamp]] = field(default_factory=lambda: defaultdict(list))
     frame_ids: dict[str, str] = field(default_factory=dict)
+    sizes: dict[str, tuple[int, int]] = field(default_factory=dict)
+    """Role -> (width, height) of its first image (0, 0 for compressed images)."""
     intrinsics: dict[str, CameraIntrinsics] = field(default_factory=dict)
     stream_tf: dict[str, NDArray[np.float64]] = field(default_factory=dict)
     depth_unit_m: float | None = None
-    joints_t: list[int] = field(default_factory=list)
-    joints_q: list[list[float]] = field(default_factory=list)
+    joints: dict[str, tuple[list[int], list[float]]] = field(default_factory=dict)
+    """Joint name -> (times ns, positions rad): publishers may each send some joints."""
     joint_names: list[str] = field(default_factory=list)
     messages: int = 0
 
@@ -144,6 +146,7 @@ def _scan(
                 if topic not in s.frame_ids:
                     check_encoding(hdr, role, topic)
                     s.frame_ids[topic] = hdr.frame_id
+                    s.sizes[role] = (hdr.width, hdr.height)
                 t = message_time(msg, hdr.t_ns, cfg.time_source)
                 s.stamps[role].append(ImageStamp(t, msg.locator))
             elif topic in pose_topics:
@@ -169,11 +172,14 @@ def _scan(
                 s.depth_unit_m = decode_float(de, msg)
             elif topic == roles.joints:
                 m = de(msg)
-                if not s.joint_names:
-                    s.joint_names = [str(n) for n in m.name]
-                if len(m.position) == len(s.joint_names):
-                    s.joints_t.append(message_time(msg, _header_ns(m), cfg.time_source))
-                    s.joints_q.append([float(v) for v in m.position])
+                t_j = message_time(msg, _header_ns(m), cfg.time_source)
+                for name, q in zip(m.name, m.position, strict=False):
+                    if str(name) not in s.joints:
+                        s.joints[str(name)] = ([], [])
+                        s.joint_names.append(str(name))
+                    series = s.joints[str(name)]
+                    series[0].append(t_j)
+                    series[1].append(float(q))
         except DecodeError as exc:
             if topic in image_roles and topic not in s.frame_ids:
                 raise  # an unsupported encoding fails the recording before any work
@@ -244,16 +250,21 @@ def _single(names: list[str], key: str, what: str, tf: TfTree) -> str:
     )
 
 
-def _grid(
-    tracks: list[PoseTrack], cfg: IngestConfig, rec: Recording
-) -> tuple[Grid, NDArray[np.int32]]:
+def _gap_ns(cfg: IngestConfig, rec: Recording) -> int:
+    """The pause that ends a segment: max_gap_s, or 1.5 sample periods of a slow source."""
     gap_s = cfg.max_gap_s
     period = rec.extras().pose_period_s
     if period is not None:
         gap_s = max(gap_s, 1.5 * period)
+    return round(gap_s * 1e9)
+
+
+def _grid(
+    tracks: list[PoseTrack], cfg: IngestConfig, rec: Recording
+) -> tuple[Grid, NDArray[np.int32]]:
     grids, track_ids, seg = [], [], 0
     for i, tr in enumerate(tracks):
-        g = to_grid(tr, cfg.grid_step_ns, round(gap_s * 1e9), first_segment=seg)
+        g = to_grid(tr, cfg.grid_step_ns, _gap_ns(cfg, rec), first_segment=seg)
         seg += g.segments
         grids.append(g)
         track_ids.append(np.full(len(g), i, np.int32))
@@ -296,7 +307,11 @@ def _cameras(
     color_cam = s.intrinsics.get("color") if roles.color else None
     if override is not None:
         known = depth_cam or color_cam
-        w, h = (known.width, known.height) if known is not None else (0, 0)
+        w, h = (
+            (known.width, known.height)
+            if known is not None
+            else s.sizes.get("color" if roles.color else "depth", (0, 0))
+        )
         depth_cam = CameraIntrinsics(*override, width=w, height=h)
         color_cam = depth_cam if roles.color else None
     if depth_cam is None:
@@ -445,6 +460,11 @@ def _fit(img: NDArray[Any], cam: CameraIntrinsics, what: str, topic: str) -> NDA
     return img
 
 
+def _png_size(png: bytes) -> tuple[int, int]:
+    """(width, height) from a PNG's header."""
+    return int.from_bytes(png[16:20], "big"), int.from_bytes(png[20:24], "big")
+
+
 class _KeyframeWriter:
     """Keyframe rows written in order, a few at a time, to a Parquet file."""
 
@@ -467,8 +487,8 @@ class _KeyframeWriter:
                 "fy": cam.fy,
                 "cx": cam.cx,
                 "cy": cam.cy,
-                "width": cam.width,
-                "height": cam.height,
+                "width": cam.width or _png_size(job.parts["depth"])[0],
+                "height": cam.height or _png_size(job.parts["depth"])[1],
                 "color_jpeg": job.parts.get("color"),
                 "depth_png_mm": job.parts["depth"],
                 "semantic_png": None,
@@ -576,15 +596,20 @@ def _frames_table(
 
 
 def _joints_on_grid(s: _Scan, grid: Grid) -> NDArray[np.float64] | None:
-    if not s.joints_t or len(grid) == 0:
+    """(N, J) joint positions at the frame times, each joint from its own series, in the
+    order of `s.joint_names`."""
+    if not s.joint_names or len(grid) == 0:
         return None
-    t = np.array(s.joints_t, dtype=np.int64)
-    q = np.array(s.joints_q, dtype=np.float64)
-    order = np.argsort(t, kind="stable")
-    t, q = t[order], q[order]
-    rel = (t - t[0]).astype(np.float64)
-    g = (grid.t_ns - t[0]).astype(np.float64)
-    return np.stack([np.interp(g, rel, q[:, j]) for j in range(q.shape[1])], axis=1)
+    cols = []
+    for name in s.joint_names:
+        t = np.array(s.joints[name][0], dtype=np.int64)
+        q = np.array(s.joints[name][1], dtype=np.float64)
+        order = np.argsort(t, kind="stable")
+        t, q = t[order], q[order]
+        cols.append(
+            np.interp((grid.t_ns - t[0]).astype(np.float64), (t - t[0]).astype(np.float64), q)
+        )
+    return np.stack(cols, axis=1)
 
 
 def _process(
@@ -645,7 +670,13 @@ def _process(
             needs = {role for role in ("color", "depth", "semantic") if near[role][fi] >= 0}
             di = int(near["depth"][fi])
             t_img = stamps["depth"][di].t_ns
-            pos, quat = interpolate_pose(tracks[track_of_segment[int(grid.segment_id[fi])]], t_img)
+            # the pose at the image's time, from this frame's segment only: never across a gap
+            seg_track = segment_around(
+                tracks[track_of_segment[int(grid.segment_id[fi])]],
+                int(grid.t_ns[fi]),
+                _gap_ns(cfg, rec),
+            )
+            pos, quat = interpolate_pose(seg_track, t_img)
             t_wc = matrix(pos, quat) @ cams.t_body_camera
             jobs.append(_KeyframeJob(k, int(fi), int(grid.t_ns[fi]), t_img, t_wc, needs=needs))
         for role in ("color", "depth", "semantic"):
@@ -738,6 +769,12 @@ def ingest_recording(
             raise RecordingError(f"recording {str(src)!r} does not exist")
         ds.remove_temporaries(rid)
         old = ds.marker(rid)
+        if old and not force and old.get("source") not in (None, str(src.resolve())):
+            raise RecordingError(
+                f"the dataset already holds a recording {rid!r} made from {old.get('source')}; "
+                f"{str(src)!r} would replace it. Rename one of the files, ingest them together "
+                "in one call (ids are then made unique), or pass --force to replace it"
+            )
         if (
             old
             and old.get("status") == "done"

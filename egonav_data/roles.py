@@ -121,6 +121,7 @@ def resolve_roles(
 ) -> Roles:
     """Find every role; raise RoleError naming the topics seen and the `--topic` fix."""
     by_name = {t.name: t for t in topics}
+    topics = [t for t in topics if t.count != 0]  # a topic without messages plays no role
     for role, topic in config.topics.items():
         if topic not in by_name:
             raise RoleError(

@@ -7,6 +7,7 @@ from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import NDArray
+from scipy.ndimage import median_filter
 from scipy.spatial.transform import Rotation, Slerp
 
 from .types import DropCounts, PoseTrack
@@ -21,17 +22,32 @@ def clean_track(
 ) -> PoseTrack:
     """Arrival-ordered pose samples to a clean, time-ordered track.
 
-    Drops (and counts in `drops`): non-finite or zero quaternions; samples that arrive more than
-    `reorder_window_ns` behind the newest one seen (time running backwards); repeated stamps
-    (the first is kept). Samples within the window are put back in order.
+    Drops (and counts in `drops`): non-finite or zero quaternions; a sample more than
+    `reorder_window_ns` ahead of the median of its ten neighbours (a stamp from the future,
+    up to five in a row); samples that
+    arrive more than `reorder_window_ns` behind the newest one seen (time running backwards);
+    repeated stamps (the first is kept). Samples within the window are put back in order.
     """
     t = np.asarray(t_ns, dtype=np.int64)
     pos = np.asarray(position_m, dtype=np.float64).reshape(-1, 3)
     quat = np.asarray(orientation_xyzw, dtype=np.float64).reshape(-1, 4)
     norm = np.linalg.norm(quat, axis=1)
-    valid = np.all(np.isfinite(pos), axis=1) & np.all(np.isfinite(quat), axis=1) & (norm > 1e-6)
+    valid = (
+        np.all(np.isfinite(pos), axis=1)
+        & np.all(np.isfinite(quat), axis=1)
+        & (norm > 1e-6)
+        & np.isfinite(norm)
+    )
     drops.invalid_pose += int((~valid).sum())
     t, pos, quat, norm = t[valid], pos[valid], quat[valid], norm[valid]
+    if t.size > 1:
+        # a lone stamp far in the future (its successor is far behind it) is an outlier, not
+        # the new present: were it taken as the newest, everything after it would be dropped
+        rel = (t - t.min()).astype(np.float64)
+        typical = median_filter(rel, size=11, mode="nearest")
+        ahead = rel > typical + reorder_window_ns
+        drops.out_of_order += int(ahead.sum())
+        t, pos, quat, norm = t[~ahead], pos[~ahead], quat[~ahead], norm[~ahead]
     if t.size:
         newest = np.maximum.accumulate(t)
         in_window = t >= newest - reorder_window_ns
@@ -131,6 +147,16 @@ def _angular_velocity(rot: Rotation, dt: float) -> NDArray[np.float64]:
     out[0] = (rot[1] * rot[0].inv()).as_rotvec() / dt
     out[-1] = (rot[n - 1] * rot[n - 2].inv()).as_rotvec() / dt
     return out
+
+
+def segment_around(track: PoseTrack, t_ns: int, max_gap_ns: int) -> PoseTrack:
+    """The samples of the gap-free stretch of `track` that holds (or is nearest) `t_ns`."""
+    t = track.t_ns
+    breaks = np.r_[0, np.flatnonzero(np.diff(t) > max_gap_ns) + 1, t.size]
+    i = int(np.clip(np.searchsorted(t, t_ns, side="right") - 1, 0, t.size - 1))
+    k = int(np.searchsorted(breaks, i, side="right") - 1)
+    a, b = int(breaks[k]), int(breaks[k + 1])
+    return PoseTrack(t[a:b], track.position_m[a:b], track.orientation_xyzw[a:b])
 
 
 def interpolate_pose(

@@ -26,7 +26,8 @@ class TfTree:
         values = np.array((*sample.position_m, *sample.orientation_xyzw))
         if not parent or not child or not np.all(np.isfinite(values)):
             return False
-        if np.linalg.norm(values[3:]) < 1e-6:
+        norm = np.linalg.norm(values[3:])
+        if not (1e-6 < norm < np.inf):
             return False
         if static:
             self.static[(parent, child)] = matrix(

@@ -200,3 +200,25 @@ def test_fast_pose_parser_equals_the_general_one(msgs: Messages, frame: str) -> 
             pose.orientation.w,
         )
         assert fast.frame_id == frame and fast.t_ns == T_NS
+
+
+def test_compressed_depth_of_float_depth_is_inverse_quantised(msgs: Messages) -> None:
+    """image_transport's compressedDepth for 32FC1: v = A / d + B stored as 16-bit PNG."""
+    import struct
+
+    depth = np.array([[0.0, 1.0, 2.0], [4.0, 8.0, 0.5]], np.float32)
+    quant_a, quant_b = 100.0, 10.0  # image_transport's defaults
+    v = (
+        np.where(depth > 0, quant_a / np.maximum(depth, 1e-9) + quant_b, 0)
+        .round()
+        .astype(np.uint16)
+    )
+    ok, png = cv2.imencode(".png", v)
+    assert ok
+    header = struct.pack("<iff", 0, quant_a, quant_b)
+    got = decode_depth(_compressed(msgs, header + png.tobytes(), "32FC1; compressedDepth"), 0.001)
+    want = np.where(v > 0, quant_a / (v.astype(np.float64) - quant_b), 0.0)
+    np.testing.assert_allclose(got, want, rtol=1e-6)
+    near = (depth > 0) & (depth <= 4)  # the format's steps grow with depth squared
+    np.testing.assert_allclose(got[near], depth[near], rtol=0.02)
+    assert got[0, 0] == 0.0

@@ -72,3 +72,21 @@ def test_interpolate_pose_between_samples() -> None:
     pos, quat = interpolate_pose(tr, 25 * MS)
     assert pos[0] == pytest.approx(0.025)
     assert Rotation.from_quat(quat).as_euler("xyz")[2] == pytest.approx(0.025)
+
+
+def test_a_lone_stamp_from_the_future_does_not_drop_the_rest() -> None:
+    t = np.arange(0, 3000, 10, dtype=np.int64) * MS
+    t[100] += 3600 * 1000 * MS  # one header an hour ahead
+    drops = DropCounts()
+    tr = clean_track(
+        t, np.zeros((t.size, 3)), np.tile([0, 0, 0, 1.0], (t.size, 1)), 500 * MS, drops
+    )
+    assert drops.out_of_order == 1 and len(tr) == t.size - 1
+    # a sample that goes back 2 s is the one dropped, not its predecessor
+    t2 = np.arange(0, 3000, 10, dtype=np.int64) * MS
+    t2[150] -= 2000 * MS
+    drops2 = DropCounts()
+    tr2 = clean_track(
+        t2, np.zeros((t2.size, 3)), np.tile([0, 0, 0, 1.0], (t2.size, 1)), 500 * MS, drops2
+    )
+    assert drops2.out_of_order == 1 and 1490 * MS in tr2.t_ns.tolist()

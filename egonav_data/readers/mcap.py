@@ -288,11 +288,13 @@ class McapRecording(ScanningRecording):
         fh.seek(summary_start)
         summary = fh.read(size - 8 - 9 - 20 - summary_start)
         counts: dict[int, int] = {}
+        has_stats = False
         o = 0
         while o + 9 <= len(summary):
             op, length = _U8_U64.unpack_from(summary, o)
             self._register(op, summary, o + 9)
             if op == OP_STATISTICS:
+                has_stats = True
                 base = o + 9 + 8 + 2 + 4 * 4 + 16
                 (maplen,) = struct.unpack_from("<I", summary, base)
                 p = base + 4
@@ -301,9 +303,9 @@ class McapRecording(ScanningRecording):
                     counts[cid] = cnt
                     p += 10
             o += 9 + length
-        if not self._channels:
-            return None
-        return self._topic_list(counts)
+        if not self._channels or any(ch.msgtype == "" for ch in self._channels.values()):
+            return None  # a summary without its schemas (they are optional): scan instead
+        return self._topic_list(counts, complete=has_stats)
 
     def _topics_by_scan(self) -> list[TopicInfo]:
         counts: dict[int, int] = defaultdict(int)
@@ -312,12 +314,13 @@ class McapRecording(ScanningRecording):
                 counts[struct.unpack_from("<H", buf, start)[0]] += 1
             else:
                 self._register(op, buf, start)
-        return self._topic_list(counts)
+        return self._topic_list(counts, complete=True)
 
-    def _topic_list(self, counts: dict[int, int]) -> list[TopicInfo]:
+    def _topic_list(self, counts: dict[int, int], complete: bool) -> list[TopicInfo]:
+        """Topics with message counts; `complete`: a channel not counted has none."""
         seen: dict[str, TopicInfo] = {}
         for cid, ch in sorted(self._channels.items()):
-            n = counts.get(cid)
+            n = counts.get(cid, 0 if complete else None)
             prev = seen.get(ch.topic)
             if prev is not None and prev.count is not None and n is not None:
                 n += prev.count

@@ -61,18 +61,23 @@ class Ros2BagRecording(RecordingBase):
         self._files = files
         self._mcaps: list[McapRecording] = []
         self._dbs: list[sqlite3.Connection] = []
-        if self._storage == "mcap":
-            self._mcaps = [McapRecording(f) for f in files]
-        else:
-            for f in files:
-                try:
+        try:
+            if self._storage == "mcap":
+                for f in files:
+                    self._mcaps.append(McapRecording(f))
+            else:
+                for f in files:
                     db = sqlite3.connect(f"file:{f}?mode=ro", uri=True)
-                    db.execute("SELECT count(*) FROM topics").fetchone()
-                except sqlite3.DatabaseError as exc:
-                    raise RecordingError(
-                        f"{f} is not a readable rosbag2 sqlite3 file: {exc}"
-                    ) from None
-                self._dbs.append(db)
+                    self._dbs.append(db)
+                    try:
+                        db.execute("SELECT count(*) FROM topics").fetchone()
+                    except sqlite3.DatabaseError as exc:
+                        raise RecordingError(
+                            f"{f} is not a readable rosbag2 sqlite3 file: {exc}"
+                        ) from None
+        except BaseException:
+            self.close()
+            raise
 
     def close(self) -> None:
         for m in self._mcaps:
