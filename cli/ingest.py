@@ -67,6 +67,11 @@ from .common import EXIT_FAILED, handle_errors, parse_topics
     help="Message time: header.stamp (default) or the log time.",
 )
 @click.option(
+    "--verify-checksums",
+    is_flag=True,
+    help="Check every MCAP chunk's CRC (decompresses all images; slower).",
+)
+@click.option(
     "--report",
     type=click.Path(path_type=Path),
     help="Also write the full report as JSON to this file.",
@@ -85,6 +90,7 @@ def main(
     pose_only: bool,
     static_pose: bool,
     time_source: str | None,
+    verify_checksums: bool,
     report: Path | None,
     quiet: bool,
 ) -> None:
@@ -106,6 +112,8 @@ def main(
         changes["static_pose"] = True
     if time_source:
         changes["time_source"] = time_source
+    if verify_checksums:
+        changes["verify_checksums"] = True
     if changes:
         cfg = IngestConfig.from_dict({**cfg.to_dict(), **changes})
     result = ingest(

@@ -62,6 +62,10 @@ class IngestConfig:
     """Ingest the trajectory alone (no keyframes) when the recording has no images."""
     static_pose: bool = False
     """The recording has images but no pose: treat the camera as still at the origin."""
+    verify_checksums: bool = False
+    """Decompress every MCAP chunk in full and check its CRC on the first pass (slower: by
+    default image payloads past their header are not decompressed, and only the chunks of
+    keyframe images are checked)."""
 
     def __post_init__(self) -> None:
         def positive(name: str) -> None:

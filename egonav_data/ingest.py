@@ -132,7 +132,8 @@ def _scan(
     stream_tf_topics = {v: k for k, v in roles.stream_tf.items()}
     undecodable: dict[str, str] = {}
     tick = 0
-    for msg in rec.messages(roles.topics(), peek=set(image_roles)):
+    peek = () if cfg.verify_checksums else set(image_roles)
+    for msg in rec.messages(roles.topics(), peek=peek):
         s.messages += 1
         tick += 1
         if progress is not None and tick >= 500:
@@ -478,7 +479,7 @@ class _KeyframeWriter:
         self.rows.append(
             {
                 "recording_id": self.recording_id,
-                "keyframe_index": job.index,
+                "keyframe_index": self.count,
                 "frame_index": job.frame_index,
                 "t_ns": job.t_ns,
                 "image_t_ns": job.image_t_ns,
@@ -519,33 +520,43 @@ def _write_keyframes(
     locs: dict[str, list[Hashable]],
     path: Path,
     recording_id: str,
-) -> int:
-    """Second pass: fetch, decode, register, clean and encode the keyframes' images."""
+) -> list[int]:
+    """Second pass: fetch, decode, register, clean and encode the keyframes' images.
+
+    Returns the frame indices of the keyframes written. A keyframe whose image cannot be
+    read back (a damaged chunk: the reader warns and hands back no data) is left out, and
+    the ones after it are numbered on."""
     wanted: dict[Hashable, list[tuple[_KeyframeJob, str]]] = defaultdict(list)
     for job in jobs:
         for role in job.needs:
             wanted[locs[role][job.index]].append((job, role))
     writer = _KeyframeWriter(path, recording_id)
-    done: dict[int, _KeyframeJob] = {}
+    done: dict[int, _KeyframeJob | None] = {}
+    written: list[int] = []
     next_out = 0
     try:
         for msg in rec.fetch(wanted):
             for job, role in wanted.get(msg.locator, []):
+                if msg.data is None:
+                    done[job.index] = None
+                    continue
+                if done.get(job.index, job) is None:
+                    continue
                 job.parts[role] = _encode_part(msg, role, cfg, cams)
                 if job.needs <= job.parts.keys():
                     done[job.index] = job
             while next_out in done:
-                writer.add(done.pop(next_out), cams.camera)
+                ready = done.pop(next_out)
+                if ready is not None:
+                    writer.add(ready, cams.camera)
+                    written.append(ready.frame_index)
                 next_out += 1
-        if next_out != len(jobs):
-            missing = len(jobs) - next_out
-            raise RecordingError(
-                f"{rec.path}: {missing} keyframe image(s) could not be read back on the second "
-                "pass (the file changed while it was read?)"
-            )
+        left = len(jobs) - len(written)
+        if left:
+            rec.warn(f"{left} keyframe(s) left out: their images could not be read back")
     finally:
         writer.close()
-    return writer.count
+    return written
 
 
 def _encode_part(msg: RawMessage, role: str, cfg: IngestConfig, cams: _Cameras) -> bytes:
@@ -692,16 +703,20 @@ def _process(
     kf_target = ds.table_path("keyframes", recording_id)
     joints = _joints_on_grid(scan, grid)
     with atomic_path(frames_target) as frames_tmp, atomic_path(kf_target) as kf_tmp:
+        if cams is not None and jobs:
+            written = _write_keyframes(rec, roles, cfg, cams, jobs, locs, kf_tmp, recording_id)
+            if len(written) < len(jobs):  # the frames name only the keyframes that exist
+                is_kf = np.zeros(len(grid), dtype=bool)
+                is_kf[written] = True
+        else:
+            pq.write_table(KEYFRAMES_SCHEMA.empty_table(), kf_tmp, compression="zstd")
+            written = []
+        n_kf = len(written)
         pq.write_table(
             _frames_table(recording_id, grid, track_id, is_kf, joints),
             frames_tmp,
             compression="zstd",
         )
-        if cams is not None and jobs:
-            n_kf = _write_keyframes(rec, roles, cfg, cams, jobs, locs, kf_tmp, recording_id)
-        else:
-            pq.write_table(KEYFRAMES_SCHEMA.empty_table(), kf_tmp, compression="zstd")
-            n_kf = 0
         ds.marker_path(recording_id).unlink(missing_ok=True)
     report.frames, report.keyframes = len(grid), n_kf
     report.segments, report.gaps = grid.segments, grid.gaps

@@ -35,6 +35,7 @@ class RawMessage:
 
     `data` is the payload (CDR or ROS 1 bytes, or a Python object for `native` folder formats);
     `locator` lets the recording fetch the same message again without reading the whole file.
+    From `fetch`, `data` is None for a message that could not be read back (a damaged chunk).
     """
 
     topic: str

@@ -594,3 +594,32 @@ def test_single_recording_api_never_raises(tmp_path: Path) -> None:
     bad_out.write_text("x")
     r = ingest_recording(tmp_path / "missing.bag", bad_out)
     assert r.status == "failed" and "is a file" in r.reason
+
+
+@pytest.mark.parametrize("verify", [False, True])
+def test_flipped_bits_are_salvaged_or_reported_never_a_crash(
+    verify: bool, tiny_recordings: dict[str, Path], tmp_path: Path
+) -> None:
+    """Single bit flips across an MCAP: the recording is done (damaged chunks left out with a
+    warning, or the damage fell where nothing is used) or fails with a reason; with
+    verify_checksums every flip inside a chunk's data is noticed."""
+    src = tiny_recordings["mcap"]
+    data = src.read_bytes()
+    clean = one(src, tmp_path / "clean")
+    rng = np.random.default_rng(7)
+    noticed = 0
+    for k, at in enumerate(rng.integers(200, len(data) - 2000, 12)):
+        flipped = bytearray(data)
+        flipped[at] ^= 1 << int(rng.integers(0, 8))
+        path = tmp_path / f"flip{k}.mcap"
+        path.write_bytes(bytes(flipped))
+        r = one(path, tmp_path / f"ds{k}", IngestConfig(verify_checksums=verify))
+        assert "internal error" not in r.reason, r.reason
+        told = [w for w in r.warnings if "corrupt" in w or "truncated" in w] + (
+            [r.reason] if r.status == "failed" else []
+        )
+        noticed += bool(told)
+        if r.status == "done" and not told:
+            assert r.frames == clean.frames
+    if verify:
+        assert noticed >= 10  # nearly all of the file is chunk data

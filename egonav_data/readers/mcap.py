@@ -199,7 +199,8 @@ class McapRecording(ScanningRecording):
                         records, _ = self._chunk_records(content)
                         yield from self._inner(records, pos)
                     else:
-                        yield from self._inner_lazy(stream, pos, lazy)
+                        # whole chunks or nothing: a chunk that breaks off midway is left out
+                        yield from list(self._inner_lazy(stream, pos, lazy))
                 except RecordingError:
                     raise
                 except Exception as exc:
@@ -264,7 +265,10 @@ class McapRecording(ScanningRecording):
                     data = mhead + stream.read(payload)
                     yield op, chunk_pos, pos, data, 0, length
             else:
-                yield op, chunk_pos, pos, stream.read(length), 0, length
+                content = stream.read(length)
+                if op in (OP_SCHEMA, OP_CHANNEL):
+                    self._register(op, content, 0)  # later records of this chunk need it
+                yield op, chunk_pos, pos, content, 0, length
             pos = end
 
     def _cut(self, pos: int) -> None:
@@ -374,10 +378,13 @@ class McapRecording(ScanningRecording):
             except RecordingError:
                 raise
             except Exception as exc:
-                raise RecordingError(
-                    f"{self.path}: the chunk at byte {chunk_pos}, which holds keyframe images, "
-                    f"is corrupt ({exc})"
-                ) from None
+                self.warn(
+                    f"{self.path}: the chunk at byte {chunk_pos}, which holds keyframe "
+                    f"images, is corrupt ({exc}); those keyframes are left out"
+                )
+                for rec_off in offsets:
+                    yield RawMessage("", "", 0, None, "native", (chunk_pos, rec_off))
+                continue
             mv = memoryview(records)
             for rec_off in offsets:
                 _op, rlen = _U8_U64.unpack_from(mv, rec_off)

@@ -251,10 +251,13 @@ class Ros1BagRecording(ScanningRecording):
             except RecordingError:
                 raise
             except Exception as exc:
-                raise RecordingError(
-                    f"{self.path}: the chunk at byte {chunk_pos}, which holds keyframe images, "
-                    f"is corrupt ({exc})"
-                ) from None
+                self.warn(
+                    f"{self.path}: the chunk at byte {chunk_pos}, which holds keyframe "
+                    f"images, is corrupt ({exc}); those keyframes are left out"
+                )
+                for rec_off in sorted(by_chunk[chunk_pos]):
+                    yield RawMessage("", "", 0, None, "native", (chunk_pos, rec_off))
+                continue
             wanted_offsets = set(by_chunk[chunk_pos])
             for op, _cp, rec_off, h, data in self._inner(buf, chunk_pos):
                 if op == OP_MSG and rec_off in wanted_offsets:
