@@ -58,3 +58,12 @@ def parse_topics(values: tuple[str, ...]) -> dict[str, str]:
             )
         out[role] = topic
     return out
+
+
+def parse_resolution(value: str) -> tuple[int, int]:
+    w, sep, h = value.lower().partition("x")
+    if not sep or not w.isdigit() or not h.isdigit():
+        raise click.BadParameter(
+            f"{value!r} is not WIDTHxHEIGHT, e.g. 848x480", param_hint="--resolution"
+        )
+    return int(w), int(h)

@@ -16,14 +16,7 @@ from egonav_data.dataset import load_frames, load_keyframes
 from egonav_data.ingest import ingest
 from egonav_data.synth import SynthConfig, write_synthetic_recording
 
-from .common import EXIT_FAILED, handle_errors
-
-
-def _resolution(value: str) -> tuple[int, int]:
-    w, sep, h = value.lower().partition("x")
-    if not sep or not w.isdigit() or not h.isdigit():
-        raise click.BadParameter(f"{value!r} is not WIDTHxHEIGHT, e.g. 424x240")
-    return int(w), int(h)
+from .common import EXIT_FAILED, handle_errors, parse_resolution
 
 
 def plot_trajectory(
@@ -89,7 +82,7 @@ def main(output: Path, duration: float, resolution: str, seed: int) -> None:
     Writes OUTPUT/recordings/walk_seed<SEED>.mcap (with a ground-truth sidecar),
     OUTPUT/dataset/ and OUTPUT/trajectory.png.
     """
-    width, height = _resolution(resolution)
+    width, height = parse_resolution(resolution)
     rec_dir = output / "recordings"
     rec_dir.mkdir(parents=True, exist_ok=True)
     rec = rec_dir / f"walk_seed{seed}.mcap"

@@ -10,17 +10,7 @@ import click
 from egonav_data.synth import SPLITS, SynthConfig, write_synthetic_recording
 from egonav_data.writers import FORMATS
 
-from .common import handle_errors
-
-
-def parse_resolution(value: str) -> tuple[int, int]:
-    w, sep, h = value.lower().partition("x")
-    if not sep or not w.isdigit() or not h.isdigit():
-        raise click.BadParameter(
-            f"{value!r} is not WIDTHxHEIGHT, e.g. 848x480", param_hint="--resolution"
-        )
-    return int(w), int(h)
-
+from .common import handle_errors, parse_resolution
 
 _SUFFIXES = {".mcap": "mcap", ".bag": "ros1-bag"}
 

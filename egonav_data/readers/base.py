@@ -132,6 +132,18 @@ class ScanningRecording(RecordingBase):
         self.topics()
         return dict(self._defs)
 
+    def _lost_chunk(
+        self, chunk_pos: int, offsets: Iterable[int], why: Exception
+    ) -> Iterator[RawMessage]:
+        """`fetch`'s answer for a chunk that cannot be read back: a warning, and for each
+        asked-for message a RawMessage without data."""
+        self.warn(
+            f"{self.path}: the chunk at byte {chunk_pos}, which holds keyframe images, "
+            f"is corrupt ({why}); those keyframes are left out"
+        )
+        for offset in offsets:
+            yield RawMessage("", "", 0, None, "native", (chunk_pos, offset))
+
 
 class HashingFile:
     """A binary file that computes its own SHA-256 from the bytes its reader reads in order.

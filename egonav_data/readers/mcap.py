@@ -378,12 +378,7 @@ class McapRecording(ScanningRecording):
             except RecordingError:
                 raise
             except Exception as exc:
-                self.warn(
-                    f"{self.path}: the chunk at byte {chunk_pos}, which holds keyframe "
-                    f"images, is corrupt ({exc}); those keyframes are left out"
-                )
-                for rec_off in offsets:
-                    yield RawMessage("", "", 0, None, "native", (chunk_pos, rec_off))
+                yield from self._lost_chunk(chunk_pos, offsets, exc)
                 continue
             mv = memoryview(records)
             for rec_off in offsets:

@@ -251,12 +251,7 @@ class Ros1BagRecording(ScanningRecording):
             except RecordingError:
                 raise
             except Exception as exc:
-                self.warn(
-                    f"{self.path}: the chunk at byte {chunk_pos}, which holds keyframe "
-                    f"images, is corrupt ({exc}); those keyframes are left out"
-                )
-                for rec_off in sorted(by_chunk[chunk_pos]):
-                    yield RawMessage("", "", 0, None, "native", (chunk_pos, rec_off))
+                yield from self._lost_chunk(chunk_pos, sorted(by_chunk[chunk_pos]), exc)
                 continue
             wanted_offsets = set(by_chunk[chunk_pos])
             for op, _cp, rec_off, h, data in self._inner(buf, chunk_pos):
