@@ -90,9 +90,11 @@ def _format_for(output: Path, fmt: str | None) -> str:
     "--preview",
     "preview",
     default=0,
-    show_default=True,
+    is_flag=False,
+    flag_value=4,
     type=click.IntRange(0, 12),
-    help="Also write OUTPUT.top.png and OUTPUT.frames.png with this many frames.",
+    help="Also write OUTPUT.top.png (the scene from above) and OUTPUT.frames.png with N "
+    "camera frames (--preview alone: 4).",
 )
 @handle_errors
 def main(

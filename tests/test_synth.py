@@ -268,6 +268,12 @@ def test_synth_cli(tmp_path: Path) -> None:
     assert r.exit_code == 0, r.output
     truth = json.loads(Path(f"{out}.json").read_text())
     assert truth["split"] == "val" and truth["world_seed"] == 3 * 7 + 1
+    flag = CliRunner().invoke(
+        synth_main,
+        ["-o", str(tmp_path / "p.mcap"), "--duration", "1", "--resolution", "64x48", "--preview"],
+    )
+    assert flag.exit_code == 0, flag.output
+    assert Path(f"{tmp_path / 'p.mcap'}.frames.png").stat().st_size > 5000
     bad = CliRunner().invoke(synth_main, ["-o", str(out), "--resolution", "big"])
     assert bad.exit_code == 2 and "WIDTHxHEIGHT" in bad.output
     bad = CliRunner().invoke(synth_main, ["-o", str(out), "--rgbd-hz", "100"])
