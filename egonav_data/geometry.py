@@ -47,3 +47,17 @@ def invert(t: NDArray[np.float64]) -> NDArray[np.float64]:
     out[..., :3, 3] = -(r_t @ t[..., :3, 3:4])[..., 0]
     out[..., 3, 3] = 1.0
     return out
+
+
+def ego_frame(
+    position_m: NDArray[np.float64], orientation_xyzw: NDArray[np.float64]
+) -> NDArray[np.float64]:
+    """T_W_E (4, 4) of the ego frame E(t) of one body pose (SPEC §1): origin at the body,
+    +Z up, +X the body's heading projected on the horizontal plane (only yaw is removed)."""
+    fwd = Rotation.from_quat(orientation_xyzw).as_matrix()[:, 0]
+    yaw = float(np.arctan2(fwd[1], fwd[0]))
+    c, s = np.cos(yaw), np.sin(yaw)
+    t = np.eye(4)
+    t[:3, :3] = [[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]]
+    t[:3, 3] = position_m
+    return t

@@ -11,18 +11,9 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy.spatial.transform import Rotation
 
+from egonav_data.geometry import ego_frame
 
-def ego_frame(
-    position_m: NDArray[np.float64], orientation_xyzw: NDArray[np.float64]
-) -> NDArray[np.float64]:
-    """T_W_E (4, 4) of one body pose: position (3,), quaternion (4,) of T_W_B."""
-    fwd = Rotation.from_quat(orientation_xyzw).as_matrix()[:, 0]
-    yaw = float(np.arctan2(fwd[1], fwd[0]))
-    c, s = np.cos(yaw), np.sin(yaw)
-    t = np.eye(4)
-    t[:3, :3] = [[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]]
-    t[:3, 3] = position_m
-    return t
+__all__ = ["ego_frame", "ortho6d_to_rotation", "to_ego_states"]
 
 
 def to_ego_states(

@@ -1,0 +1,47 @@
+"""egonav-build-vm: segment the keyframes and render the visual-memory panoramas."""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import click
+
+from egonav_data.build_vm import VmConfig, build_vm
+from egonav_data.semantics import SEGMENTERS
+
+from .common import EXIT_FAILED, handle_errors
+
+
+@click.command(context_settings={"help_option_names": ["-h", "--help"]})
+@click.argument("dataset", type=click.Path(path_type=Path))
+@click.option(
+    "--segmenter",
+    type=click.Choice(sorted(SEGMENTERS)),
+    default="geometric",
+    show_default=True,
+    help="groundtruth: the recording's own classes; geometric: from depth and gravity.",
+)
+@click.option(
+    "--voxel",
+    "voxel_m",
+    default=0.05,
+    show_default=True,
+    type=float,
+    help="Voxel size (m) the keyframe clouds are down-sampled to (0: none).",
+)
+@click.option("--force", is_flag=True, help="Redo recordings whose panoramas exist.")
+@click.option("-q", "--quiet", is_flag=True, help="No progress bars.")
+@handle_errors
+def main(dataset: Path, segmenter: str, voxel_m: float, force: bool, quiet: bool) -> None:
+    """Label every keyframe of DATASET with the 8 classes and write a (5, 180, 360) panorama
+    for every 20 Hz frame into DATASET/vm/ (SPEC §3.4). Exit 1 when any recording failed."""
+    report = build_vm(
+        dataset,
+        VmConfig(segmenter=segmenter, voxel_m=voxel_m),
+        force=force,
+        progress=not quiet and sys.stderr.isatty(),
+    )
+    click.echo(report.summary())
+    if not report.ok:
+        sys.exit(EXIT_FAILED)

@@ -1,0 +1,301 @@
+"""Visual memory: segment the keyframes and render a panorama for every 20 Hz frame (SPEC §3.4).
+
+Per recording, in time order: each keyframe is decoded, labelled by the segmenter, lifted to a
+point cloud in the world frame and voxel down-sampled once; each frame takes the clouds of the
+keyframes of the last `window_s` (at most `max_keyframes`), keeps the points within
+`max_range_m` of the body, and renders them in its ego frame E(t). Only the clouds of one
+window are held at a time. `vm/` is written a few rows at a time; the keyframes' table is
+rewritten with `semantic_png` and `segmenter` filled; the recording's json records it last.
+"""
+
+from __future__ import annotations
+
+import time
+from collections import deque
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import cv2
+import numpy as np
+import pyarrow as pa
+import pyarrow.parquet as pq
+from numpy.typing import NDArray
+from tqdm import tqdm
+
+from .dataset import (
+    KEYFRAMES_SCHEMA,
+    Dataset,
+    atomic_path,
+    column_array,
+    decode_color_jpeg,
+    write_json_atomic,
+)
+from .depth import decode_depth_png
+from .errors import ConfigError, DatasetError, EgonavDataError
+from .geometry import ego_frame, invert
+from .panorama import render_panorama
+from .pointcloud import PointCloud, backproject, voxel_downsample
+from .semantics import SEGMENTERS, Keyframe, Segmenter
+from .types import CameraIntrinsics
+
+VM_SCHEMA = pa.schema(
+    [
+        ("recording_id", pa.string()),
+        ("frame_index", pa.int32()),
+        ("t_ns", pa.int64()),
+        ("panorama", pa.binary()),
+    ]
+)
+VM_BATCH = 64
+
+
+@dataclass(frozen=True)
+class VmConfig:
+    """How the visual memory is made; defaults as SPEC §3.4."""
+
+    segmenter: str = "geometric"
+    window_s: float = 5.0
+    max_keyframes: int = 32
+    max_range_m: float = 10.0
+    voxel_m: float = 0.05
+
+    def __post_init__(self) -> None:
+        if self.segmenter not in SEGMENTERS:
+            raise ConfigError(
+                f"unknown segmenter {self.segmenter!r}; choose one of {', '.join(SEGMENTERS)}"
+            )
+        for name in ("window_s", "max_range_m"):
+            if not getattr(self, name) > 0:
+                raise ConfigError(f"{name} must be positive, got {getattr(self, name)}")
+        if not (1 <= self.max_keyframes <= 1024):
+            raise ConfigError(f"max_keyframes must be 1..1024, got {self.max_keyframes}")
+        if self.voxel_m < 0:
+            raise ConfigError(f"voxel_m must be 0 (none) or more, got {self.voxel_m}")
+
+    def key(self) -> dict[str, Any]:
+        return asdict(self)
+
+
+@dataclass
+class VmRecordingReport:
+    recording_id: str
+    status: str
+    reason: str = ""
+    panoramas: int = 0
+    keyframes: int = 0
+    mean_points: float = 0.0
+    seconds: float = 0.0
+
+
+@dataclass
+class VmReport:
+    dataset: str
+    recordings: list[VmRecordingReport] = field(default_factory=list)
+
+    @property
+    def ok(self) -> bool:
+        return all(r.status != "failed" for r in self.recordings)
+
+    def summary(self) -> str:
+        done = [r for r in self.recordings if r.status == "done"]
+        lines = [
+            f"recordings: {len(done)} done, "
+            f"{sum(r.status == 'skipped' for r in self.recordings)} skipped (already done), "
+            f"{sum(r.status == 'failed' for r in self.recordings)} failed",
+            f"panoramas: {sum(r.panoramas for r in done)}  keyframes segmented: "
+            f"{sum(r.keyframes for r in done)}",
+        ]
+        lines += [
+            f"  FAILED {r.recording_id}: {r.reason}"
+            for r in self.recordings
+            if r.status == "failed"
+        ]
+        return "\n".join(lines)
+
+
+def _keyframe_at(table: pa.Table, i: int) -> Keyframe:
+    row = {
+        name: table.column(name)[i].as_py()
+        for name in ("keyframe_index", "t_ns", "fx", "fy", "cx", "cy", "width", "height")
+    }
+    t_wc = np.asarray(table.column("T_world_camera")[i].as_py(), np.float64).reshape(4, 4)
+    depth = decode_depth_png(table.column("depth_png_mm")[i].as_py())
+    jpeg = table.column("color_jpeg")[i].as_py()
+    rgb = decode_color_jpeg(jpeg) if jpeg is not None else np.zeros((*depth.shape, 3), np.uint8)
+    gt_png = table.column("semantic_groundtruth_png")[i].as_py()
+    gt = (
+        np.asarray(cv2.imdecode(np.frombuffer(gt_png, np.uint8), cv2.IMREAD_UNCHANGED), np.uint8)
+        if gt_png
+        else None
+    )
+    cam = CameraIntrinsics(row["fx"], row["fy"], row["cx"], row["cy"], row["width"], row["height"])
+    return Keyframe(int(row["keyframe_index"]), int(row["t_ns"]), rgb, depth, cam, t_wc, gt)
+
+
+def _check(table: pa.Table, rid: str) -> None:
+    if table.num_rows == 0:
+        raise DatasetError(
+            f"recording {rid!r} has no keyframes (a pose-only recording?); a visual memory "
+            "needs keyframes: ingest a recording with colour and depth"
+        )
+    for name in ("fx", "fy", "width", "height"):
+        col = column_array(table, name)
+        if np.any(~np.isfinite(col.astype(np.float64))) or np.any(col <= 0):
+            raise DatasetError(
+                f"recording {rid!r}: keyframes lack intrinsics ({name} = {col[:3].tolist()}); "
+                "re-ingest with intrinsics = [fx, fy, cx, cy] in the config"
+            )
+
+
+def build_recording(
+    ds: Dataset, rid: str, cfg: VmConfig, segmenter: Segmenter, progress: bool = False
+) -> VmRecordingReport:
+    """Segment one recording's keyframes and write its panoramas."""
+    t0 = time.perf_counter()
+    kf_path = ds.table_path("keyframes", rid)
+    kf = pq.read_table(kf_path)
+    _check(kf, rid)
+    frames = ds.read_table("frames", [rid])
+    f_t = column_array(frames, "t_ns")
+    f_pos = column_array(frames, "position_m")
+    f_quat = column_array(frames, "orientation_xyzw")
+    f_kf = column_array(frames, "keyframe_index")
+    window_ns = round(cfg.window_s * 1e9)
+    labels_png: list[bytes] = []
+    clouds: deque[tuple[int, int, PointCloud]] = deque()
+    next_kf = 0
+    n_points = 0
+    vm_target = ds.table_path("vm", rid)
+    with atomic_path(vm_target) as vm_tmp, atomic_path(kf_path) as kf_tmp:
+        writer = pq.ParquetWriter(vm_tmp, VM_SCHEMA, compression="zstd")
+        rows: list[dict[str, Any]] = []
+        try:
+            cache_key: tuple[int, ...] = ()
+            cached = PointCloud.concat([])
+            for i in tqdm(
+                range(len(f_t)), disable=not progress, desc=rid[:30], unit="pano", leave=False
+            ):
+                while next_kf < kf.num_rows and next_kf <= f_kf[i]:
+                    k = _keyframe_at(kf, next_kf)
+                    labels = np.asarray(segmenter(k), np.uint8)
+                    if labels.shape != k.depth_m.shape:
+                        raise EgonavDataError(
+                            f"segmenter {segmenter.name!r} gave labels of shape {labels.shape} "
+                            f"for a keyframe of {k.depth_m.shape}"
+                        )
+                    encoded, png = cv2.imencode(".png", labels)
+                    if not encoded:
+                        raise EgonavDataError(f"keyframe {k.index}: labels cannot be encoded")
+                    labels_png.append(png.tobytes())
+                    cloud = backproject(
+                        k.depth_m, k.camera, k.t_world_camera, k.rgb, labels, cfg.max_range_m
+                    )
+                    clouds.append((k.index, k.t_ns, voxel_downsample(cloud, cfg.voxel_m)))
+                    next_kf += 1
+                t = int(f_t[i])
+                window = [c for c in clouds if t - window_ns < c[1] <= t][-cfg.max_keyframes :]
+                while clouds and clouds[0][1] <= t - window_ns:
+                    clouds.popleft()
+                key = tuple(c[0] for c in window)
+                if key != cache_key:
+                    cached = PointCloud.concat([c[2] for c in window])
+                    cache_key = key
+                t_ew = invert(ego_frame(f_pos[i], f_quat[i]))
+                pts = cached.points_m @ t_ew[:3, :3].T + t_ew[:3, 3]
+                near = np.einsum("ij,ij->i", pts, pts) <= cfg.max_range_m**2
+                pano = render_panorama(pts[near], cached.rgb[near], cached.classes[near])
+                n_points += int(near.sum())
+                rows.append(
+                    {"recording_id": rid, "frame_index": i, "t_ns": t, "panorama": pano.tobytes()}
+                )
+                if len(rows) >= VM_BATCH:
+                    writer.write_table(pa.Table.from_pylist(rows, schema=VM_SCHEMA))
+                    rows = []
+            if rows:
+                writer.write_table(pa.Table.from_pylist(rows, schema=VM_SCHEMA))
+        finally:
+            writer.close()
+        names = kf.schema.names
+        kf = kf.set_column(
+            names.index("semantic_png"), "semantic_png", pa.array(labels_png, pa.binary())
+        )
+        kf = kf.set_column(
+            names.index("segmenter"),
+            "segmenter",
+            pa.array([segmenter.name] * kf.num_rows, pa.string()),
+        )
+        pq.write_table(kf.cast(KEYFRAMES_SCHEMA), kf_tmp, compression="zstd")
+    return VmRecordingReport(
+        rid,
+        "done",
+        panoramas=len(f_t),
+        keyframes=kf.num_rows,
+        mean_points=n_points / max(len(f_t), 1),
+        seconds=time.perf_counter() - t0,
+    )
+
+
+def build_vm(
+    dataset: str | Path,
+    config: VmConfig | None = None,
+    *,
+    force: bool = False,
+    progress: bool = False,
+    recording_ids: list[str] | None = None,
+) -> VmReport:
+    """Segment and render the visual memory of every recording of a dataset.
+
+    A recording is skipped when its json already records a visual memory made with the same
+    settings (`force` redoes it). A bad recording is reported and the rest go on; the
+    dataset as a whole (not a dataset, another format) raises DatasetError.
+    """
+    cfg = config or VmConfig()
+    ds = Dataset.open(dataset)
+    ids = recording_ids or ds.recording_ids()
+    if not ids:
+        raise DatasetError(
+            f"dataset {str(dataset)!r} holds no ingested recording; run egonav-ingest first"
+        )
+    segmenter = SEGMENTERS[cfg.segmenter]()
+    report = VmReport(str(dataset))
+    for rid in tqdm(ids, disable=not progress, desc="recordings", unit="rec"):
+        marker = ds.marker(rid) or {}
+        if not force and marker.get("vm", {}).get("config") == cfg.key():
+            report.recordings.append(VmRecordingReport(rid, "skipped"))
+            continue
+        ds.remove_temporaries(rid)
+        try:
+            r = build_recording(ds, rid, cfg, segmenter, progress)
+        except EgonavDataError as exc:
+            report.recordings.append(VmRecordingReport(rid, "failed", str(exc)))
+            vm_dir = ds.table_path("vm", rid).parent
+            if vm_dir.is_dir() and not any(vm_dir.iterdir()):
+                vm_dir.rmdir()  # leave the dataset as it was
+            continue
+        marker["vm"] = {
+            "config": cfg.key(),
+            "panoramas": r.panoramas,
+            "keyframes_segmented": r.keyframes,
+            "mean_points_per_panorama": round(r.mean_points, 1),
+            "seconds": round(r.seconds, 3),
+        }
+        write_json_atomic(ds.marker_path(rid), marker)
+        report.recordings.append(r)
+    return report
+
+
+def load_panoramas(
+    dataset: str | Path | Dataset, recording_id: str, frame_indices: NDArray[np.int64] | None = None
+) -> NDArray[np.uint8]:
+    """(K, 5, 180, 360) uint8 panoramas of a recording (all frames, or those asked for)."""
+    ds = dataset if isinstance(dataset, Dataset) else Dataset.open(dataset)
+    table = pq.read_table(ds.table_path("vm", recording_id))
+    fi = column_array(table, "frame_index")
+    rows = range(len(fi)) if frame_indices is None else np.searchsorted(fi, frame_indices)
+    col = table.column("panorama")
+    return (
+        np.stack([np.frombuffer(col[int(i)].as_py(), np.uint8).reshape(5, 180, 360) for i in rows])
+        if len(fi)
+        else np.zeros((0, 5, 180, 360), np.uint8)
+    )

@@ -1,0 +1,125 @@
+"""egonav-build-vm: panoramas for every frame, segmenters, resuming, bad input, real data."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pyarrow.parquet as pq
+import pytest
+from click.testing import CliRunner
+from egonav_cli.build_vm import main as build_main
+
+from egonav_data import IngestConfig, ingest, load_frames, load_keyframes
+from egonav_data.build_vm import VmConfig, _keyframe_at, build_vm, load_panoramas
+from egonav_data.semantics import GeometricSegmenter
+from egonav_data.synth import SynthConfig, write_synthetic_recording
+
+from .conftest import real
+
+
+@pytest.fixture(scope="module")
+def walk_dataset(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    folder = tmp_path_factory.mktemp("vm")
+    rec = folder / "walk.mcap"
+    write_synthetic_recording(rec, SynthConfig(duration_s=12.0, width=160, height=96, seed=2))
+    assert ingest([rec], folder / "ds").ok
+    return folder / "ds"
+
+
+def _snapshot(root: Path) -> dict[str, bytes]:
+    return {
+        str(p.relative_to(root)): p.read_bytes() for p in sorted(root.rglob("*")) if p.is_file()
+    }
+
+
+def test_a_panorama_for_every_frame_and_labelled_keyframes(walk_dataset: Path) -> None:
+    report = build_vm(walk_dataset, VmConfig(segmenter="groundtruth"), force=True)
+    assert report.ok, report.summary()
+    frames = load_frames(walk_dataset)
+    table = pq.read_table(walk_dataset / "vm/recording_id=walk/part-0.parquet")
+    assert table.num_rows == len(frames["t_ns"])
+    assert table.column("frame_index").to_pylist() == list(range(len(frames["t_ns"])))
+    assert table.column("t_ns").to_pylist() == frames["t_ns"].tolist()
+    assert {len(b) for b in table.column("panorama").to_pylist()} == {324_000}
+    pano = load_panoramas(walk_dataset, "walk")
+    assert pano.shape == (len(frames["t_ns"]), 5, 180, 360)
+    # at the start only the first keyframe is remembered: what lies ahead, nothing behind
+    first = pano[0]
+    assert (first[3, 90:150, 160:200] != 255).mean() > 0.1
+    assert (first[3, :, :40] != 255).mean() == 0.0
+    # later the memory holds the corridor walked through too; the floor is below the horizon
+    later = pano[len(pano) // 2]
+    assert (later[3, 90:150, :20] != 255).mean() > 0.1
+    floor_rows = np.nonzero(later[4] == 0)[0]
+    assert floor_rows.size and floor_rows.min() >= 90
+    # keyframes carry their labels: for groundtruth, the recording's own
+    kf = pq.read_table(walk_dataset / "keyframes/recording_id=walk/part-0.parquet")
+    assert set(kf.column("segmenter").to_pylist()) == {"groundtruth"}
+    for i in range(kf.num_rows):
+        labels = cv2.imdecode(np.frombuffer(kf.column("semantic_png")[i].as_py(), np.uint8), -1)
+        np.testing.assert_array_equal(labels, _keyframe_at(kf, i).groundtruth)
+
+
+def test_resumes_and_redoes_on_request(walk_dataset: Path) -> None:
+    build_vm(walk_dataset, VmConfig(segmenter="groundtruth"), force=True)
+    before = _snapshot(walk_dataset / "vm")
+    again = build_vm(walk_dataset, VmConfig(segmenter="groundtruth"))
+    assert [r.status for r in again.recordings] == ["skipped"]
+    assert _snapshot(walk_dataset / "vm") == before
+    other = build_vm(walk_dataset, VmConfig(segmenter="geometric"))
+    assert [r.status for r in other.recordings] == ["done"]
+    assert not list(walk_dataset.rglob(".tmp-*"))
+
+
+def test_geometric_segmenter_against_the_ground_truth(walk_dataset: Path) -> None:
+    kf = pq.read_table(walk_dataset / "keyframes/recording_id=walk/part-0.parquet")
+    seg = GeometricSegmenter()
+    inter, union = np.zeros(8), np.zeros(8)
+    for i in range(kf.num_rows):
+        k = _keyframe_at(kf, i)
+        lab, gt, valid = seg(k), k.groundtruth, k.depth_m > 0
+        for c in range(8):
+            inter[c] += ((lab == c) & (gt == c) & valid).sum()
+            union[c] += (((lab == c) | (gt == c)) & valid).sum()
+    iou = inter / np.maximum(union, 1)
+    assert iou[0] > 0.6, iou  # floor
+    assert iou[3] > 0.6, iou  # wall
+
+
+def test_bad_input_is_refused_and_the_dataset_untouched(tmp_path: Path) -> None:
+    src = real("evo_pose_bags", "freiburg1_xyz-groundtruth.txt")
+    ingest([src], tmp_path / "poses")
+    before = _snapshot(tmp_path / "poses")
+    r = build_vm(tmp_path / "poses")
+    assert not r.ok and "no keyframes" in r.recordings[0].reason
+    assert _snapshot(tmp_path / "poses") == before
+    # groundtruth classes asked of a recording that has none
+    kitchen = real("sevenscenes_redkitchen")
+    ingest([kitchen], tmp_path / "kitchen", IngestConfig(world_up="-y"))
+    before = _snapshot(tmp_path / "kitchen")
+    r = build_vm(tmp_path / "kitchen", VmConfig(segmenter="groundtruth"))
+    assert not r.ok and "no ground-truth classes" in r.recordings[0].reason
+    assert _snapshot(tmp_path / "kitchen") == before
+    with pytest.raises(Exception, match="unknown segmenter"):
+        VmConfig(segmenter="dinov2")
+    out = CliRunner().invoke(build_main, [str(tmp_path / "nothing")])
+    assert out.exit_code == 2 and "not an EgoNav dataset" in out.output
+
+
+def test_sevenscenes_panoramas_filled_where_the_camera_looked(tmp_path: Path) -> None:
+    ingest([real("sevenscenes_redkitchen")], tmp_path / "ds", IngestConfig(world_up="-y"))
+    r = CliRunner().invoke(build_main, [str(tmp_path / "ds"), "-q"])
+    assert r.exit_code == 0, r.output
+    pano = load_panoramas(tmp_path / "ds", "sevenscenes_redkitchen")
+    first = pano[0]
+    filled = first[3] != 255
+    # one keyframe, the camera looking ahead: filled around column 180, empty behind
+    ahead = filled[70:110, 165:195].mean()
+    behind = np.concatenate([filled[:, :40], filled[:, -40:]], axis=1).mean()
+    assert ahead > 0.4 and behind == 0.0
+    rows, cols = np.nonzero(filled)  # within the camera's 57 x 45 degree view, about
+    assert cols.min() >= 140 and cols.max() <= 220 and rows.min() >= 55 and rows.max() <= 125
+    k = load_keyframes(tmp_path / "ds")
+    assert len(k["t_ns"]) > 5
