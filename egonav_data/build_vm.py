@@ -188,8 +188,16 @@ def build_recording(
                     if not encoded:
                         raise EgonavDataError(f"keyframe {k.index}: labels cannot be encoded")
                     labels_png.append(png.tobytes())
+                    # about one sample a 424 px column: finer is lost in 5 cm voxels anyway
+                    stride = max(1, round(k.camera.width / 424))
                     cloud = backproject(
-                        k.depth_m, k.camera, k.t_world_camera, k.rgb, labels, cfg.max_range_m
+                        k.depth_m,
+                        k.camera,
+                        k.t_world_camera,
+                        k.rgb,
+                        labels,
+                        cfg.max_range_m,
+                        stride,
                     )
                     clouds.append((k.index, k.t_ns, voxel_downsample(cloud, cfg.voxel_m)))
                     next_kf += 1

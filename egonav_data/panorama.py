@@ -26,11 +26,13 @@ def pixel_of(
     """Column u (N,), row v (N,) and 3-D distance d (N,) m of points (N, 3) in the ego frame."""
     p = np.asarray(points_e, dtype=np.float64)
     x, y, z = p[:, 0], p[:, 1], p[:, 2]
-    u = np.floor(np.mod(np.degrees(np.arctan2(x, y)) + 90.0 + 360.0, 360.0)).astype(np.int64)
-    u = np.minimum(u, COLS - 1)  # mod can round up to exactly 360.0
-    elev = np.degrees(np.arctan2(z, np.hypot(x, y)))
+    az = np.arctan2(x, y) * (180.0 / np.pi) + 450.0  # +90 + 360, then mod 360
+    u = np.floor(az - 360.0 * np.floor(az / 360.0)).astype(np.int64)
+    u = np.minimum(u, COLS - 1)  # the mod can round up to exactly 360.0
+    horiz2 = x * x + y * y
+    elev = np.arctan2(z, np.sqrt(horiz2)) * (180.0 / np.pi)
     v = np.clip(np.floor(90.0 - elev), 0, ROWS - 1).astype(np.int64)
-    return u, v, np.sqrt(x * x + y * y + z * z)
+    return u, v, np.sqrt(horiz2 + z * z)
 
 
 def render_panorama(

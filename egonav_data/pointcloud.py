@@ -64,8 +64,10 @@ def voxel_downsample(cloud: PointCloud, voxel_m: float) -> PointCloud:
     cell = np.floor(cloud.points_m / voxel_m).astype(np.int64)
     off = cloud.points_m / voxel_m - cell - 0.5
     dist = np.einsum("ij,ij->i", off, off)
-    order = np.lexsort((dist, cell[:, 2], cell[:, 1], cell[:, 0]))
-    c = cell[order]
-    first = np.r_[True, np.any(c[1:] != c[:-1], axis=1)]
+    c = cell + (1 << 20)  # 21 bits an axis: +-10 km at 1 cm voxels
+    key = (c[:, 0] << 42) | (c[:, 1] << 21) | c[:, 2]
+    order = np.lexsort((dist, key))
+    k = key[order]
+    first = np.r_[True, k[1:] != k[:-1]]
     keep = np.sort(order[first])
     return PointCloud(cloud.points_m[keep], cloud.rgb[keep], cloud.classes[keep])

@@ -114,8 +114,9 @@ def _tall_cells(
     idx = np.flatnonzero(vertical)
     if idx.size == 0:
         return out
-    keys = np.floor(xy.reshape(-1, 2)[idx] / cell_m).astype(np.int64)
-    _, inverse = np.unique(keys, axis=0, return_inverse=True)
+    cells = np.floor(xy.reshape(-1, 2)[idx] / cell_m).astype(np.int64)
+    keys = (cells[:, 0] + (1 << 31)) * (1 << 32) + (cells[:, 1] + (1 << 31))
+    _, inverse = np.unique(keys, return_inverse=True)
     inverse = inverse.reshape(-1)
     top = np.full(inverse.max() + 1, -np.inf)
     np.maximum.at(top, inverse, rel.reshape(-1)[idx])
