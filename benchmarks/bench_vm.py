@@ -44,8 +44,7 @@ def main() -> None:
     t = np.array(kf.column("t_ns").to_pylist())
     mid = t[len(t) // 2]
     window = [i for i in range(kf.num_rows) if mid - 5e9 < t[i] <= mid]
-    stages: dict[str, list[float]] = {"decode": [], "segment": [], "backproject": [],
-                                      "voxel": []}
+    stages: dict[str, list[float]] = {"decode": [], "segment": [], "backproject": [], "voxel": []}
     clouds = []
     for i in window:
         a = time.perf_counter()
