@@ -31,9 +31,33 @@ from .common import EXIT_FAILED, handle_errors
     help="Voxel size (m) the keyframe clouds are down-sampled to (0: none).",
 )
 @click.option("--force", is_flag=True, help="Redo recordings whose panoramas exist.")
+@click.option(
+    "--workers",
+    default=1,
+    show_default=True,
+    type=click.IntRange(1, 256),
+    help="Recordings built in parallel processes.",
+)
+@click.option(
+    "--preview",
+    default=0,
+    is_flag=False,
+    flag_value=4,
+    type=click.IntRange(0, 24),
+    help="Write DATASET/previews/<id>_panoramas.png (N panoramas; alone: 4) and "
+    "<id>_top.png (the point cloud from above with the trajectory).",
+)
 @click.option("-q", "--quiet", is_flag=True, help="No progress bars.")
 @handle_errors
-def main(dataset: Path, segmenter: str, voxel_m: float, force: bool, quiet: bool) -> None:
+def main(
+    dataset: Path,
+    segmenter: str,
+    voxel_m: float,
+    force: bool,
+    workers: int,
+    preview: int,
+    quiet: bool,
+) -> None:
     """Label every keyframe of DATASET with the 8 classes and write a (5, 180, 360) panorama
     for every 20 Hz frame into DATASET/vm/ (SPEC §3.4). Exit 1 when any recording failed."""
     report = build_vm(
@@ -41,7 +65,15 @@ def main(dataset: Path, segmenter: str, voxel_m: float, force: bool, quiet: bool
         VmConfig(segmenter=segmenter, voxel_m=voxel_m),
         force=force,
         progress=not quiet and sys.stderr.isatty(),
+        workers=workers,
     )
     click.echo(report.summary())
+    if preview:
+        from egonav_data.vm_preview import write_previews
+
+        for r in report.recordings:
+            if r.status != "failed":
+                files = write_previews(dataset, r.recording_id, preview, dataset / "previews")
+                click.echo(f"preview: {', '.join(str(f) for f in files)}")
     if not report.ok:
         sys.exit(EXIT_FAILED)

@@ -10,6 +10,7 @@ rewritten with `semantic_png` and `segmenter` filled; the recording's json recor
 
 from __future__ import annotations
 
+import concurrent.futures as cf
 import time
 from collections import deque
 from dataclasses import asdict, dataclass, field
@@ -35,6 +36,7 @@ from .depth import decode_depth_png
 from .errors import ConfigError, DatasetError, EgonavDataError
 from .geometry import ego_frame, invert
 from .panorama import render_panorama
+from .parallel import pool_context
 from .pointcloud import PointCloud, backproject, voxel_downsample
 from .semantics import SEGMENTERS, Keyframe, Segmenter
 from .types import CameraIntrinsics
@@ -244,52 +246,86 @@ def build_recording(
     )
 
 
+def _build_one(
+    root: str, cfg_dict: dict[str, Any], rid: str, force: bool, progress: bool = False
+) -> VmRecordingReport:
+    """One recording, start to finish (also in a worker process); never raises for it."""
+    cfg = VmConfig(**cfg_dict)
+    ds = Dataset.open(root)
+    marker = ds.marker(rid) or {}
+    if not force and marker.get("vm", {}).get("config") == cfg.key():
+        return VmRecordingReport(rid, "skipped")
+    ds.remove_temporaries(rid)
+    try:
+        r = build_recording(ds, rid, cfg, SEGMENTERS[cfg.segmenter](), progress)
+    except EgonavDataError as exc:
+        vm_dir = ds.table_path("vm", rid).parent
+        if vm_dir.is_dir() and not any(vm_dir.iterdir()):
+            vm_dir.rmdir()  # leave the dataset as it was
+        return VmRecordingReport(rid, "failed", str(exc))
+    marker["vm"] = {
+        "config": cfg.key(),
+        "panoramas": r.panoramas,
+        "keyframes_segmented": r.keyframes,
+        "mean_points_per_panorama": round(r.mean_points, 1),
+        "seconds": round(r.seconds, 3),
+    }
+    write_json_atomic(ds.marker_path(rid), marker)
+    return r
+
+
 def build_vm(
     dataset: str | Path,
     config: VmConfig | None = None,
     *,
     force: bool = False,
     progress: bool = False,
+    workers: int = 1,
     recording_ids: list[str] | None = None,
 ) -> VmReport:
     """Segment and render the visual memory of every recording of a dataset.
 
     A recording is skipped when its json already records a visual memory made with the same
     settings (`force` redoes it). A bad recording is reported and the rest go on; the
-    dataset as a whole (not a dataset, another format) raises DatasetError.
+    dataset as a whole (not a dataset, another format) raises DatasetError. `workers`
+    recordings are built at once in separate processes.
     """
     cfg = config or VmConfig()
+    if workers < 1:
+        raise ConfigError(f"workers must be at least 1, got {workers}")
     ds = Dataset.open(dataset)
     ids = recording_ids or ds.recording_ids()
     if not ids:
         raise DatasetError(
             f"dataset {str(dataset)!r} holds no ingested recording; run egonav-ingest first"
         )
-    segmenter = SEGMENTERS[cfg.segmenter]()
     report = VmReport(str(dataset))
-    for rid in tqdm(ids, disable=not progress, desc="recordings", unit="rec"):
-        marker = ds.marker(rid) or {}
-        if not force and marker.get("vm", {}).get("config") == cfg.key():
-            report.recordings.append(VmRecordingReport(rid, "skipped"))
-            continue
-        ds.remove_temporaries(rid)
-        try:
-            r = build_recording(ds, rid, cfg, segmenter, progress)
-        except EgonavDataError as exc:
-            report.recordings.append(VmRecordingReport(rid, "failed", str(exc)))
-            vm_dir = ds.table_path("vm", rid).parent
-            if vm_dir.is_dir() and not any(vm_dir.iterdir()):
-                vm_dir.rmdir()  # leave the dataset as it was
-            continue
-        marker["vm"] = {
-            "config": cfg.key(),
-            "panoramas": r.panoramas,
-            "keyframes_segmented": r.keyframes,
-            "mean_points_per_panorama": round(r.mean_points, 1),
-            "seconds": round(r.seconds, 3),
-        }
-        write_json_atomic(ds.marker_path(rid), marker)
-        report.recordings.append(r)
+    args: list[tuple[str, dict[str, Any], str, bool]] = [
+        (str(ds.root), cfg.key(), rid, force) for rid in ids
+    ]
+    if workers == 1 or len(ids) == 1:
+        for root, cfg_dict, rid, redo in tqdm(
+            args, disable=not progress, desc="recordings", unit="rec"
+        ):
+            report.recordings.append(_build_one(root, cfg_dict, rid, redo, progress))
+        return report
+    results: dict[int, VmRecordingReport] = {}
+    ctx = pool_context("egonav_data.build_vm")
+    with cf.ProcessPoolExecutor(min(workers, len(ids)), mp_context=ctx) as pool:
+        futs = {pool.submit(_build_one, *a): k for k, a in enumerate(args)}
+        for fut in tqdm(
+            cf.as_completed(futs),
+            total=len(futs),
+            disable=not progress,
+            desc="recordings",
+            unit="rec",
+        ):
+            k = futs[fut]
+            try:
+                results[k] = fut.result()
+            except Exception as exc:  # a worker died (killed, out of memory)
+                results[k] = VmRecordingReport(ids[k], "failed", f"worker process failed: {exc}")
+    report.recordings.extend(results[k] for k in sorted(results))
     return report
 
 

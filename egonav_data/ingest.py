@@ -9,11 +9,8 @@ decoded, registered, cleaned and encoded one at a time. Memory stays bounded by 
 from __future__ import annotations
 
 import concurrent.futures as cf
-import multiprocessing as mp
 import os
 import re
-import sys
-import threading
 import time
 import traceback
 from array import array
@@ -58,6 +55,7 @@ from .depth import clean_depth, encode_depth_png, register_depth
 from .errors import ConfigError, DecodeError, EgonavDataError, RecordingError, RoleError
 from .geometry import matrix, world_up_rotation
 from .keyframes import latest_keyframe_index, select_keyframes
+from .parallel import pool_context
 from .readers import Recording, discover_sources, open_recording, sha256_of
 from .readers.folders import optical_extrinsic
 from .roles import Roles, require_roles, resolve_roles
@@ -915,27 +913,6 @@ def _worker(args: tuple[str, str, dict[str, Any], str, bool, bool]) -> Recording
     )
 
 
-def _pool_context() -> mp.context.BaseContext:
-    """How worker processes start: `EGONAV_MP_START` (fork, forkserver, spawn) if set; else
-    fork where it is safe and cheap (Linux, no other Python thread running: the workers start
-    at once with the pipeline already imported), else forkserver, else spawn."""
-    methods = mp.get_all_start_methods()
-    chosen = os.environ.get("EGONAV_MP_START", "")
-    if chosen:
-        if chosen not in methods:
-            raise ConfigError(
-                f"EGONAV_MP_START={chosen!r} is not a start method here; use one of {methods}"
-            )
-        return mp.get_context(chosen)
-    if sys.platform.startswith("linux") and threading.active_count() == 1:
-        return mp.get_context("fork")
-    if "forkserver" in methods:
-        ctx = mp.get_context("forkserver")
-        ctx.set_forkserver_preload(["egonav_data.ingest"])
-        return ctx
-    return mp.get_context("spawn")
-
-
 def ingest(
     sources: Iterable[str | Path],
     output: str | Path,
@@ -982,7 +959,7 @@ def ingest(
                 report.recordings.append(r)
                 bar.update(1)
         return report
-    ctx = _pool_context()
+    ctx = pool_context()
     results: dict[int, RecordingReport] = {}
     with cf.ProcessPoolExecutor(min(workers, len(todo)), mp_context=ctx) as pool:
         futs = {

@@ -123,3 +123,32 @@ def test_sevenscenes_panoramas_filled_where_the_camera_looked(tmp_path: Path) ->
     assert cols.min() >= 140 and cols.max() <= 220 and rows.min() >= 55 and rows.max() <= 125
     k = load_keyframes(tmp_path / "ds")
     assert len(k["t_ns"]) > 5
+
+
+def test_workers_give_the_same_panoramas_and_previews_are_written(tmp_path: Path) -> None:
+    for seed in (1, 3):
+        rec = tmp_path / f"w{seed}.mcap"
+        write_synthetic_recording(rec, SynthConfig(duration_s=4.0, width=96, height=64, seed=seed))
+    assert ingest([tmp_path / "w1.mcap", tmp_path / "w3.mcap"], tmp_path / "a").ok
+    assert ingest([tmp_path / "w1.mcap", tmp_path / "w3.mcap"], tmp_path / "b").ok
+    assert build_vm(tmp_path / "a", VmConfig(segmenter="groundtruth")).ok
+    r = CliRunner().invoke(
+        build_main,
+        [
+            str(tmp_path / "b"),
+            "--segmenter",
+            "groundtruth",
+            "--workers",
+            "2",
+            "--preview",
+            "2",
+            "-q",
+        ],
+    )
+    assert r.exit_code == 0, r.output
+    for rid in ("w1", "w3"):
+        np.testing.assert_array_equal(
+            load_panoramas(tmp_path / "a", rid), load_panoramas(tmp_path / "b", rid)
+        )
+        for suffix in ("_panoramas.png", "_top.png"):
+            assert (tmp_path / "b" / "previews" / f"{rid}{suffix}").stat().st_size > 10_000
