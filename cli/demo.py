@@ -11,10 +11,12 @@ from pathlib import Path
 import click
 import numpy as np
 
+from egonav_data.build_vm import VmConfig, build_vm
 from egonav_data.config import IngestConfig
 from egonav_data.dataset import load_frames, load_keyframes
 from egonav_data.ingest import ingest
 from egonav_data.synth import SynthConfig, write_synthetic_recording
+from egonav_data.vm_preview import write_previews
 
 from .common import EXIT_FAILED, handle_errors, parse_resolution
 
@@ -77,10 +79,12 @@ def plot_trajectory(
 )
 @handle_errors
 def main(output: Path, duration: float, resolution: str, seed: int) -> None:
-    """Make a synthetic walk, ingest it, and summarise the dataset.
+    """Make a synthetic walk, ingest it, build its visual memory, and summarise.
 
-    Writes OUTPUT/recordings/walk_seed<SEED>.mcap (with a ground-truth sidecar),
-    OUTPUT/dataset/ and OUTPUT/trajectory.png.
+    Writes OUTPUT/recordings/walk_seed<SEED>.mcap with its ground-truth sidecar and two
+    pictures (.top.png: the scene from above; .frames.png: camera frames), OUTPUT/dataset/
+    (frames, keyframes, panoramas), OUTPUT/trajectory.png and OUTPUT/previews/ (panoramas and
+    the point cloud from above).
     """
     width, height = parse_resolution(resolution)
     rec_dir = output / "recordings"
@@ -89,7 +93,7 @@ def main(output: Path, duration: float, resolution: str, seed: int) -> None:
     t0 = time.perf_counter()
     spec = SynthConfig(duration_s=duration, width=width, height=height, seed=seed)
     click.echo(
-        f"[1/2] synthetic recording: {duration:g} s walk, {width}x{height} RGB-D at "
+        f"[1/3] synthetic recording: {duration:g} s walk, {width}x{height} RGB-D at "
         f"{spec.rgbd_hz:g} Hz, poses at {spec.pose_hz:g} Hz -> {rec}"
     )
     sidecar = Path(str(rec) + ".json")
@@ -104,7 +108,7 @@ def main(output: Path, duration: float, resolution: str, seed: int) -> None:
     t1 = time.perf_counter()
     click.echo(f"      {rec.stat().st_size / 1e6:.1f} MB in {t1 - t0:.1f} s")
     dataset = output / "dataset"
-    click.echo(f"[2/2] egonav-ingest {rec} -o {dataset}")
+    click.echo(f"[2/3] egonav-ingest {rec} -o {dataset}")
     report = ingest([rec], dataset, IngestConfig(), force=True, progress=sys.stderr.isatty())
     t2 = time.perf_counter()
     click.echo(report.summary())
@@ -123,4 +127,17 @@ def main(output: Path, duration: float, resolution: str, seed: int) -> None:
     )
     plot = output / "trajectory.png"
     plot_trajectory(frames, kfs, plot)
-    click.echo(f"plots: {plot}, {rec}.top.png (the scene), {rec}.frames.png (camera frames)")
+    click.echo(f"[3/3] egonav-build-vm {dataset} --segmenter groundtruth --preview 3")
+    t3 = time.perf_counter()
+    vm = build_vm(
+        dataset, VmConfig(segmenter="groundtruth"), force=True, progress=sys.stderr.isatty()
+    )
+    click.echo(vm.summary())
+    if not vm.ok:
+        sys.exit(EXIT_FAILED)
+    pictures = write_previews(dataset, vm.recordings[0].recording_id, 3, output / "previews")
+    click.echo(f"      visual memory took {time.perf_counter() - t3:.1f} s")
+    click.echo(
+        f"plots: {plot}, {rec}.top.png (the scene), {rec}.frames.png (camera frames), "
+        f"{', '.join(str(p) for p in pictures)} (panoramas, point cloud)"
+    )

@@ -85,6 +85,8 @@ def test_demo_runs_end_to_end(tmp_path: Path) -> None:
     )
     assert r.exit_code == 0, r.output
     assert (tmp_path / "trajectory.png").stat().st_size > 1000
+    assert len(list((tmp_path / "previews").glob("*.png"))) == 2
+    assert (tmp_path / "dataset" / "vm").is_dir()
     f = load_frames(tmp_path / "dataset")
     assert len(f["t_ns"]) >= 55  # 3 s at 20 Hz
     assert "keyframes" in r.output
