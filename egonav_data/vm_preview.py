@@ -9,22 +9,8 @@ import numpy as np
 import pyarrow.parquet as pq
 
 from .build_vm import _keyframe_at, load_panoramas
-from .dataset import CLASS_NAMES, Dataset, load_frames
+from .dataset import CLASS_COLORS, CLASS_NAMES, Dataset, load_frames
 from .pointcloud import PointCloud, backproject, voxel_downsample
-
-CLASS_COLORS = np.array(
-    [
-        [128, 128, 128],
-        [230, 160, 40],
-        [140, 80, 30],
-        [200, 200, 170],
-        [200, 50, 50],
-        [150, 70, 200],
-        [60, 150, 60],
-        [30, 30, 40],
-    ],
-    np.uint8,
-)
 
 
 def write_previews(dataset: str | Path, recording_id: str, count: int, out_dir: Path) -> list[Path]:

@@ -8,24 +8,9 @@ from pathlib import Path
 import numpy as np
 from numpy.typing import NDArray
 
-from ..dataset import CLASS_NAMES
+from ..dataset import CLASS_COLORS, CLASS_NAMES
 from .walker import Walk
 from .world import CELL_M, GRASS, INDOOR, PATH, PLAZA, STAIRS, World
-
-CLASS_COLORS = np.array(
-    [
-        [128, 128, 128],
-        [230, 160, 40],
-        [140, 80, 30],
-        [200, 200, 170],
-        [200, 50, 50],
-        [150, 70, 200],
-        [60, 150, 60],
-        [30, 30, 40],
-    ],
-    np.uint8,
-)
-"""A colour per class of SPEC §3.3, for pictures."""
 
 
 def top_view(world: World, walk: Walk, path: Path) -> None:

@@ -197,15 +197,10 @@ def _box_corners_2d(
 # ------------------------------------------------------------------------------ planning
 def _footprint(seg: Segment, margin: float) -> NDArray[np.float64]:
     """The 2-D corners of a segment's rectangle grown by `margin` on every side."""
-    c, s = math.cos(seg.heading_rad), math.sin(seg.heading_rad)
     mid = ((seg.start[0] + seg.end[0]) / 2, (seg.start[1] + seg.end[1]) / 2)
     extra = 4.0 if seg.kind == "path" else 0.0  # grass beside paths
-    return (
-        _box_corners_2d(
-            mid, seg.length_m + 2 * margin, seg.width_m + 2 * (margin + extra), seg.heading_rad
-        )
-        if c or s
-        else np.zeros((4, 2))
+    return _box_corners_2d(
+        mid, seg.length_m + 2 * margin, seg.width_m + 2 * (margin + extra), seg.heading_rad
     )
 
 
@@ -222,9 +217,8 @@ def _overlaps(a: NDArray[np.float64], b: NDArray[np.float64]) -> bool:
 
 
 class _Planner:
-    def __init__(self, rng: np.random.Generator, outdoor_share: float) -> None:
+    def __init__(self, rng: np.random.Generator) -> None:
         self.rng = rng
-        self.outdoor_share = outdoor_share
         self.segments: list[Segment] = []
         self.forks: list[Fork] = []
 
@@ -252,7 +246,7 @@ def plan_world(seed: int, route_length_m: float, outdoor_share: float = 0.4) -> 
 
 
 def _plan(rng: np.random.Generator, route_length_m: float, outdoor_share: float) -> _Planner | None:
-    pl = _Planner(rng, outdoor_share)
+    pl = _Planner(rng)
     pos, heading, z = (0.0, 0.0), 0.0, 0.0
     indoor = bool(rng.random() > outdoor_share)
     pl.add(
@@ -430,26 +424,8 @@ def _paint_rect(
     widen: float = 0.0,
     only_void: bool = False,
 ) -> None:
-    corners = (
-        _footprint(
-            Segment(
-                seg.kind,
-                seg.start,
-                seg.heading_rad,
-                seg.length_m,
-                seg.width_m + 2 * widen,
-                seg.z0_m,
-            ),
-            0.0,
-        )
-        if seg.kind != "path"
-        else _box_corners_2d(
-            ((seg.start[0] + seg.end[0]) / 2, (seg.start[1] + seg.end[1]) / 2),
-            seg.length_m,
-            seg.width_m + 2 * widen,
-            seg.heading_rad,
-        )
-    )
+    mid = ((seg.start[0] + seg.end[0]) / 2, (seg.start[1] + seg.end[1]) / 2)
+    corners = _box_corners_2d(mid, seg.length_m, seg.width_m + 2 * widen, seg.heading_rad)
     px = np.round(
         np.stack(
             [(corners[:, 0] - origin[0]) / CELL_M, (corners[:, 1] - origin[1]) / CELL_M], axis=1
