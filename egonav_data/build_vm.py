@@ -10,7 +10,6 @@ rewritten with `semantic_png` and `segmenter` filled; the recording's json recor
 
 from __future__ import annotations
 
-import concurrent.futures as cf
 import time
 from collections import deque
 from dataclasses import asdict, dataclass, field
@@ -36,7 +35,7 @@ from .depth import decode_depth_png
 from .errors import ConfigError, DatasetError, EgonavDataError
 from .geometry import ego_frame, invert
 from .panorama import render_panorama
-from .parallel import pool_context
+from .parallel import map_in_processes
 from .pointcloud import PointCloud, backproject, voxel_downsample
 from .semantics import SEGMENTERS, Keyframe, Segmenter
 from .types import CameraIntrinsics
@@ -309,23 +308,16 @@ def build_vm(
         ):
             report.recordings.append(_build_one(root, cfg_dict, rid, redo, progress))
         return report
-    results: dict[int, VmRecordingReport] = {}
-    ctx = pool_context("egonav_data.build_vm")
-    with cf.ProcessPoolExecutor(min(workers, len(ids)), mp_context=ctx) as pool:
-        futs = {pool.submit(_build_one, *a): k for k, a in enumerate(args)}
-        for fut in tqdm(
-            cf.as_completed(futs),
-            total=len(futs),
-            disable=not progress,
-            desc="recordings",
-            unit="rec",
-        ):
-            k = futs[fut]
-            try:
-                results[k] = fut.result()
-            except Exception as exc:  # a worker died (killed, out of memory)
-                results[k] = VmRecordingReport(ids[k], "failed", f"worker process failed: {exc}")
-    report.recordings.extend(results[k] for k in sorted(results))
+    report.recordings.extend(
+        map_in_processes(
+            _build_one,
+            args,
+            workers,
+            "egonav_data.build_vm",
+            lambda k, exc: VmRecordingReport(ids[k], "failed", f"worker process failed: {exc}"),
+            progress,
+        )
+    )
     return report
 
 

@@ -8,7 +8,6 @@ decoded, registered, cleaned and encoded one at a time. Memory stays bounded by 
 
 from __future__ import annotations
 
-import concurrent.futures as cf
 import os
 import re
 import time
@@ -55,7 +54,7 @@ from .depth import clean_depth, encode_depth_png, register_depth
 from .errors import ConfigError, DecodeError, EgonavDataError, RecordingError, RoleError
 from .geometry import matrix, world_up_rotation
 from .keyframes import latest_keyframe_index, select_keyframes
-from .parallel import pool_context
+from .parallel import map_in_processes
 from .readers import Recording, discover_sources, open_recording, sha256_of
 from .readers.folders import optical_extrinsic
 from .roles import Roles, require_roles, resolve_roles
@@ -901,8 +900,9 @@ def parse_shard(spec: str | tuple[int, int] | None) -> tuple[int, int] | None:
     return int(m.group(1)), int(m.group(2))
 
 
-def _worker(args: tuple[str, str, dict[str, Any], str, bool, bool]) -> RecordingReport:
-    source, root, cfg_dict, rid, force, threaded_hash = args
+def _worker(
+    source: str, root: str, cfg_dict: dict[str, Any], rid: str, force: bool, threaded_hash: bool
+) -> RecordingReport:
     return ingest_recording(
         source,
         Dataset.open(root),
@@ -959,25 +959,17 @@ def ingest(
                 report.recordings.append(r)
                 bar.update(1)
         return report
-    ctx = pool_context()
-    results: dict[int, RecordingReport] = {}
-    with cf.ProcessPoolExecutor(min(workers, len(todo)), mp_context=ctx) as pool:
-        futs = {
-            pool.submit(
-                _worker, (str(p), str(ds.root), cfg.to_dict(), rid, force, threaded_hash)
-            ): k
-            for k, (p, rid) in enumerate(todo)
-        }
-        with tqdm(total=len(todo), unit="rec", disable=not progress, desc="recordings") as bar:
-            for fut in cf.as_completed(futs):
-                k = futs[fut]
-                try:
-                    results[k] = fut.result()
-                except Exception as exc:  # a worker died (killed, out of memory)
-                    p, rid = todo[k]
-                    results[k] = RecordingReport(
-                        str(p), rid, "failed", f"worker process failed: {exc}"
-                    )
-                bar.update(1)
-    report.recordings.extend(results[k] for k in sorted(results))
+    calls = [(str(p), str(ds.root), cfg.to_dict(), rid, force, threaded_hash) for p, rid in todo]
+    report.recordings.extend(
+        map_in_processes(
+            _worker,
+            calls,
+            workers,
+            "egonav_data.ingest",
+            lambda k, exc: RecordingReport(
+                str(todo[k][0]), todo[k][1], "failed", f"worker process failed: {exc}"
+            ),
+            progress,
+        )
+    )
     return report

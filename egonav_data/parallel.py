@@ -2,10 +2,15 @@
 
 from __future__ import annotations
 
+import concurrent.futures as cf
 import multiprocessing as mp
 import os
 import sys
 import threading
+from collections.abc import Callable, Sequence
+from typing import Any, TypeVar
+
+from tqdm import tqdm
 
 from .errors import ConfigError
 
@@ -29,3 +34,37 @@ def pool_context(preload: str = "egonav_data.ingest") -> mp.context.BaseContext:
         ctx.set_forkserver_preload([preload])
         return ctx
     return mp.get_context("spawn")
+
+
+R = TypeVar("R")
+
+
+def map_in_processes(
+    fn: Callable[..., R],
+    calls: Sequence[tuple[Any, ...]],
+    workers: int,
+    preload: str,
+    failed: Callable[[int, BaseException], R],
+    progress: bool = False,
+) -> list[R]:
+    """`fn(*call)` for every call, `workers` at a time in processes, results in call order.
+
+    A call whose process died (killed, out of memory) gets `failed(index, exception)`.
+    """
+    results: dict[int, R] = {}
+    ctx = pool_context(preload)
+    with cf.ProcessPoolExecutor(min(workers, len(calls)), mp_context=ctx) as pool:
+        futs = {pool.submit(fn, *call): k for k, call in enumerate(calls)}
+        for fut in tqdm(
+            cf.as_completed(futs),
+            total=len(futs),
+            disable=not progress,
+            desc="recordings",
+            unit="rec",
+        ):
+            k = futs[fut]
+            try:
+                results[k] = fut.result()
+            except Exception as exc:
+                results[k] = failed(k, exc)
+    return [results[k] for k in range(len(calls))]
