@@ -1,15 +1,20 @@
-"""Visual-memory speed: panoramas per second from a 5 s window of 848x480 keyframes, by stage,
-and the whole egonav-build-vm (geometric segmenter) on a 60 s recording, as x real time.
+"""Visual-memory speed on one core: panoramas per second from a 5 s window of 848x480
+keyframes, by stage, and the whole egonav-build-vm (geometric segmenter) on a 60 s recording,
+as x real time.
 
 Uses the ingest benchmark's recording (bench_out/walk_848x480_60s_a.mcap; run
-benchmarks/bench_ingest.py first, or pass --recording). Targets: 400 panoramas/s on one core;
-the whole build at least 10x real time.
+benchmarks/bench_ingest.py first, or pass --recording). Targets: at least 400 panoramas/s
+on one core; the whole build at least 10x real time on one core. The process pins itself to
+one CPU (--cores to change); figures are medians.
+
+    .venv/bin/python benchmarks/bench_vm.py [--repeats 3] [--json out.json]
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
 import shutil
 import statistics
 import time
@@ -23,30 +28,45 @@ ROOT = Path(__file__).resolve().parents[1]
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--recording", type=Path, default=ROOT / "bench_out/walk_848x480_60s_a.mcap")
+    ap.add_argument("--cores", type=int, default=1)
+    ap.add_argument("--repeats", type=int, default=3, help="whole builds to take the median of")
     ap.add_argument("--json", type=Path)
     args = ap.parse_args()
+    os.sched_setaffinity(0, sorted(os.sched_getaffinity(0))[: args.cores])
+    import cv2
     import pyarrow.parquet as pq
+    import torch
 
-    from egonav_data import ingest
+    cv2.setNumThreads(args.cores)
+    torch.set_num_threads(args.cores)
+
+    from egonav_data import ingest, load_frames
     from egonav_data.build_vm import VmConfig, _keyframe_at, build_vm
     from egonav_data.geometry import ego_frame, invert
-    from egonav_data.panorama import render_panorama
-    from egonav_data.pointcloud import PointCloud, backproject, voxel_downsample
+    from egonav_data.memory import KeyframeWindow
+    from egonav_data.panorama import Renderer
+    from egonav_data.pointcloud import backproject
     from egonav_data.semantics import GeometricSegmenter
 
     ds = ROOT / "bench_out/vm_ds"
-    shutil.rmtree(ds, ignore_errors=True)
-    assert ingest([args.recording], ds).ok
     rid = args.recording.stem
+    if not (ds / "keyframes" / f"recording_id={rid}").exists():
+        shutil.rmtree(ds, ignore_errors=True)
+        assert ingest([args.recording], ds).ok
     kf = pq.read_table(ds / f"keyframes/recording_id={rid}/part-0.parquet")
+    frames = load_frames(ds)
     seg = GeometricSegmenter()
-    # a 5 s window: the keyframes of the middle 5 s
-    t = np.array(kf.column("t_ns").to_pylist())
-    mid = t[len(t) // 2]
-    window = [i for i in range(kf.num_rows) if mid - 5e9 < t[i] <= mid]
+    # a 5 s window: the keyframes of the 5 s before the middle frame
+    t = np.asarray(kf.column("t_ns").to_pylist())
+    f_t = frames["t_ns"]
+    mid = len(f_t) // 2
+    t_mid = int(f_t[mid])
+    window_kf = [i for i in range(kf.num_rows) if t_mid - 5e9 < t[i] <= t_mid]
+    origin = np.asarray(kf.column("T_world_camera")[0].as_py())[[3, 7, 11]]
+    memory = KeyframeWindow(5.0, 32, 0.05, origin)
     stages: dict[str, list[float]] = {"decode": [], "segment": [], "backproject": [], "voxel": []}
-    clouds = []
-    for i in window:
+    raw_points = 0
+    for i in window_kf:
         a = time.perf_counter()
         k = _keyframe_at(kf, i)
         b = time.perf_counter()
@@ -55,34 +75,67 @@ def main() -> None:
         stride = max(1, round(k.camera.width / 424))
         cloud = backproject(k.depth_m, k.camera, k.t_world_camera, k.rgb, labels, 10.0, stride)
         d = time.perf_counter()
-        clouds.append(voxel_downsample(cloud, 0.05))
+        kept = memory.add(k.index, k.t_ns, cloud)
         e = time.perf_counter()
+        raw_points += len(kept)
         for name, dt in zip(stages, (b - a, c - b, d - c, e - d), strict=True):
             stages[name].append(dt)
-    union = PointCloud.concat(clouds)
-    pos = union.points_m.mean(axis=0)
-    t_ew = invert(ego_frame(pos, np.array([0.0, 0.0, 0.0, 1.0])))
-    times = []
-    for _ in range(50):
-        a = time.perf_counter()
-        pts = union.points_m @ t_ew[:3, :3].T + t_ew[:3, 3]
-        near = np.einsum("ij,ij->i", pts, pts) <= 100.0
-        render_panorama(pts[near], union.rgb[near], union.classes[near])
-        times.append(time.perf_counter() - a)
-    per_pano = statistics.median(times)
-    shutil.rmtree(ds / "vm", ignore_errors=True)
     a = time.perf_counter()
-    report = build_vm(ds, VmConfig(segmenter="geometric"), force=True)
-    whole = time.perf_counter() - a
-    frames = report.recordings[0].panoramas
+    cloud_w, _ = memory.at(t_mid)
+    window_s = time.perf_counter() - a
+    # the 100 frames (5 s) around the middle, each from its own pose, rendered 3 times
+    renderer = Renderer()
+    poses = [
+        invert(ego_frame(frames["position_m"][j], frames["orientation_xyzw"][j]))
+        for j in range(mid - 50, mid + 50)
+    ]
+    times, pixel_times = [], []
+    for _ in range(3):
+        for t_ew in poses:
+            a = time.perf_counter()
+            renderer.render(cloud_w, t_ew, 10.0)
+            times.append(time.perf_counter() - a)
+    lin = np.empty(renderer.block, np.int64)
+    key = np.empty(renderer.block, np.int64)
+    for t_ew in poses:  # the per-point geometry alone: transform, column, row, range, key
+        a = time.perf_counter()
+        for s in range(0, len(cloud_w), renderer.block):
+            e = min(len(cloud_w), s + renderer.block)
+            renderer._pixels(cloud_w.xyz[:, s:e], t_ew, 10.0, lin[: e - s], key[: e - s])
+        pixel_times.append(time.perf_counter() - a)
+    per_pano = statistics.median(times)
+    per_pixels = statistics.median(pixel_times)
+    builds, stage_s = [], []
+    for _ in range(args.repeats):
+        shutil.rmtree(ds / "vm", ignore_errors=True)
+        a = time.perf_counter()
+        report = build_vm(ds, VmConfig(segmenter="geometric"), force=True)
+        builds.append(time.perf_counter() - a)
+        assert report.ok, report.summary()
+        stage_s.append(report.recordings[0].stages)
+    whole = statistics.median(builds)
+    n_frames = report.recordings[0].panoramas
+    duration = (int(f_t[-1]) - int(f_t[0])) / 1e9 + 0.05
     result = {
-        "window_keyframes": len(window),
-        "points_after_voxel": len(union),
+        "cores": args.cores,
+        "window_keyframes": len(window_kf),
+        "points_per_keyframe_after_voxel": raw_points / max(len(window_kf), 1),
+        "points_in_window": len(cloud_w),
         "panoramas_per_s": 1.0 / per_pano,
+        "per_panorama_ms": {
+            "geometry": 1000 * per_pixels,
+            "zbuffer_and_fill": 1000 * (per_pano - per_pixels),
+            "total": 1000 * per_pano,
+        },
+        "window_rebuild_ms": 1000 * window_s,
         "per_keyframe_ms": {k: 1000 * statistics.median(v) for k, v in stages.items()},
         "build_vm_s": whole,
-        "recording_s": frames / 20.0,
-        "x_real_time": frames / 20.0 / whole,
+        "build_vm_runs_s": builds,
+        "build_stages_s": {k: statistics.median(s[k] for s in stage_s) for k in stage_s[0]},
+        "keyframes": kf.num_rows,
+        "panoramas": n_frames,
+        "recording_s": duration,
+        "x_real_time": duration / whole,
     }
     print(json.dumps(result, indent=2))
     if args.json:

@@ -8,7 +8,7 @@ from pathlib import Path
 import click
 
 from egonav_data.build_vm import VmConfig, build_vm
-from egonav_data.semantics import SEGMENTERS
+from egonav_data.semantics import SEGMENTERS, SHIPPED_MAPS
 
 from .common import EXIT_FAILED, handle_errors
 
@@ -17,10 +17,27 @@ from .common import EXIT_FAILED, handle_errors
 @click.argument("dataset", type=click.Path(path_type=Path))
 @click.option(
     "--segmenter",
-    type=click.Choice(sorted(SEGMENTERS)),
+    type=click.Choice(list(SEGMENTERS)),
     default="geometric",
     show_default=True,
-    help="groundtruth: the recording's own classes; geometric: from depth and gravity.",
+    help="; ".join(f"{k}: {v}" for k, v in SEGMENTERS.items()) + ".",
+)
+@click.option(
+    "--model",
+    type=click.Path(dir_okay=False, path_type=Path),
+    help="The model file of --segmenter torchscript or onnx (see docs/vm.md to export one).",
+)
+@click.option(
+    "--label-map",
+    default="",
+    help=f"The model's label map: a JSON file, or a shipped one ({', '.join(SHIPPED_MAPS)}, "
+    "the default).",
+)
+@click.option(
+    "--device",
+    default="cpu",
+    show_default=True,
+    help="Where the model runs: cpu, cuda, cuda:1, ...",
 )
 @click.option(
     "--voxel",
@@ -52,6 +69,9 @@ from .common import EXIT_FAILED, handle_errors
 def main(
     dataset: Path,
     segmenter: str,
+    model: Path | None,
+    label_map: str,
+    device: str,
     voxel_m: float,
     force: bool,
     workers: int,
@@ -62,7 +82,13 @@ def main(
     for every 20 Hz frame into DATASET/vm/ (SPEC §3.4). Exit 1 when any recording failed."""
     report = build_vm(
         dataset,
-        VmConfig(segmenter=segmenter, voxel_m=voxel_m),
+        VmConfig(
+            segmenter=segmenter,
+            model=str(model) if model else "",
+            label_map=label_map,
+            device=device,
+            voxel_m=voxel_m,
+        ),
         force=force,
         progress=not quiet and sys.stderr.isatty(),
         workers=workers,

@@ -11,7 +11,6 @@ rewritten with `semantic_png` and `segmenter` filled; the recording's json recor
 from __future__ import annotations
 
 import time
-from collections import deque
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
@@ -29,15 +28,26 @@ from .dataset import (
     atomic_path,
     column_array,
     decode_color_jpeg,
+    parquet_options,
     write_json_atomic,
 )
 from .depth import decode_depth_png
 from .errors import ConfigError, DatasetError, EgonavDataError
 from .geometry import ego_frame, invert
-from .panorama import render_panorama
+from .memory import KeyframeWindow
+from .panorama import CHANNELS, EMPTY_DEPTH, PIXELS, Renderer
 from .parallel import map_in_processes
-from .pointcloud import PointCloud, backproject, voxel_downsample
-from .semantics import SEGMENTERS, Keyframe, Segmenter
+from .pointcloud import backproject
+from .readers.base import sha256_of
+from .semantics import (
+    MODEL_SEGMENTERS,
+    SEGMENTERS,
+    SHIPPED_MAPS,
+    Keyframe,
+    Segmenter,
+    make_segmenter,
+)
+from .semantics.geometric import OTHER
 from .types import CameraIntrinsics
 
 VM_SCHEMA = pa.schema(
@@ -49,6 +59,7 @@ VM_SCHEMA = pa.schema(
     ]
 )
 VM_BATCH = 64
+PANORAMA_BYTES = CHANNELS * PIXELS  # 324,000
 
 
 @dataclass(frozen=True)
@@ -56,6 +67,12 @@ class VmConfig:
     """How the visual memory is made; defaults as SPEC §3.4."""
 
     segmenter: str = "geometric"
+    model: str = ""
+    """The model file of the torchscript and onnx segmenters."""
+    label_map: str = ""
+    """Their label map: a file or a shipped name; "" is ade20k-150."""
+    device: str = "cpu"
+    """Where they run: cpu, cuda, cuda:1, ..."""
     window_s: float = 5.0
     max_keyframes: int = 32
     max_range_m: float = 10.0
@@ -66,6 +83,17 @@ class VmConfig:
             raise ConfigError(
                 f"unknown segmenter {self.segmenter!r}; choose one of {', '.join(SEGMENTERS)}"
             )
+        if self.segmenter in MODEL_SEGMENTERS and not self.model:
+            raise ConfigError(
+                f"segmenter {self.segmenter!r} runs a model: give its file (--model FILE)"
+            )
+        if self.model and self.segmenter not in MODEL_SEGMENTERS:
+            raise ConfigError(
+                f"a model file ({self.model}) was given, but segmenter {self.segmenter!r} runs "
+                f"none; use --segmenter {' or '.join(MODEL_SEGMENTERS)}"
+            )
+        if self.model and not Path(self.model).is_file():
+            raise ConfigError(f"model file {self.model!r} does not exist")
         for name in ("window_s", "max_range_m"):
             if not getattr(self, name) > 0:
                 raise ConfigError(f"{name} must be positive, got {getattr(self, name)}")
@@ -75,7 +103,16 @@ class VmConfig:
             raise ConfigError(f"voxel_m must be 0 (none) or more, got {self.voxel_m}")
 
     def key(self) -> dict[str, Any]:
-        return asdict(self)
+        """The settings a visual memory is made with: what resuming compares. Where a model
+        runs, the hashes of its file and label map stand in for their contents."""
+        key = asdict(self)
+        del key["device"]  # the same model gives the same classes anywhere
+        if self.model:
+            key["model_sha256"] = sha256_of(Path(self.model))
+            label_map = self.label_map or SHIPPED_MAPS[0]
+            if Path(label_map).is_file():
+                key["label_map_sha256"] = sha256_of(Path(label_map))
+        return key
 
 
 @dataclass
@@ -86,7 +123,11 @@ class VmRecordingReport:
     panoramas: int = 0
     keyframes: int = 0
     mean_points: float = 0.0
+    filled: float = 0.0
     seconds: float = 0.0
+    stages: dict[str, float] = field(default_factory=dict)
+    """Seconds by stage: read, decode, segment, lift (back-project and voxels), window,
+    render, write."""
 
 
 @dataclass
@@ -149,42 +190,120 @@ def _check(table: pa.Table, rid: str) -> None:
             )
 
 
+class _Laps:
+    """Seconds spent by stage: each lap adds the time since the last one to its stage."""
+
+    def __init__(self) -> None:
+        self.seconds: dict[str, float] = {}
+        self._last = time.perf_counter()
+
+    def lap(self, stage: str) -> None:
+        now = time.perf_counter()
+        self.seconds[stage] = self.seconds.get(stage, 0.0) + now - self._last
+        self._last = now
+
+
+def _segment(segmenter: Segmenter, k: Keyframe) -> NDArray[np.uint8]:
+    labels = np.asarray(segmenter(k))
+    if labels.shape != k.depth_m.shape:
+        raise EgonavDataError(
+            f"segmenter {segmenter.name!r} gave labels of shape {labels.shape} for keyframe "
+            f"{k.index} of {k.depth_m.shape}; it must label every pixel"
+        )
+    if labels.dtype != np.uint8:
+        if labels.size and (labels.min() < 0 or labels.max() > OTHER):
+            raise EgonavDataError(
+                f"segmenter {segmenter.name!r} gave class ids {labels.min()}..{labels.max()} "
+                f"for keyframe {k.index}; the classes are 0..{OTHER} (SPEC §3.3)"
+            )
+        labels = labels.astype(np.uint8)
+    elif labels.size and labels.max() > OTHER:
+        raise EgonavDataError(
+            f"segmenter {segmenter.name!r} gave class id {labels.max()} for keyframe {k.index}; "
+            f"the classes are 0..{OTHER} (SPEC §3.3)"
+        )
+    return labels
+
+
+def _vm_writer(path: Path) -> pq.ParquetWriter:
+    return pq.ParquetWriter(path, VM_SCHEMA, **parquet_options(VM_SCHEMA))
+
+
+class _VmBatch:
+    """The rows of up to VM_BATCH panoramas, rendered straight into one buffer that becomes
+    the table's binary column without a copy."""
+
+    def __init__(self, rid: str) -> None:
+        self.rid = rid
+        self.index: list[int] = []
+        self.t_ns: list[int] = []
+        self._data = np.empty((VM_BATCH, PANORAMA_BYTES), np.uint8)
+
+    def __len__(self) -> int:
+        return len(self.index)
+
+    def slot(self, frame_index: int, t_ns: int) -> NDArray[np.uint8]:
+        """The buffer of the next row's panorama."""
+        self.index.append(frame_index)
+        self.t_ns.append(t_ns)
+        return self._data[len(self.index) - 1]
+
+    def table(self) -> pa.Table:
+        n = len(self.index)
+        offsets = np.arange(n + 1, dtype=np.int32) * PANORAMA_BYTES
+        panoramas = pa.Array.from_buffers(
+            pa.binary(), n, [None, pa.py_buffer(offsets), pa.py_buffer(self._data[:n])]
+        )
+        table = pa.Table.from_arrays(
+            [
+                pa.array([self.rid] * n, pa.string()),
+                pa.array(self.index, pa.int32()),
+                pa.array(self.t_ns, pa.int64()),
+                panoramas,
+            ],
+            schema=VM_SCHEMA,
+        )
+        self.index, self.t_ns = [], []
+        return table
+
+
 def build_recording(
     ds: Dataset, rid: str, cfg: VmConfig, segmenter: Segmenter, progress: bool = False
 ) -> VmRecordingReport:
     """Segment one recording's keyframes and write its panoramas."""
     t0 = time.perf_counter()
+    laps = _Laps()
     kf_path = ds.table_path("keyframes", rid)
     kf = pq.read_table(kf_path)
     _check(kf, rid)
-    frames = ds.read_table("frames", [rid])
+    frames = ds.read_table(
+        "frames", [rid], columns=["t_ns", "position_m", "orientation_xyzw", "keyframe_index"]
+    )
     f_t = column_array(frames, "t_ns")
     f_pos = column_array(frames, "position_m")
     f_quat = column_array(frames, "orientation_xyzw")
     f_kf = column_array(frames, "keyframe_index")
-    window_ns = round(cfg.window_s * 1e9)
+    origin = np.asarray(kf.column("T_world_camera")[0].as_py(), np.float64)[[3, 7, 11]]
+    window = KeyframeWindow(cfg.window_s, cfg.max_keyframes, cfg.voxel_m, origin)
+    renderer = Renderer()
+    laps.lap("read")
     labels_png: list[bytes] = []
-    clouds: deque[tuple[int, int, PointCloud]] = deque()
     next_kf = 0
-    n_points = 0
+    n_points = n_filled = 0
     vm_target = ds.table_path("vm", rid)
     with atomic_path(vm_target) as vm_tmp, atomic_path(kf_path) as kf_tmp:
-        writer = pq.ParquetWriter(vm_tmp, VM_SCHEMA, compression="zstd")
-        rows: list[dict[str, Any]] = []
+        writer = _vm_writer(vm_tmp)
+        batch = _VmBatch(rid)
         try:
-            cache_key: tuple[int, ...] = ()
-            cached = PointCloud.concat([])
             for i in tqdm(
                 range(len(f_t)), disable=not progress, desc=rid[:30], unit="pano", leave=False
             ):
+                laps.lap("write")
                 while next_kf < kf.num_rows and next_kf <= f_kf[i]:
                     k = _keyframe_at(kf, next_kf)
-                    labels = np.asarray(segmenter(k), np.uint8)
-                    if labels.shape != k.depth_m.shape:
-                        raise EgonavDataError(
-                            f"segmenter {segmenter.name!r} gave labels of shape {labels.shape} "
-                            f"for a keyframe of {k.depth_m.shape}"
-                        )
+                    laps.lap("decode")
+                    labels = _segment(segmenter, k)
+                    laps.lap("segment")
                     encoded, png = cv2.imencode(".png", labels)
                     if not encoded:
                         raise EgonavDataError(f"keyframe {k.index}: labels cannot be encoded")
@@ -200,31 +319,24 @@ def build_recording(
                         cfg.max_range_m,
                         stride,
                     )
-                    clouds.append((k.index, k.t_ns, voxel_downsample(cloud, cfg.voxel_m)))
+                    window.add(k.index, k.t_ns, cloud)
                     next_kf += 1
+                    laps.lap("lift")
                 t = int(f_t[i])
-                window = [c for c in clouds if t - window_ns < c[1] <= t][-cfg.max_keyframes :]
-                while clouds and clouds[0][1] <= t - window_ns:
-                    clouds.popleft()
-                key = tuple(c[0] for c in window)
-                if key != cache_key:
-                    cached = PointCloud.concat([c[2] for c in window])
-                    cache_key = key
+                cloud_w, _ = window.at(t)
+                laps.lap("window")
                 t_ew = invert(ego_frame(f_pos[i], f_quat[i]))
-                pts = cached.points_m @ t_ew[:3, :3].T + t_ew[:3, 3]
-                near = np.einsum("ij,ij->i", pts, pts) <= cfg.max_range_m**2
-                pano = render_panorama(pts[near], cached.rgb[near], cached.classes[near])
-                n_points += int(near.sum())
-                rows.append(
-                    {"recording_id": rid, "frame_index": i, "t_ns": t, "panorama": pano.tobytes()}
-                )
-                if len(rows) >= VM_BATCH:
-                    writer.write_table(pa.Table.from_pylist(rows, schema=VM_SCHEMA))
-                    rows = []
-            if rows:
-                writer.write_table(pa.Table.from_pylist(rows, schema=VM_SCHEMA))
+                pano = renderer.render(cloud_w, t_ew, cfg.max_range_m, batch.slot(i, t))
+                laps.lap("render")
+                n_points += len(cloud_w)
+                n_filled += int(np.count_nonzero(pano[3] != EMPTY_DEPTH))
+                if len(batch) >= VM_BATCH:
+                    writer.write_table(batch.table())  # written before the buffer is reused
+            if len(batch):
+                writer.write_table(batch.table())
         finally:
             writer.close()
+        laps.lap("write")
         names = kf.schema.names
         kf = kf.set_column(
             names.index("semantic_png"), "semantic_png", pa.array(labels_png, pa.binary())
@@ -234,40 +346,62 @@ def build_recording(
             "segmenter",
             pa.array([segmenter.name] * kf.num_rows, pa.string()),
         )
-        pq.write_table(kf.cast(KEYFRAMES_SCHEMA), kf_tmp, compression="zstd")
+        pq.write_table(kf.cast(KEYFRAMES_SCHEMA), kf_tmp, **parquet_options(KEYFRAMES_SCHEMA))
+    laps.lap("write")
     return VmRecordingReport(
         rid,
         "done",
         panoramas=len(f_t),
         keyframes=kf.num_rows,
         mean_points=n_points / max(len(f_t), 1),
+        filled=n_filled / max(len(f_t) * PIXELS, 1),
         seconds=time.perf_counter() - t0,
+        stages=laps.seconds,
     )
 
 
+_SEGMENTER: tuple[dict[str, Any], Segmenter] | None = None  # this process's, made once
+
+
+def _segmenter_for(cfg: VmConfig) -> Segmenter:
+    global _SEGMENTER
+    settings = {k: getattr(cfg, k) for k in ("segmenter", "model", "label_map", "device")}
+    if _SEGMENTER is None or _SEGMENTER[0] != settings:
+        seg = make_segmenter(cfg.segmenter, cfg.model or None, cfg.label_map or None, cfg.device)
+        _SEGMENTER = (settings, seg)
+    return _SEGMENTER[1]
+
+
 def _build_one(
-    root: str, cfg_dict: dict[str, Any], rid: str, force: bool, progress: bool = False
+    root: str,
+    cfg_dict: dict[str, Any],
+    key: dict[str, Any],
+    rid: str,
+    force: bool,
+    progress: bool = False,
 ) -> VmRecordingReport:
     """One recording, start to finish (also in a worker process); never raises for it."""
     cfg = VmConfig(**cfg_dict)
     ds = Dataset.open(root)
     marker = ds.marker(rid) or {}
-    if not force and marker.get("vm", {}).get("config") == cfg.key():
+    if not force and marker.get("vm", {}).get("config") == key:
         return VmRecordingReport(rid, "skipped")
     ds.remove_temporaries(rid)
     try:
-        r = build_recording(ds, rid, cfg, SEGMENTERS[cfg.segmenter](), progress)
+        r = build_recording(ds, rid, cfg, _segmenter_for(cfg), progress)
     except EgonavDataError as exc:
         vm_dir = ds.table_path("vm", rid).parent
         if vm_dir.is_dir() and not any(vm_dir.iterdir()):
             vm_dir.rmdir()  # leave the dataset as it was
         return VmRecordingReport(rid, "failed", str(exc))
     marker["vm"] = {
-        "config": cfg.key(),
+        "config": key,
         "panoramas": r.panoramas,
         "keyframes_segmented": r.keyframes,
         "mean_points_per_panorama": round(r.mean_points, 1),
+        "filled_fraction": round(r.filled, 4),
         "seconds": round(r.seconds, 3),
+        "seconds_by_stage": {k: round(v, 3) for k, v in r.stages.items()},
     }
     write_json_atomic(ds.marker_path(rid), marker)
     return r
@@ -298,15 +432,17 @@ def build_vm(
         raise DatasetError(
             f"dataset {str(dataset)!r} holds no ingested recording; run egonav-ingest first"
         )
+    _segmenter_for(cfg)  # a model that is not one is refused before any recording
+    key = cfg.key()
     report = VmReport(str(dataset))
-    args: list[tuple[str, dict[str, Any], str, bool]] = [
-        (str(ds.root), cfg.key(), rid, force) for rid in ids
+    args: list[tuple[str, dict[str, Any], dict[str, Any], str, bool]] = [
+        (str(ds.root), asdict(cfg), key, rid, force) for rid in ids
     ]
     if workers == 1 or len(ids) == 1:
-        for root, cfg_dict, rid, redo in tqdm(
+        for root, cfg_dict, key_, rid, redo in tqdm(
             args, disable=not progress, desc="recordings", unit="rec"
         ):
-            report.recordings.append(_build_one(root, cfg_dict, rid, redo, progress))
+            report.recordings.append(_build_one(root, cfg_dict, key_, rid, redo, progress))
         return report
     report.recordings.extend(
         map_in_processes(

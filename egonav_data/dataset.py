@@ -93,6 +93,13 @@ def temporary_path(target: Path) -> Path:
     return target.parent / f"{TMP_PREFIX}{target.name}.{tag}"
 
 
+def parquet_options(schema: pa.Schema) -> dict[str, Any]:
+    """Writer options for a table: zstd; dictionaries and min/max statistics only for the
+    small columns (images and panoramas are unique blobs: both would only cost time)."""
+    small = [f.name for f in schema if not pa.types.is_binary(f.type)]
+    return {"compression": "zstd", "use_dictionary": small, "write_statistics": small}
+
+
 @contextlib.contextmanager
 def atomic_path(target: Path) -> Iterator[Path]:
     """A temporary path to write; renamed onto `target` on success, removed on failure."""

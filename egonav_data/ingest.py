@@ -34,6 +34,7 @@ from .dataset import (
     KEYFRAMES_SCHEMA,
     Dataset,
     atomic_path,
+    parquet_options,
     write_json_atomic,
 )
 from .decode import (
@@ -467,7 +468,7 @@ class _KeyframeWriter:
     """Keyframe rows written in order, a few at a time, to a Parquet file."""
 
     def __init__(self, path: Path, recording_id: str) -> None:
-        self.writer = pq.ParquetWriter(path, KEYFRAMES_SCHEMA, compression="zstd")
+        self.writer = pq.ParquetWriter(path, KEYFRAMES_SCHEMA, **parquet_options(KEYFRAMES_SCHEMA))
         self.recording_id = recording_id
         self.rows: list[dict[str, Any]] = []
         self.count = 0

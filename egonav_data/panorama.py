@@ -5,66 +5,217 @@ Column u = floor((atan2(x, y) in degrees + 90 + 360) mod 360): straight ahead (+
 to 0..179: up is row 0. The nearest point (3-D distance) wins each pixel. Channels R, G, B
 (empty 0), D = floor(min(d, 10) / 10 * 255) (empty 255), S the class id (empty 7). As the
 reference pipeline.
+
+The renderer is vectorised with no loop over points: points go through in blocks that stay
+in the CPU's cache, each block's pixels and keys computed into reused buffers, and a
+scatter-minimum of the keys picks each pixel's nearest point. All geometry is float64.
 """
 
 from __future__ import annotations
+
+from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import NDArray
 
 ROWS, COLS, CHANNELS = 180, 360, 5
+PIXELS = ROWS * COLS
 DEPTH_MAX_M = 10.0
 EMPTY_CLASS = 7
 EMPTY_DEPTH = 255
-_DIST_SCALE = 1e5  # 10 micrometre steps of distance in the z-buffer key
+_DEG = 180.0 / np.pi
 _INDEX_BITS = 23  # up to 8.4 million points a panorama
+_INDEX_MASK = (1 << _INDEX_BITS) - 1
+_NO_POINT = np.iinfo(np.int64).max
+_BLOCK = 16384  # points a block: its dozen float64 buffers fit in a core's L2 cache
+_WRAP = np.arange(720, dtype=np.int64) % COLS  # floor(az + 90 + 360) in 270..630 to its column
+
+
+@dataclass(frozen=True)
+class RenderCloud:
+    """Points ready to render: coordinates as rows xyz (3, N) float64, and channels (4, N + 1)
+    uint8, the R, G, B and class of each point plus a last column for an empty pixel
+    (0, 0, 0, 7)."""
+
+    xyz: NDArray[np.float64]
+    channels: NDArray[np.uint8]
+
+    def __len__(self) -> int:
+        return int(self.xyz.shape[1])
+
+    @classmethod
+    def from_arrays(
+        cls,
+        points: NDArray[np.floating],
+        rgb: NDArray[np.uint8] | None = None,
+        classes: NDArray[np.uint8] | None = None,
+    ) -> RenderCloud:
+        """From points (N, 3), colours (N, 3) (black where None) and classes (N,) (7)."""
+        p = np.asarray(points, np.float64).reshape(-1, 3)
+        n = len(p)
+        if not np.isfinite(p).all():
+            raise ValueError("points must be finite; drop the NaN and infinite ones first")
+        if n >= _INDEX_MASK:
+            raise ValueError(f"{n} points are more than a panorama takes ({_INDEX_MASK - 1})")
+        ch = np.zeros((4, n + 1), np.uint8)
+        if rgb is not None:
+            ch[:3, :n] = np.asarray(rgb, np.uint8).T
+        ch[3] = EMPTY_CLASS
+        if classes is not None:
+            ch[3, :n] = classes
+        return cls(np.ascontiguousarray(p.T), ch)
+
+
+class Renderer:
+    """Renders panoramas, reusing its buffers from one call to the next (one a thread)."""
+
+    def __init__(self, block: int = _BLOCK) -> None:
+        self._f = np.empty((6, block))
+        self._i = np.empty((3, block), np.int64)
+        self._mask = np.empty(block, bool)
+        self._f32 = np.empty(block, np.float32)
+        self._best = np.empty(PIXELS + 1, np.int64)
+        self.block = block
+
+    def _pixels(
+        self,
+        xyz: NDArray[np.float64],
+        t: NDArray[np.float64] | None,
+        max_range_m: float | None,
+        lin: NDArray[np.int64],
+        key: NDArray[np.int64] | None,
+    ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
+        """Pixel index v * 360 + u of a block's points into `lin` (PIXELS where out of range)
+        and, where asked, the float32 bits of the squared distance into `key`. Returns the
+        block's x, y, z in the target frame and the squared distance."""
+        m = xyz.shape[1]
+        x, y, z, h2, d2, a = (b[:m] for b in self._f)
+        _transform(xyz, t, (x, y, z), a)
+        np.multiply(x, x, out=h2)
+        np.multiply(y, y, out=a)
+        h2 += a
+        np.multiply(z, z, out=d2)
+        d2 += h2
+        # column: floor((deg + 90) + 360), in 270..630, then mod 360 by table
+        np.arctan2(x, y, out=a)
+        a *= _DEG
+        a += 90.0
+        a += 360.0
+        u = self._i[1, :m]
+        u[:] = a  # positive, so the cast is the floor
+        np.take(_WRAP, u, out=u)
+        # row: floor(90 - elevation), elevation in -90..90, clipped to 0..179
+        np.sqrt(h2, out=h2)
+        np.arctan2(z, h2, out=a)
+        a *= _DEG
+        np.subtract(90.0, a, out=a)
+        np.minimum(a, ROWS - 1, out=a)
+        lin[:] = a
+        lin *= COLS
+        lin += u
+        if max_range_m is not None:
+            far = self._mask[:m]
+            np.greater(d2, max_range_m * max_range_m, out=far)
+            np.putmask(lin, far, PIXELS)
+        if key is not None:
+            f32 = self._f32[:m]
+            f32[:] = d2  # non-negative floats order as their bits
+            key[:] = f32.view(np.int32)
+        return x, y, z, d2
+
+    def render(
+        self,
+        cloud: RenderCloud,
+        t_target_cloud: NDArray[np.float64] | None = None,
+        max_range_m: float | None = None,
+        out: NDArray[np.uint8] | None = None,
+    ) -> NDArray[np.uint8]:
+        """(5, 180, 360) uint8 of a cloud seen from the target (ego) frame: the transform
+        (4, 4) takes the cloud's frame to it (None: the cloud is in it); points farther than
+        `max_range_m` from its origin are left out (None: none are). Written into `out`
+        (324,000 contiguous uint8) where given."""
+        n = len(cloud)
+        if n >= _INDEX_MASK:
+            raise ValueError(f"{n} points are more than a panorama takes ({_INDEX_MASK - 1})")
+        t = None if t_target_cloud is None else np.asarray(t_target_cloud, np.float64)
+        best = self._best
+        best.fill(_NO_POINT)
+        for s in range(0, n, self.block):
+            e = min(n, s + self.block)
+            lin, key = self._i[0, : e - s], self._i[2, : e - s]
+            self._pixels(cloud.xyz[:, s:e], t, max_range_m, lin, key)
+            # key: distance bits above, the point's index below (ties to the lower index)
+            key <<= _INDEX_BITS
+            key |= np.arange(s, e, dtype=np.int64)
+            np.minimum.at(best, lin, key)
+        idx = best[:PIXELS]
+        idx &= _INDEX_MASK
+        np.minimum(idx, n, out=idx)  # empty pixels to the channels' last column
+        if out is None:
+            out = np.empty((CHANNELS, PIXELS), np.uint8)
+        else:
+            out = out.reshape(CHANNELS, PIXELS)  # a view: fails rather than copies
+        for c, ch in zip((0, 1, 2, 4), cloud.channels, strict=True):
+            np.take(ch, idx, out=out[c])
+        # depth from the winners' exact distances
+        filled = np.flatnonzero(idx < n)
+        out[3] = EMPTY_DEPTH
+        if len(filled):
+            x, y, z, a = np.empty((4, len(filled)))
+            _transform(cloud.xyz[:, idx[filled]], t, (x, y, z), a)
+            np.multiply(x, x, out=x)
+            np.multiply(y, y, out=a)
+            x += a
+            np.multiply(z, z, out=a)
+            x += a
+            out[3, filled] = depth_code(np.sqrt(x, out=x))
+        return out.reshape(CHANNELS, ROWS, COLS)
+
+
+def _transform(
+    xyz: NDArray[np.float64],
+    t: NDArray[np.float64] | None,
+    out: tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]],
+    tmp: NDArray[np.float64],
+) -> None:
+    """Points as rows (3, M) through the transform t (4, 4) (None: as they are) into `out`."""
+    if t is None:
+        for o, row in zip(out, xyz, strict=True):
+            o[:] = row
+        return
+    for o, row in zip(out, t[:3], strict=True):
+        first = True
+        for j in range(3):  # the ego frame turns about z alone: skip its zeros and ones
+            if row[j] == 0.0:
+                continue
+            term = xyz[j] if row[j] == 1.0 else np.multiply(xyz[j], row[j], out=tmp)
+            if first:
+                np.add(term, row[3], out=o)
+                first = False
+            else:
+                o += term
+        if first:
+            o.fill(row[3])
 
 
 def pixel_of(
     points_e: NDArray[np.floating],
 ) -> tuple[NDArray[np.int64], NDArray[np.int64], NDArray[np.float64]]:
-    """Column u (N,), row v (N,) and 3-D distance d (N,) m of points (N, 3) in the ego frame."""
-    p = np.asarray(points_e, dtype=np.float64)
-    x, y, z = p[:, 0], p[:, 1], p[:, 2]
-    az = np.arctan2(x, y) * (180.0 / np.pi) + 450.0  # +90 + 360, then mod 360
-    u = np.floor(az - 360.0 * np.floor(az / 360.0)).astype(np.int64)
-    u = np.minimum(u, COLS - 1)  # the mod can round up to exactly 360.0
-    horiz2 = x * x + y * y
-    elev = np.arctan2(z, np.sqrt(horiz2)) * (180.0 / np.pi)
-    v = np.clip(np.floor(90.0 - elev), 0, ROWS - 1).astype(np.int64)
-    return u, v, np.sqrt(horiz2 + z * z)
+    """Column u (N,), row v (N,) and 3-D distance d (N,) m of points (N, 3) in the ego frame,
+    computed as the renderer computes them."""
+    p = np.ascontiguousarray(np.asarray(points_e, np.float64).reshape(-1, 3).T)
+    n = p.shape[1]
+    r = Renderer(block=max(n, 1))
+    lin = np.empty(n, np.int64)
+    _x, _y, _z, d2 = r._pixels(p, None, None, lin, None)
+    return lin % COLS, lin // COLS, np.sqrt(d2)
 
 
 def render_panorama(
     points_e: NDArray[np.floating], rgb: NDArray[np.uint8], classes: NDArray[np.uint8]
 ) -> NDArray[np.uint8]:
-    """(5, 180, 360) uint8 from points (N, 3) m in the ego frame, colours (N, 3), classes (N,).
-
-    A z-buffer without a loop over points: each point's key is its distance (10 um steps) with
-    its index in the low bits; a scatter-minimum of the keys per pixel picks the nearest point
-    (ties to the lower index), whose colour and class fill the pixel.
-    """
-    out = np.empty((CHANNELS, ROWS, COLS), np.uint8)
-    out[:3] = 0
-    out[3] = EMPTY_DEPTH
-    out[4] = EMPTY_CLASS
-    n = int(np.asarray(points_e).shape[0])
-    if n == 0:
-        return out
-    if n >= 1 << _INDEX_BITS:
-        raise ValueError(f"{n} points are more than a panorama takes ({1 << _INDEX_BITS})")
-    u, v, d = pixel_of(points_e)
-    lin = v * COLS + u
-    key = (np.round(d * _DIST_SCALE).astype(np.int64) << _INDEX_BITS) | np.arange(n)
-    best = np.full(ROWS * COLS, np.iinfo(np.int64).max, np.int64)
-    np.minimum.at(best, lin, key)
-    filled = np.flatnonzero(best != np.iinfo(np.int64).max)
-    idx = best[filled] & ((1 << _INDEX_BITS) - 1)
-    flat = out.reshape(CHANNELS, -1)
-    flat[:3, filled] = np.asarray(rgb, np.uint8)[idx].T
-    flat[3, filled] = depth_code(d[idx])
-    flat[4, filled] = np.asarray(classes, np.uint8)[idx]
-    return out
+    """(5, 180, 360) uint8 from points (N, 3) m in the ego frame, colours (N, 3), classes (N,)."""
+    return Renderer().render(RenderCloud.from_arrays(points_e, rgb, classes))
 
 
 def depth_code(d_m: NDArray[np.floating]) -> NDArray[np.uint8]:

@@ -21,6 +21,9 @@ class PointCloud:
     def __len__(self) -> int:
         return int(self.points_m.shape[0])
 
+    def take(self, index: NDArray[np.int64] | NDArray[np.bool_]) -> PointCloud:
+        return PointCloud(self.points_m[index], self.rgb[index], self.classes[index])
+
     @classmethod
     def concat(cls, clouds: list[PointCloud]) -> PointCloud:
         if not clouds:
@@ -56,18 +59,55 @@ def backproject(
     return PointCloud(pts, np.asarray(col, np.uint8), np.asarray(cls, np.uint8))
 
 
-def voxel_downsample(cloud: PointCloud, voxel_m: float) -> PointCloud:
-    """One point a voxel of `voxel_m`: the one nearest the voxel's centre (a real sample, so
-    colour and class stay those of a point that was seen)."""
-    if len(cloud) == 0 or voxel_m <= 0:
-        return cloud
-    cell = np.floor(cloud.points_m / voxel_m).astype(np.int64)
-    off = cloud.points_m / voxel_m - cell - 0.5
+_AXIS_BITS = 21  # a voxel key packs three cell indices of 21 bits
+
+
+def voxel_keys(
+    points_m: NDArray[np.float64], voxel_m: float, origin_m: NDArray[np.float64] | None = None
+) -> tuple[NDArray[np.int64], NDArray[np.float64]]:
+    """Each point's voxel as one int64 key, and its squared distance (in voxels) from its
+    voxel's centre. Cells count from `origin_m` (the world origin where None), at most
+    2^20 a side: +-52 km at 5 cm voxels."""
+    scaled = (points_m if origin_m is None else points_m - origin_m) / voxel_m
+    cell = np.floor(scaled)
+    off = scaled - cell - 0.5
     dist = np.einsum("ij,ij->i", off, off)
-    c = cell + (1 << 20)  # 21 bits an axis: +-10 km at 1 cm voxels
-    key = (c[:, 0] << 42) | (c[:, 1] << 21) | c[:, 2]
-    order = np.lexsort((dist, key))
+    half = 1 << (_AXIS_BITS - 1)
+    if len(cell) and (cell.min() < -half or cell.max() >= half):
+        far = float(np.abs(scaled).max() * voxel_m)
+        raise ValueError(
+            f"points lie {far:.0f} m from the voxel grid's origin, more than {half} voxels of "
+            f"{voxel_m} m; use a larger voxel or points nearer the origin"
+        )
+    c = cell.astype(np.int64) + half
+    return (c[:, 0] << (2 * _AXIS_BITS)) | (c[:, 1] << _AXIS_BITS) | c[:, 2], dist
+
+
+def voxel_select(
+    points_m: NDArray[np.float64], voxel_m: float, origin_m: NDArray[np.float64] | None = None
+) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
+    """Which points a voxel grid of `voxel_m` keeps, one a voxel: the one nearest its voxel's
+    centre (of exact ties, the first). Returns their indices, in the order of their voxel
+    keys, and those keys (sorted, unique)."""
+    if len(points_m) == 0:
+        return np.zeros(0, np.int64), np.zeros(0, np.int64)
+    key, dist = voxel_keys(points_m, voxel_m, origin_m)
+    order = np.argsort(key)
     k = key[order]
+    d = dist[order]
     first = np.r_[True, k[1:] != k[:-1]]
-    keep = np.sort(order[first])
-    return PointCloud(cloud.points_m[keep], cloud.rgb[keep], cloud.classes[keep])
+    group = np.cumsum(first) - 1
+    win = np.flatnonzero(d == np.minimum.reduceat(d, np.flatnonzero(first))[group])
+    win = win[np.r_[True, group[win[1:]] != group[win[:-1]]]]
+    return order[win], k[win]
+
+
+def voxel_downsample(
+    cloud: PointCloud, voxel_m: float, origin_m: NDArray[np.float64] | None = None
+) -> PointCloud:
+    """One point a voxel of `voxel_m` (0: every point): the one nearest the voxel's centre,
+    a real sample, so colour and class stay those of a point that was seen."""
+    if voxel_m <= 0:
+        return cloud
+    keep, _ = voxel_select(cloud.points_m, voxel_m, origin_m)
+    return cloud.take(keep)

@@ -25,53 +25,91 @@ STEP_M = 0.16
 
 
 class GeometricSegmenter:
+    """`work_width`: keyframes wider than this are labelled at about that width (every n-th
+    row and column) and the labels scaled back up; the classes are coarse shapes, and it
+    makes an 848x480 keyframe four times cheaper."""
+
     name = "geometric"
 
     def __init__(
-        self, floor_tolerance_m: float = 0.07, wall_height_m: float = 1.6, rough_m: float = 0.025
+        self,
+        floor_tolerance_m: float = 0.07,
+        wall_height_m: float = 1.6,
+        rough_m: float = 0.025,
+        work_width: int = 424,
     ) -> None:
         self.floor_tolerance_m = floor_tolerance_m
         self.wall_height_m = wall_height_m
         self.rough_m = rough_m
+        self.work_width = work_width
 
     def __call__(self, keyframe: Keyframe) -> NDArray[np.uint8]:
         kf = keyframe
-        raw = kf.depth_m.astype(np.float32)
+        full = kf.depth_m.astype(np.float32)
+        h_full, w_full = full.shape
+        s = max(1, round(w_full / self.work_width))
+        raw = np.ascontiguousarray(full[::s, ::s])
+        if s > 1:  # a block's first valid depth, so that holes do not grow
+            h, w = raw.shape
+            for dy in range(s):
+                for dx in range(s):
+                    alt = full[dy::s, dx::s][:h, :w]
+                    hole = raw[: alt.shape[0], : alt.shape[1]] <= 0
+                    raw[: alt.shape[0], : alt.shape[1]][hole] = alt[hole]
+        labels = self._label(raw, kf, s)
+        if s > 1:
+            labels = np.repeat(np.repeat(labels, s, axis=0), s, axis=1)[:h_full, :w_full]
+            labels[full <= 0] = OTHER
+        return labels
+
+    def _label(self, raw: NDArray[np.float32], kf: Keyframe, s: int) -> NDArray[np.uint8]:
+        """Labels of the depth image `raw`, every s-th pixel of the keyframe's."""
         h, w = raw.shape
         valid = raw > 0
-        # stereo noise grows with depth squared: smooth before taking normals
-        d = cv2.medianBlur(raw, 5).astype(np.float64)
-        d = np.where(valid & (d > 0), d, raw)
         out = np.full((h, w), OTHER, np.uint8)
         if valid.sum() < 10:
             return out
+        # stereo noise grows with depth squared: smooth before taking normals
+        d = cv2.medianBlur(raw, 5 if s == 1 else 3)
+        d = np.where(valid & (d > 0), d, raw)
         cam = kf.camera
-        v, u = np.mgrid[0:h, 0:w]
-        pc = np.stack([(u - cam.cx) / cam.fx * d, (v - cam.cy) / cam.fy * d, d], axis=-1)
-        p = pc @ kf.t_world_camera[:3, :3].T + kf.t_world_camera[:3, 3]
-        p[~valid] = np.nan
-        # normals from neighbours two pixels away, in the world frame
-        du = np.zeros_like(p)
-        dv = np.zeros_like(p)
-        du[:, 2:-2] = p[:, 4:] - p[:, :-4]
-        dv[2:-2] = p[4:] - p[:-4]
-        n = np.cross(du, dv)
-        norm = np.linalg.norm(n, axis=-1, keepdims=True)
-        n = n / np.where(norm > 0, norm, np.nan)
-        nz = np.abs(n[..., 2])
+        rx = ((np.arange(w, dtype=np.float32) * s - cam.cx) / cam.fx)[None, :]
+        ry = ((np.arange(h, dtype=np.float32) * s - cam.cy) / cam.fy)[:, None]
+        r = kf.t_world_camera[:3, :3].astype(np.float32)
+        tw = kf.t_world_camera[:3, 3]
+        # world points, one (h, w) plane an axis; invalid pixels NaN
+        xc, yc = rx * d, ry * d
+        p = [r[i, 0] * xc + r[i, 1] * yc + r[i, 2] * d for i in range(3)]
+        nan = np.float32(np.nan)
+        for c in p:
+            c[~valid] = nan
+        # normals from neighbours about two keyframe pixels away, in the world frame
+        g = max(1, 2 // s)
+        du = [np.zeros_like(c) for c in p]
+        dv = [np.zeros_like(c) for c in p]
+        for c, a, b in zip(p, du, dv, strict=True):
+            a[:, g:-g] = c[:, 2 * g :] - c[:, : -2 * g]
+            b[g:-g] = c[2 * g :] - c[: -2 * g]
+        nx = du[1] * dv[2] - du[2] * dv[1]
+        ny = du[2] * dv[0] - du[0] * dv[2]
+        nz = du[0] * dv[1] - du[1] * dv[0]
+        norm = np.sqrt(nx * nx + ny * ny + nz * nz)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            nz = np.abs(nz) / norm
         ok = valid & np.isfinite(nz)
         horizontal = ok & (nz > 0.8)
         vertical = ok & (nz < 0.45)
-        z = p[..., 2]
-        cam_z = kf.t_world_camera[2, 3]
+        z = p[2] + np.float32(tw[2])
+        cam_z = float(tw[2])
         below = horizontal & (z < cam_z - 0.4)
-        ground = float(np.nanpercentile(z[below], 20)) if below.sum() > 50 else cam_z - 1.4
-        rel = z - ground
-        # roughness: spread of height over 5x5 pixels of ground-level surface
+        ground = float(np.percentile(z[below], 20)) if below.sum() > 50 / s**2 else cam_z - 1.4
+        rel = z - np.float32(ground)
+        # roughness: spread of height over a 5x5 (keyframe pixels) patch of ground surface
         zz = np.where(ok, rel, 0.0).astype(np.float32)
-        mean = cv2.blur(zz, (5, 5))
-        sq = cv2.blur(zz * zz, (5, 5))
-        noise = d * d * (0.08 / (cam.fx * 0.095))  # a stereo camera's depth noise (1 sigma)
+        k = max(3, (5 // s) | 1)
+        mean = cv2.blur(zz, (k, k))
+        sq = cv2.blur(zz * zz, (k, k))
+        noise = d * d * np.float32(0.08 / (cam.fx * 0.095))  # stereo depth noise (1 sigma)
         rough = np.sqrt(np.maximum(sq - mean * mean, 0)) > self.rough_m + 3 * noise
         at_ground = ok & (np.abs(rel) < self.floor_tolerance_m)
         out[at_ground & horizontal] = FLOOR
@@ -87,7 +125,8 @@ class GeometricSegmenter:
         )
         out[on_step] = STAIR
         # vertical surface: a wall where its place on the ground holds something tall
-        tall = _tall_cells(p[..., :2], rel, vertical, self.wall_height_m)
+        xy = (p[0] + np.float32(tw[0]), p[1] + np.float32(tw[1]))
+        tall = _tall_cells(xy, rel, vertical, self.wall_height_m)
         out[vertical & tall] = WALL
         standing = (
             ok
@@ -103,8 +142,8 @@ class GeometricSegmenter:
 
 
 def _tall_cells(
-    xy: NDArray[np.float64],
-    rel: NDArray[np.float64],
+    xy: tuple[NDArray[np.float32], NDArray[np.float32]],
+    rel: NDArray[np.float32],
     vertical: NDArray[np.bool_],
     height_m: float,
     cell_m: float = 0.25,
@@ -114,11 +153,13 @@ def _tall_cells(
     idx = np.flatnonzero(vertical)
     if idx.size == 0:
         return out
-    cells = np.floor(xy.reshape(-1, 2)[idx] / cell_m).astype(np.int64)
-    keys = (cells[:, 0] + (1 << 31)) * (1 << 32) + (cells[:, 1] + (1 << 31))
-    _, inverse = np.unique(keys, return_inverse=True)
-    inverse = inverse.reshape(-1)
-    top = np.full(inverse.max() + 1, -np.inf)
-    np.maximum.at(top, inverse, rel.reshape(-1)[idx])
-    out.reshape(-1)[idx] = top[inverse] > height_m
+    cx = np.floor(xy[0].reshape(-1)[idx] / cell_m).astype(np.int64)
+    cy = np.floor(xy[1].reshape(-1)[idx] / cell_m).astype(np.int64)
+    cx -= cx.min()
+    cy -= cy.min()
+    # a dense grid over the keyframe's extent (10 m range: at most ~80x80 cells a side)
+    cell = cx * (int(cy.max()) + 1) + cy
+    top = np.full(int(cell.max()) + 1, -np.inf, np.float32)
+    np.maximum.at(top, cell, rel.reshape(-1)[idx])
+    out.reshape(-1)[idx] = top[cell] > height_m
     return out

@@ -1,0 +1,253 @@
+"""Segmenters that run a user's model (TorchScript, ONNX) with a label map; their bad input."""
+
+from __future__ import annotations
+
+import json
+import warnings
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pyarrow.parquet as pq
+import pytest
+import torch
+from click.testing import CliRunner
+from egonav_cli.build_vm import main as build_main
+
+from egonav_data import ingest
+from egonav_data.build_vm import VmConfig, _keyframe_at, build_vm
+from egonav_data.errors import ConfigError, EgonavDataError
+from egonav_data.semantics import LabelMap, make_segmenter
+from egonav_data.synth import SynthConfig, write_synthetic_recording
+
+# four model classes: "red", "green", "blue" by the strongest channel, "dark" below all
+MAP = {
+    "format": "egonav-label-map",
+    "version": 1,
+    "name": "rgb-test",
+    "input": {"size": None, "scale": 255.0, "mean": [0.0, 0.0, 0.0], "std": [1.0, 1.0, 1.0]},
+    "classes": [["red", "wall"], ["green", "terrain"], ["blue", "human"], ["dark", "other"]],
+}
+
+
+class ColourNet(torch.nn.Module):
+    """Scores a class per pixel from its colour: R, G, B, and a constant 0.2 for dark."""
+
+    def __init__(self, stride: int = 1, classes: int = 4) -> None:
+        super().__init__()
+        self.conv = torch.nn.Conv2d(3, classes, 1)
+        with torch.no_grad():
+            w = torch.zeros(classes, 3, 1, 1)
+            for c in range(min(3, classes)):
+                w[c, c] = 1.0
+            self.conv.weight.copy_(w)
+            self.conv.bias.copy_(torch.tensor([0.0, 0.0, 0.0, 0.2] + [-9.0] * (classes - 4)))
+        self.stride = stride
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        if self.stride > 1:
+            x = torch.nn.functional.avg_pool2d(x, self.stride)
+        return self.conv(x)
+
+
+class Pooled(torch.nn.Module):
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return x.mean(dim=(2, 3))  # (1, 3): no image
+
+
+def _expected(rgb: np.ndarray) -> np.ndarray:
+    x = rgb.astype(np.float32) / 255.0
+    scores = np.concatenate([x, np.full((*x.shape[:2], 1), 0.2, np.float32)], axis=2)
+    return np.array([3, 6, 5, 7], np.uint8)[np.argmax(scores, axis=2)]
+
+
+def _save(model: torch.nn.Module, path: Path) -> Path:
+    model.eval()
+    example = torch.zeros(1, 3, 48, 64)
+    side = {2: torch.export.Dim("h", min=8, max=4096), 3: torch.export.Dim("w", min=8, max=4096)}
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # TorchScript and the TorchScript-based ONNX export
+        if path.suffix == ".pt":
+            torch.jit.trace(model, example).save(str(path))
+        elif path.suffix == ".pt2":
+            torch.export.save(torch.export.export(model, (example,), dynamic_shapes=(side,)), path)
+        else:
+            torch.onnx.export(
+                model,
+                (example,),
+                str(path),
+                dynamo=False,
+                input_names=["image"],
+                output_names=["scores"],
+                dynamic_axes={"image": {2: "h", 3: "w"}, "scores": {2: "h", 3: "w"}},
+            )
+    return path
+
+
+@pytest.fixture(scope="module")
+def models(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
+    d = tmp_path_factory.mktemp("models")
+    (d / "map.json").write_text(json.dumps(MAP))
+    return {
+        "map": d / "map.json",
+        "torchscript": _save(ColourNet(), d / "colour.pt"),
+        "onnx": _save(ColourNet(), d / "colour.onnx"),
+        "export": _save(ColourNet(), d / "colour.pt2"),
+        "torchscript_half": _save(ColourNet(stride=2), d / "half.pt"),
+        "onnx_5": _save(ColourNet(classes=5), d / "five.onnx"),
+        "pooled": _save(Pooled(), d / "pooled.pt"),
+    }
+
+
+@pytest.fixture(scope="module")
+def walk(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    folder = tmp_path_factory.mktemp("segwalk")
+    rec = folder / "walk.mcap"
+    write_synthetic_recording(rec, SynthConfig(duration_s=5.0, width=96, height=64, seed=3))
+    assert ingest([rec], folder / "ds").ok
+    return folder / "ds"
+
+
+def _snapshot(root: Path) -> dict[str, bytes]:
+    return {
+        str(p.relative_to(root)): p.read_bytes() for p in sorted(root.rglob("*")) if p.is_file()
+    }
+
+
+def test_the_shipped_ade20k_map() -> None:
+    m = LabelMap.load("ade20k-150")
+    assert m.num_classes == 150 and len(set(m.source_classes)) == 150
+    want = {
+        "wall": 3,
+        "floor": 0,
+        "sidewalk": 0,
+        "stairs": 1,
+        "step": 1,
+        "door": 2,
+        "fence": 3,
+        "chair": 4,
+        "tree": 4,
+        "person": 5,
+        "car": 5,
+        "grass": 6,
+        "sand": 6,
+        "sky": 7,
+        "ceiling": 7,
+    }
+    for name, cls in want.items():
+        assert m.lut[m.source_classes.index(name)] == cls, name
+    assert m.source_classes[:4] == ("wall", "building", "sky", "floor")  # training order
+    assert m.source_classes[149] == "flag"
+    assert set(m.lut.tolist()) == set(range(8))
+
+
+@pytest.mark.parametrize("kind", ["torchscript", "onnx", "export"])
+def test_a_model_labels_every_keyframe_through_its_label_map(
+    kind: str, models: dict[str, Path], walk: Path
+) -> None:
+    segmenter = "torchscript" if kind == "export" else kind  # torch.export programs too
+    cfg = VmConfig(segmenter=segmenter, model=str(models[kind]), label_map=str(models["map"]))
+    r = build_vm(walk, cfg, force=True)
+    assert r.ok, r.summary()
+    kf = pq.read_table(walk / "keyframes/recording_id=walk/part-0.parquet")
+    assert set(kf.column("segmenter").to_pylist()) == {segmenter}
+    for i in range(kf.num_rows):
+        got = cv2.imdecode(np.frombuffer(kf.column("semantic_png")[i].as_py(), np.uint8), -1)
+        want = _expected(_keyframe_at(kf, i).rgb)
+        assert (got == want).mean() > 0.999  # float rounding at exact ties aside
+    # the same run again is skipped; another model file is not
+    assert [x.status for x in build_vm(walk, cfg).recordings] == ["skipped"]
+
+
+def test_coarser_output_is_scaled_to_the_keyframe(models: dict[str, Path], walk: Path) -> None:
+    seg = make_segmenter("torchscript", models["torchscript_half"], models["map"])
+    kf = pq.read_table(walk / "keyframes/recording_id=walk/part-0.parquet")
+    k = _keyframe_at(kf, 0)
+    labels = seg(k)
+    assert labels.shape == k.depth_m.shape and labels.dtype == np.uint8
+    # each 2x2 block takes the class of its mean colour
+    mean = cv2.resize(k.rgb, (48, 32), interpolation=cv2.INTER_AREA)
+    want = np.repeat(np.repeat(_expected(mean), 2, 0), 2, 1)
+    assert (labels == want).mean() > 0.95
+
+
+def test_a_changed_model_file_is_rebuilt(
+    models: dict[str, Path], walk: Path, tmp_path: Path
+) -> None:
+    model = tmp_path / "m.pt"
+    model.write_bytes(models["torchscript"].read_bytes())
+    cfg = VmConfig(segmenter="torchscript", model=str(model), label_map=str(models["map"]))
+    assert build_vm(walk, cfg, force=True).ok
+    model.write_bytes(models["torchscript_half"].read_bytes())
+    assert [x.status for x in build_vm(walk, cfg).recordings] == ["done"]
+
+
+def test_bad_models_and_label_maps_are_refused_and_the_dataset_untouched(
+    models: dict[str, Path], walk: Path, tmp_path: Path
+) -> None:
+    before = _snapshot(walk)
+    junk = tmp_path / "junk.onnx"
+    junk.write_bytes(b"this is not a model\n" * 20)
+    wrong_map = tmp_path / "wrong.json"
+    wrong_map.write_text(json.dumps({**MAP, "classes": MAP["classes"][:3]}))
+    cases = [
+        ("onnx", junk, models["map"], "not an ONNX model"),
+        ("torchscript", junk, models["map"], "not a TorchScript model"),
+        ("torchscript", models["pooled"], models["map"], "output of shape (1, 3)"),
+        ("onnx", models["onnx_5"], models["map"], "gives 5 class scores but label map"),
+        ("torchscript", models["torchscript"], wrong_map, "gives 4 class scores"),
+        ("torchscript", models["torchscript"], None, "lists 150 classes"),
+    ]
+    for kind, model, label_map, message in cases:
+        cfg = VmConfig(segmenter=kind, model=str(model), label_map=str(label_map or ""))
+        with pytest.raises(EgonavDataError, match=message.replace("(", r"\(").replace(")", r"\)")):
+            build_vm(walk, cfg, force=True)
+        assert _snapshot(walk) == before, kind
+    # through the command: a clear message and exit 2, nothing written
+    out = CliRunner().invoke(
+        build_main,
+        [
+            str(walk),
+            "--segmenter",
+            "onnx",
+            "--model",
+            str(models["onnx_5"]),
+            "--label-map",
+            str(models["map"]),
+            "--force",
+        ],
+    )
+    assert out.exit_code == 2 and "gives 5 class scores" in out.output, out.output
+    assert _snapshot(walk) == before
+
+
+@pytest.mark.parametrize(
+    ("doc", "message"),
+    [
+        ({"classes": [["a", "wall"]]}, 'no "format"'),
+        ({**MAP, "version": 2}, "version 2"),
+        ({**MAP, "classes": [["a", "sidewalk"]]}, "maps 'a' to 'sidewalk'"),
+        ({**MAP, "classes": [["a"]]}, "classes\\[0\\]"),
+        ({**MAP, "input": {"std": [0, 1, 1]}}, "std"),
+        ({**MAP, "input": {"size": [0, 10]}}, "input.size"),
+    ],
+)
+def test_bad_label_maps(doc: dict, message: str, tmp_path: Path) -> None:
+    p = tmp_path / "m.json"
+    p.write_text(json.dumps(doc))
+    with pytest.raises(ConfigError, match=message):
+        LabelMap.load(p)
+
+
+def test_segmenter_settings_that_do_not_fit(tmp_path: Path) -> None:
+    with pytest.raises(ConfigError, match="give its file"):
+        VmConfig(segmenter="onnx")
+    with pytest.raises(ConfigError, match="runs none"):
+        VmConfig(segmenter="geometric", model=str(tmp_path))
+    with pytest.raises(ConfigError, match="does not exist"):
+        VmConfig(segmenter="onnx", model=str(tmp_path / "none.onnx"))
+    with pytest.raises(ConfigError, match="neither a file nor a shipped map"):
+        LabelMap.load("ade20k-151")
+    (tmp_path / "x.json").write_text("{")
+    with pytest.raises(ConfigError, match="not JSON"):
+        LabelMap.load(tmp_path / "x.json")
