@@ -10,6 +10,7 @@ rewritten with `semantic_png` and `segmenter` filled; the recording's json recor
 
 from __future__ import annotations
 
+import os
 import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -148,6 +149,16 @@ class VmReport:
             f"panoramas: {sum(r.panoramas for r in done)}  keyframes segmented: "
             f"{sum(r.keyframes for r in done)}",
         ]
+        stages: dict[str, float] = {}
+        for r in done:
+            for k, v in r.stages.items():
+                stages[k] = stages.get(k, 0.0) + v
+        if stages:
+            lines.append(
+                f"seconds: {sum(r.seconds for r in done):.1f} ("
+                + ", ".join(f"{k} {v:.1f}" for k, v in sorted(stages.items(), key=lambda x: -x[1]))
+                + ")"
+            )
         lines += [
             f"  FAILED {r.recording_id}: {r.reason}"
             for r in self.recordings
@@ -366,6 +377,7 @@ _SEGMENTER: tuple[dict[str, Any], Segmenter] | None = None  # this process's, ma
 def _segmenter_for(cfg: VmConfig) -> Segmenter:
     global _SEGMENTER
     settings = {k: getattr(cfg, k) for k in ("segmenter", "model", "label_map", "device")}
+    settings["pid"] = os.getpid()  # a worker makes its own
     if _SEGMENTER is None or _SEGMENTER[0] != settings:
         seg = make_segmenter(cfg.segmenter, cfg.model or None, cfg.label_map or None, cfg.device)
         _SEGMENTER = (settings, seg)
@@ -452,6 +464,7 @@ def build_vm(
             "egonav_data.build_vm",
             lambda k, exc: VmRecordingReport(ids[k], "failed", f"worker process failed: {exc}"),
             progress,
+            fork_ok=cfg.segmenter not in MODEL_SEGMENTERS,  # a loaded model's threads
         )
     )
     return report

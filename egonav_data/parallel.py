@@ -15,10 +15,13 @@ from tqdm import tqdm
 from .errors import ConfigError
 
 
-def pool_context(preload: str = "egonav_data.ingest") -> mp.context.BaseContext:
+def pool_context(
+    preload: str = "egonav_data.ingest", fork_ok: bool = True
+) -> mp.context.BaseContext:
     """How worker processes start: `EGONAV_MP_START` (fork, forkserver, spawn) if set; else
     fork where it is safe and cheap (Linux, no other Python thread running: the workers start
-    at once with the pipeline already imported), else forkserver, else spawn."""
+    at once with the pipeline already imported, and the caller has no `fork_ok=False` state
+    such as a loaded model's thread pools), else forkserver, else spawn."""
     methods = mp.get_all_start_methods()
     chosen = os.environ.get("EGONAV_MP_START", "")
     if chosen:
@@ -27,7 +30,7 @@ def pool_context(preload: str = "egonav_data.ingest") -> mp.context.BaseContext:
                 f"EGONAV_MP_START={chosen!r} is not a start method here; use one of {methods}"
             )
         return mp.get_context(chosen)
-    if sys.platform.startswith("linux") and threading.active_count() == 1:
+    if fork_ok and sys.platform.startswith("linux") and threading.active_count() == 1:
         return mp.get_context("fork")
     if "forkserver" in methods:
         ctx = mp.get_context("forkserver")
@@ -46,13 +49,14 @@ def map_in_processes(
     preload: str,
     failed: Callable[[int, BaseException], R],
     progress: bool = False,
+    fork_ok: bool = True,
 ) -> list[R]:
     """`fn(*call)` for every call, `workers` at a time in processes, results in call order.
 
     A call whose process died (killed, out of memory) gets `failed(index, exception)`.
     """
     results: dict[int, R] = {}
-    ctx = pool_context(preload)
+    ctx = pool_context(preload, fork_ok)
     with cf.ProcessPoolExecutor(min(workers, len(calls)), mp_context=ctx) as pool:
         futs = {pool.submit(fn, *call): k for k, call in enumerate(calls)}
         for fut in tqdm(

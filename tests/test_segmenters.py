@@ -171,6 +171,39 @@ def test_coarser_output_is_scaled_to_the_keyframe(models: dict[str, Path], walk:
     assert (labels == want).mean() > 0.95
 
 
+def test_a_fixed_input_size_and_the_normalisation() -> None:
+    m = LabelMap.from_dict(
+        {**MAP, "input": {"size": [32, 48], "scale": 255.0, "mean": [0.5] * 3, "std": [0.25] * 3}}
+    )
+    rgb = np.zeros((64, 96, 3), np.uint8)
+    rgb[..., 0] = 255
+    x = m.preprocess(rgb)
+    assert x.shape == (1, 3, 32, 48) and x.dtype == np.float32
+    np.testing.assert_allclose(x[0, :, 5, 5], [2.0, -2.0, -2.0])  # (1 - .5) / .25, (0 - .5) / .25
+    ids = np.zeros((1, 32, 48), np.int64)
+    ids[0, :, 24:] = 2
+    labels = m.to_classes(ids, (64, 96), "test")
+    assert labels.shape == (64, 96) and set(labels[:, :48].ravel()) == {3}
+    assert set(labels[:, 48:].ravel()) == {5}
+
+
+def test_workers_run_their_own_model(models: dict[str, Path], tmp_path: Path) -> None:
+    for seed in (5, 6):
+        write_synthetic_recording(
+            tmp_path / f"r{seed}.mcap", SynthConfig(duration_s=3.0, width=64, height=48, seed=seed)
+        )
+    recs = [tmp_path / "r5.mcap", tmp_path / "r6.mcap"]
+    assert ingest(recs, tmp_path / "a").ok and ingest(recs, tmp_path / "b").ok
+    cfg = VmConfig(segmenter="onnx", model=str(models["onnx"]), label_map=str(models["map"]))
+    assert build_vm(tmp_path / "a", cfg).ok
+    r = build_vm(tmp_path / "b", cfg, workers=2)
+    assert r.ok and [x.status for x in r.recordings] == ["done", "done"], r.summary()
+    for rid in ("r5", "r6"):
+        a = pq.read_table(tmp_path / f"a/keyframes/recording_id={rid}/part-0.parquet")
+        b = pq.read_table(tmp_path / f"b/keyframes/recording_id={rid}/part-0.parquet")
+        assert a.column("semantic_png").to_pylist() == b.column("semantic_png").to_pylist()
+
+
 def test_a_changed_model_file_is_rebuilt(
     models: dict[str, Path], walk: Path, tmp_path: Path
 ) -> None:
@@ -219,6 +252,22 @@ def test_bad_models_and_label_maps_are_refused_and_the_dataset_untouched(
     )
     assert out.exit_code == 2 and "gives 5 class scores" in out.output, out.output
     assert _snapshot(walk) == before
+    # and with the model that fits: done, with the time by stage in the summary
+    ok = CliRunner().invoke(
+        build_main,
+        [
+            str(walk),
+            "--segmenter",
+            "torchscript",
+            "--model",
+            str(models["torchscript"]),
+            "--label-map",
+            str(models["map"]),
+            "--force",
+            "-q",
+        ],
+    )
+    assert ok.exit_code == 0 and "1 done" in ok.output and "segment" in ok.output, ok.output
 
 
 @pytest.mark.parametrize(
