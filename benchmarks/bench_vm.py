@@ -41,7 +41,7 @@ def main() -> None:
     torch.set_num_threads(args.cores)
 
     from egonav_data import ingest, load_frames
-    from egonav_data.build_vm import VmConfig, _keyframe_at, build_vm
+    from egonav_data.build_vm import VmConfig, _keyframe_at, _lift_range, build_vm
     from egonav_data.geometry import ego_frame, invert
     from egonav_data.memory import KeyframeWindow
     from egonav_data.panorama import Renderer
@@ -73,7 +73,8 @@ def main() -> None:
         labels = seg(k)
         c = time.perf_counter()
         stride = max(1, round(k.camera.width / 424))
-        cloud = backproject(k.depth_m, k.camera, k.t_world_camera, k.rgb, labels, 10.0, stride)
+        depth_m = _lift_range(k, f_t, frames["position_m"], 5_000_000_000, 10.0)
+        cloud = backproject(k.depth_m, k.camera, k.t_world_camera, k.rgb, labels, depth_m, stride)
         d = time.perf_counter()
         kept = memory.add(k.index, k.t_ns, cloud)
         e = time.perf_counter()
@@ -96,12 +97,12 @@ def main() -> None:
             renderer.render(cloud_w, t_ew, 10.0)
             times.append(time.perf_counter() - a)
     lin = np.empty(renderer.block, np.int64)
-    key = np.empty(renderer.block, np.int64)
-    for t_ew in poses:  # the per-point geometry alone: transform, column, row, range, key
+    d2 = np.empty(renderer.block)
+    for t_ew in poses:  # the per-point geometry alone: transform, column, row, range
         a = time.perf_counter()
         for s in range(0, len(cloud_w), renderer.block):
             e = min(len(cloud_w), s + renderer.block)
-            renderer._pixels(cloud_w.xyz[:, s:e], t_ew, 10.0, lin[: e - s], key[: e - s])
+            renderer._pixels(cloud_w.xyz[:, s:e], t_ew, 10.0, lin[: e - s], d2[: e - s])
         pixel_times.append(time.perf_counter() - a)
     per_pano = statistics.median(times)
     per_pixels = statistics.median(pixel_times)

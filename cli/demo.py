@@ -102,13 +102,16 @@ def main(output: Path, duration: float, resolution: str, seed: int) -> None:
         and sidecar.exists()
         and json.loads(sidecar.read_text()).get("config") == asdict(spec)
     ):
-        click.echo("      (made by an earlier run with the same settings; reused)")
+        click.echo(
+            f"      {rec.stat().st_size / 1e6:.1f} MB, made by an earlier run with the same "
+            "settings: reused"
+        )
     else:
         write_synthetic_recording(rec, spec, preview=3)
+        click.echo(f"      {rec.stat().st_size / 1e6:.1f} MB in {time.perf_counter() - t0:.1f} s")
     t1 = time.perf_counter()
-    click.echo(f"      {rec.stat().st_size / 1e6:.1f} MB in {t1 - t0:.1f} s")
     dataset = output / "dataset"
-    click.echo(f"[2/3] egonav-ingest {rec} -o {dataset}")
+    click.echo(f"[2/3] egonav-ingest {rec} -o {dataset} --force")
     report = ingest([rec], dataset, IngestConfig(), force=True, progress=sys.stderr.isatty())
     t2 = time.perf_counter()
     click.echo(report.summary())
@@ -127,7 +130,10 @@ def main(output: Path, duration: float, resolution: str, seed: int) -> None:
     )
     plot = output / "trajectory.png"
     plot_trajectory(frames, kfs, plot)
-    click.echo(f"[3/3] egonav-build-vm {dataset} --segmenter groundtruth --preview 3")
+    click.echo(
+        f"[3/3] egonav-build-vm {dataset} --segmenter groundtruth --force "
+        f"(previews in {output / 'previews'})"
+    )
     t3 = time.perf_counter()
     vm = build_vm(
         dataset, VmConfig(segmenter="groundtruth"), force=True, progress=sys.stderr.isatty()

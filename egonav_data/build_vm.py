@@ -10,6 +10,8 @@ rewritten with `semantic_png` and `segmenter` filled; the recording's json recor
 
 from __future__ import annotations
 
+import hashlib
+import math
 import os
 import time
 from dataclasses import asdict, dataclass, field
@@ -24,7 +26,6 @@ from numpy.typing import NDArray
 from tqdm import tqdm
 
 from .dataset import (
-    KEYFRAMES_SCHEMA,
     Dataset,
     atomic_path,
     column_array,
@@ -46,6 +47,7 @@ from .semantics import (
     SHIPPED_MAPS,
     Keyframe,
     Segmenter,
+    label_map_text,
     make_segmenter,
 )
 from .semantics.geometric import OTHER
@@ -93,26 +95,33 @@ class VmConfig:
                 f"a model file ({self.model}) was given, but segmenter {self.segmenter!r} runs "
                 f"none; use --segmenter {' or '.join(MODEL_SEGMENTERS)}"
             )
+        if self.label_map and self.segmenter not in MODEL_SEGMENTERS:
+            raise ConfigError(
+                f"a label map ({self.label_map}) was given, but segmenter {self.segmenter!r} "
+                f"runs no model; use --segmenter {' or '.join(MODEL_SEGMENTERS)} with --model"
+            )
         if self.model and not Path(self.model).is_file():
             raise ConfigError(f"model file {self.model!r} does not exist")
         for name in ("window_s", "max_range_m"):
-            if not getattr(self, name) > 0:
-                raise ConfigError(f"{name} must be positive, got {getattr(self, name)}")
+            if not (0 < getattr(self, name) < math.inf):
+                raise ConfigError(f"{name} must be positive and finite, got {getattr(self, name)}")
         if not (1 <= self.max_keyframes <= 1024):
             raise ConfigError(f"max_keyframes must be 1..1024, got {self.max_keyframes}")
-        if self.voxel_m < 0:
-            raise ConfigError(f"voxel_m must be 0 (none) or more, got {self.voxel_m}")
+        if not (self.voxel_m == 0 or 0.001 <= self.voxel_m <= 10):
+            raise ConfigError(
+                f"voxel_m must be 0 (none) or 0.001..10 m, got {self.voxel_m}; 0.05 is the default"
+            )
 
     def key(self) -> dict[str, Any]:
         """The settings a visual memory is made with: what resuming compares. Where a model
         runs, the hashes of its file and label map stand in for their contents."""
         key = asdict(self)
         del key["device"]  # the same model gives the same classes anywhere
-        if self.model:
+        if self.model:  # contents, not paths: a model moved elsewhere is the same model
+            del key["model"], key["label_map"]
             key["model_sha256"] = sha256_of(Path(self.model))
-            label_map = self.label_map or SHIPPED_MAPS[0]
-            if Path(label_map).is_file():
-                key["label_map_sha256"] = sha256_of(Path(label_map))
+            text = label_map_text(self.label_map or SHIPPED_MAPS[0])
+            key["label_map_sha256"] = hashlib.sha256(text.encode()).hexdigest()
         return key
 
 
@@ -176,7 +185,8 @@ def _keyframe_at(table: pa.Table, i: int) -> Keyframe:
     depth = decode_depth_png(table.column("depth_png_mm")[i].as_py())
     jpeg = table.column("color_jpeg")[i].as_py()
     rgb = decode_color_jpeg(jpeg) if jpeg is not None else np.zeros((*depth.shape, 3), np.uint8)
-    gt_png = table.column("semantic_groundtruth_png")[i].as_py()
+    has_gt = "semantic_groundtruth_png" in table.schema.names  # an optional column
+    gt_png = table.column("semantic_groundtruth_png")[i].as_py() if has_gt else None
     gt = (
         np.asarray(cv2.imdecode(np.frombuffer(gt_png, np.uint8), cv2.IMREAD_UNCHANGED), np.uint8)
         if gt_png
@@ -192,13 +202,45 @@ def _check(table: pa.Table, rid: str) -> None:
             f"recording {rid!r} has no keyframes (a pose-only recording?); a visual memory "
             "needs keyframes: ingest a recording with colour and depth"
         )
-    for name in ("fx", "fy", "width", "height"):
-        col = column_array(table, name)
-        if np.any(~np.isfinite(col.astype(np.float64))) or np.any(col <= 0):
+    for name in ("fx", "fy", "cx", "cy", "width", "height"):
+        col = column_array(table, name).astype(np.float64)
+        bad = ~np.isfinite(col) | ((col <= 0) if name not in ("cx", "cy") else False)
+        if np.any(bad):
+            k = int(np.argmax(bad))
             raise DatasetError(
-                f"recording {rid!r}: keyframes lack intrinsics ({name} = {col[:3].tolist()}); "
+                f"recording {rid!r}: keyframe {k} lacks intrinsics ({name} = {col[k]}); "
                 "re-ingest with intrinsics = [fx, fy, cx, cy] in the config"
             )
+    poses = column_array(table, "T_world_camera")
+    if not np.isfinite(poses).all():
+        k = int(np.argmax(~np.isfinite(poses).all(axis=1)))
+        raise DatasetError(
+            f"recording {rid!r}: keyframe {k} has a non-finite T_world_camera; re-ingest the "
+            "recording"
+        )
+
+
+def _lift_range(
+    k: Keyframe,
+    f_t: NDArray[np.int64],
+    f_pos: NDArray[np.float64],
+    window_ns: int,
+    max_range_m: float,
+) -> float:
+    """How deep a keyframe's pixels can lie and still come within `max_range_m` of a frame
+    that remembers it: the range plus the farthest the body gets from the camera over the
+    frames of its window (exact, by the triangle inequality; depth is at most distance)."""
+    a, b = np.searchsorted(f_t, [k.t_ns, k.t_ns + window_ns], side="left")
+    if b <= a:
+        return max_range_m
+    reach = np.linalg.norm(f_pos[a:b] - k.t_world_camera[:3, 3], axis=1).max()
+    return max_range_m + float(reach)
+
+
+def _with_column(table: pa.Table, name: str, values: pa.Array) -> pa.Table:
+    if name in table.schema.names:
+        return table.set_column(table.schema.names.index(name), name, values)
+    return table.append_column(name, values)
 
 
 class _Laps:
@@ -294,8 +336,15 @@ def build_recording(
     f_pos = column_array(frames, "position_m")
     f_quat = column_array(frames, "orientation_xyzw")
     f_kf = column_array(frames, "keyframe_index")
+    bad = ~(np.isfinite(f_pos).all(axis=1) & np.isfinite(f_quat).all(axis=1))
+    if bad.any():
+        raise DatasetError(
+            f"recording {rid!r}: {int(bad.sum())} frames have non-finite poses (first: frame "
+            f"{int(np.argmax(bad))}); re-ingest the recording"
+        )
     origin = np.asarray(kf.column("T_world_camera")[0].as_py(), np.float64)[[3, 7, 11]]
     window = KeyframeWindow(cfg.window_s, cfg.max_keyframes, cfg.voxel_m, origin)
+    window_ns = window.window_ns
     renderer = Renderer()
     laps.lap("read")
     labels_png: list[bytes] = []
@@ -327,7 +376,7 @@ def build_recording(
                         k.t_world_camera,
                         k.rgb,
                         labels,
-                        cfg.max_range_m,
+                        _lift_range(k, f_t, f_pos, window_ns, cfg.max_range_m),
                         stride,
                     )
                     window.add(k.index, k.t_ns, cloud)
@@ -348,16 +397,10 @@ def build_recording(
         finally:
             writer.close()
         laps.lap("write")
-        names = kf.schema.names
-        kf = kf.set_column(
-            names.index("semantic_png"), "semantic_png", pa.array(labels_png, pa.binary())
-        )
-        kf = kf.set_column(
-            names.index("segmenter"),
-            "segmenter",
-            pa.array([segmenter.name] * kf.num_rows, pa.string()),
-        )
-        pq.write_table(kf.cast(KEYFRAMES_SCHEMA), kf_tmp, **parquet_options(KEYFRAMES_SCHEMA))
+        kf = _with_column(kf, "semantic_png", pa.array(labels_png, pa.binary()))
+        kf = _with_column(kf, "segmenter", pa.array([segmenter.name] * kf.num_rows, pa.string()))
+        # columns this toolkit does not know are kept as they are (SPEC §4)
+        pq.write_table(kf, kf_tmp, **parquet_options(kf.schema))
     laps.lap("write")
     return VmRecordingReport(
         rid,
@@ -374,14 +417,35 @@ def build_recording(
 _SEGMENTER: tuple[dict[str, Any], Segmenter] | None = None  # this process's, made once
 
 
-def _segmenter_for(cfg: VmConfig) -> Segmenter:
+def _segmenter_for(cfg: VmConfig, probe_size: tuple[int, int] | None = None) -> Segmenter:
     global _SEGMENTER
     settings = {k: getattr(cfg, k) for k in ("segmenter", "model", "label_map", "device")}
     settings["pid"] = os.getpid()  # a worker makes its own
     if _SEGMENTER is None or _SEGMENTER[0] != settings:
-        seg = make_segmenter(cfg.segmenter, cfg.model or None, cfg.label_map or None, cfg.device)
+        seg = make_segmenter(
+            cfg.segmenter, cfg.model or None, cfg.label_map or None, cfg.device, probe_size
+        )
         _SEGMENTER = (settings, seg)
     return _SEGMENTER[1]
+
+
+def _keyframe_size(ds: Dataset, ids: list[str]) -> tuple[int, int] | None:
+    """(H, W) of the first keyframe of the first of these recordings that has one."""
+    for rid in ids:
+        path = ds.table_path("keyframes", rid)
+        if path.exists():
+            t = pq.read_table(path, columns=["width", "height"])
+            if t.num_rows:
+                return int(t.column("height")[0].as_py()), int(t.column("width")[0].as_py())
+    return None
+
+
+def _vm_rows(ds: Dataset, rid: str) -> int | None:
+    """Rows of a recording's vm table, or None where there is none (or it is unreadable)."""
+    try:
+        return int(pq.ParquetFile(ds.table_path("vm", rid)).metadata.num_rows)
+    except (OSError, pa.ArrowException):
+        return None
 
 
 def _build_one(
@@ -396,16 +460,19 @@ def _build_one(
     cfg = VmConfig(**cfg_dict)
     ds = Dataset.open(root)
     marker = ds.marker(rid) or {}
-    if not force and marker.get("vm", {}).get("config") == key:
+    done = marker.get("vm", {})
+    if not force and done.get("config") == key and _vm_rows(ds, rid) == done.get("panoramas"):
         return VmRecordingReport(rid, "skipped")
     ds.remove_temporaries(rid)
     try:
         r = build_recording(ds, rid, cfg, _segmenter_for(cfg), progress)
-    except EgonavDataError as exc:
+    except Exception as exc:  # reported, and the other recordings go on
         vm_dir = ds.table_path("vm", rid).parent
-        if vm_dir.is_dir() and not any(vm_dir.iterdir()):
-            vm_dir.rmdir()  # leave the dataset as it was
-        return VmRecordingReport(rid, "failed", str(exc))
+        for d in (vm_dir, vm_dir.parent):  # leave the dataset as it was
+            if d.is_dir() and not any(d.iterdir()):
+                d.rmdir()
+        reason = str(exc) if isinstance(exc, EgonavDataError) else f"{type(exc).__name__}: {exc}"
+        return VmRecordingReport(rid, "failed", reason)
     marker["vm"] = {
         "config": key,
         "panoramas": r.panoramas,
@@ -444,7 +511,9 @@ def build_vm(
         raise DatasetError(
             f"dataset {str(dataset)!r} holds no ingested recording; run egonav-ingest first"
         )
-    _segmenter_for(cfg)  # a model that is not one is refused before any recording
+    # a model that is not one, or does not fit, is refused before any recording is touched;
+    # it is probed at the size of the first keyframes
+    _segmenter_for(cfg, _keyframe_size(ds, ids) if cfg.segmenter in MODEL_SEGMENTERS else None)
     key = cfg.key()
     report = VmReport(str(dataset))
     args: list[tuple[str, dict[str, Any], dict[str, Any], str, bool]] = [

@@ -7,8 +7,10 @@ to 0..179: up is row 0. The nearest point (3-D distance) wins each pixel. Channe
 reference pipeline.
 
 The renderer is vectorised with no loop over points: points go through in blocks that stay
-in the CPU's cache, each block's pixels and keys computed into reused buffers, and a
-scatter-minimum of the keys picks each pixel's nearest point. All geometry is float64.
+in the CPU's cache, each block's pixels and squared distances computed into reused buffers;
+a scatter-minimum of the distances per pixel, then of the indices of the points at exactly
+that distance, picks each pixel's nearest point (ties to the lower index). All geometry is
+float64.
 """
 
 from __future__ import annotations
@@ -24,9 +26,6 @@ DEPTH_MAX_M = 10.0
 EMPTY_CLASS = 7
 EMPTY_DEPTH = 255
 _DEG = 180.0 / np.pi
-_INDEX_BITS = 23  # up to 8.4 million points a panorama
-_INDEX_MASK = (1 << _INDEX_BITS) - 1
-_NO_POINT = np.iinfo(np.int64).max
 _BLOCK = 16384  # points a block: its dozen float64 buffers fit in a core's L2 cache
 _WRAP = np.arange(720, dtype=np.int64) % COLS  # floor(az + 90 + 360) in 270..630 to its column
 
@@ -55,8 +54,6 @@ class RenderCloud:
         n = len(p)
         if not np.isfinite(p).all():
             raise ValueError("points must be finite; drop the NaN and infinite ones first")
-        if n >= _INDEX_MASK:
-            raise ValueError(f"{n} points are more than a panorama takes ({_INDEX_MASK - 1})")
         ch = np.zeros((4, n + 1), np.uint8)
         if rgb is not None:
             ch[:3, :n] = np.asarray(rgb, np.uint8).T
@@ -70,11 +67,13 @@ class Renderer:
     """Renders panoramas, reusing its buffers from one call to the next (one a thread)."""
 
     def __init__(self, block: int = _BLOCK) -> None:
-        self._f = np.empty((6, block))
-        self._i = np.empty((3, block), np.int64)
+        self._f = np.empty((5, block))
+        self._u = np.empty(block, np.int64)
         self._mask = np.empty(block, bool)
-        self._f32 = np.empty(block, np.float32)
-        self._best = np.empty(PIXELS + 1, np.int64)
+        self._lin = np.empty(0, np.int64)  # per point of the cloud, grown as needed
+        self._d2 = np.empty(0)
+        self._best_d2 = np.empty(PIXELS + 1)
+        self._best_i = np.empty(PIXELS + 1, np.int64)
         self.block = block
 
     def _pixels(
@@ -83,13 +82,12 @@ class Renderer:
         t: NDArray[np.float64] | None,
         max_range_m: float | None,
         lin: NDArray[np.int64],
-        key: NDArray[np.int64] | None,
-    ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
+        d2: NDArray[np.float64],
+    ) -> None:
         """Pixel index v * 360 + u of a block's points into `lin` (PIXELS where out of range)
-        and, where asked, the float32 bits of the squared distance into `key`. Returns the
-        block's x, y, z in the target frame and the squared distance."""
+        and their squared distance from the target frame's origin into `d2`."""
         m = xyz.shape[1]
-        x, y, z, h2, d2, a = (b[:m] for b in self._f)
+        x, y, z, h2, a = (b[:m] for b in self._f)
         _transform(xyz, t, (x, y, z), a)
         np.multiply(x, x, out=h2)
         np.multiply(y, y, out=a)
@@ -101,7 +99,7 @@ class Renderer:
         a *= _DEG
         a += 90.0
         a += 360.0
-        u = self._i[1, :m]
+        u = self._u[:m]
         u[:] = a  # positive, so the cast is the floor
         np.take(_WRAP, u, out=u)
         # row: floor(90 - elevation), elevation in -90..90, clipped to 0..179
@@ -117,11 +115,6 @@ class Renderer:
             far = self._mask[:m]
             np.greater(d2, max_range_m * max_range_m, out=far)
             np.putmask(lin, far, PIXELS)
-        if key is not None:
-            f32 = self._f32[:m]
-            f32[:] = d2  # non-negative floats order as their bits
-            key[:] = f32.view(np.int32)
-        return x, y, z, d2
 
     def render(
         self,
@@ -133,42 +126,35 @@ class Renderer:
         """(5, 180, 360) uint8 of a cloud seen from the target (ego) frame: the transform
         (4, 4) takes the cloud's frame to it (None: the cloud is in it); points farther than
         `max_range_m` from its origin are left out (None: none are). Written into `out`
-        (324,000 contiguous uint8) where given."""
+        (324,000 contiguous uint8) where given.
+
+        The z-buffer is exact: a scatter-minimum of the float64 squared distances per pixel,
+        then, of the points at exactly that distance, the lowest index."""
         n = len(cloud)
-        if n >= _INDEX_MASK:
-            raise ValueError(f"{n} points are more than a panorama takes ({_INDEX_MASK - 1})")
         t = None if t_target_cloud is None else np.asarray(t_target_cloud, np.float64)
-        best = self._best
-        best.fill(_NO_POINT)
+        if len(self._lin) < n:
+            self._lin = np.empty(n, np.int64)
+            self._d2 = np.empty(n)
+        lin, d2 = self._lin[:n], self._d2[:n]
         for s in range(0, n, self.block):
             e = min(n, s + self.block)
-            lin, key = self._i[0, : e - s], self._i[2, : e - s]
-            self._pixels(cloud.xyz[:, s:e], t, max_range_m, lin, key)
-            # key: distance bits above, the point's index below (ties to the lower index)
-            key <<= _INDEX_BITS
-            key |= np.arange(s, e, dtype=np.int64)
-            np.minimum.at(best, lin, key)
-        idx = best[:PIXELS]
-        idx &= _INDEX_MASK
-        np.minimum(idx, n, out=idx)  # empty pixels to the channels' last column
+            self._pixels(cloud.xyz[:, s:e], t, max_range_m, lin[s:e], d2[s:e])
+        best_d2, best_i = self._best_d2, self._best_i
+        best_d2.fill(np.inf)
+        np.minimum.at(best_d2, lin, d2)
+        nearest = np.flatnonzero(d2 == best_d2[lin])
+        best_i.fill(n)  # no point: the channels' last column
+        np.minimum.at(best_i, lin[nearest], nearest)
+        idx = best_i[:PIXELS]
         if out is None:
             out = np.empty((CHANNELS, PIXELS), np.uint8)
         else:
             out = out.reshape(CHANNELS, PIXELS)  # a view: fails rather than copies
         for c, ch in zip((0, 1, 2, 4), cloud.channels, strict=True):
             np.take(ch, idx, out=out[c])
-        # depth from the winners' exact distances
         filled = np.flatnonzero(idx < n)
         out[3] = EMPTY_DEPTH
-        if len(filled):
-            x, y, z, a = np.empty((4, len(filled)))
-            _transform(cloud.xyz[:, idx[filled]], t, (x, y, z), a)
-            np.multiply(x, x, out=x)
-            np.multiply(y, y, out=a)
-            x += a
-            np.multiply(z, z, out=a)
-            x += a
-            out[3, filled] = depth_code(np.sqrt(x, out=x))
+        out[3, filled] = depth_code(np.sqrt(best_d2[filled]))
         return out.reshape(CHANNELS, ROWS, COLS)
 
 
@@ -205,9 +191,9 @@ def pixel_of(
     computed as the renderer computes them."""
     p = np.ascontiguousarray(np.asarray(points_e, np.float64).reshape(-1, 3).T)
     n = p.shape[1]
-    r = Renderer(block=max(n, 1))
     lin = np.empty(n, np.int64)
-    _x, _y, _z, d2 = r._pixels(p, None, None, lin, None)
+    d2 = np.empty(n)
+    Renderer(block=max(n, 1))._pixels(p, None, None, lin, d2)
     return lin % COLS, lin // COLS, np.sqrt(d2)
 
 

@@ -7,6 +7,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
+from .errors import ConfigError
 from .types import CameraIntrinsics
 
 
@@ -75,7 +76,7 @@ def voxel_keys(
     half = 1 << (_AXIS_BITS - 1)
     if len(cell) and (cell.min() < -half or cell.max() >= half):
         far = float(np.abs(scaled).max() * voxel_m)
-        raise ValueError(
+        raise ConfigError(
             f"points lie {far:.0f} m from the voxel grid's origin, more than {half} voxels of "
             f"{voxel_m} m; use a larger voxel or points nearer the origin"
         )

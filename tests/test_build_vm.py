@@ -2,10 +2,12 @@
 
 from __future__ import annotations
 
+import shutil
 from pathlib import Path
 
 import cv2
 import numpy as np
+import pyarrow as pa
 import pyarrow.parquet as pq
 import pytest
 from click.testing import CliRunner
@@ -152,3 +154,38 @@ def test_workers_give_the_same_panoramas_and_previews_are_written(tmp_path: Path
         )
         for suffix in ("_panoramas.png", "_top.png"):
             assert (tmp_path / "b" / "previews" / f"{rid}{suffix}").stat().st_size > 10_000
+
+
+def test_damaged_keyframes_fail_alone_and_unknown_columns_are_kept(tmp_path: Path) -> None:
+    for seed in (7, 8):
+        write_synthetic_recording(
+            tmp_path / f"k{seed}.mcap", SynthConfig(duration_s=3.0, width=64, height=48, seed=seed)
+        )
+    ds = tmp_path / "ds"
+    assert ingest([tmp_path / "k7.mcap", tmp_path / "k8.mcap"], ds).ok
+    # k7: a NaN principal point; k8: a column this toolkit does not know
+    p7 = ds / "keyframes/recording_id=k7/part-0.parquet"
+    t7 = pq.read_table(p7)
+    cx = t7.schema.names.index("cx")
+    pq.write_table(t7.set_column(cx, "cx", pa.array([float("nan")] * t7.num_rows)), p7)
+    p8 = ds / "keyframes/recording_id=k8/part-0.parquet"
+    t8 = pq.read_table(p8)
+    pq.write_table(t8.append_column("lab_note", pa.array(["x"] * t8.num_rows)), p8)
+    before = _snapshot(ds / "keyframes/recording_id=k7")
+    r = build_vm(ds, VmConfig(segmenter="groundtruth"))
+    status = {x.recording_id: x for x in r.recordings}
+    assert status["k7"].status == "failed" and "cx = nan" in status["k7"].reason
+    assert status["k8"].status == "done"
+    assert not (ds / "vm/recording_id=k7").exists()
+    assert _snapshot(ds / "keyframes/recording_id=k7") == before
+    kept = pq.read_table(p8)
+    assert kept.column("lab_note").to_pylist() == ["x"] * t8.num_rows
+    assert set(kept.column("segmenter").to_pylist()) == {"groundtruth"}
+    # panoramas deleted by hand: the next run notices and builds them again
+    shutil.rmtree(ds / "vm/recording_id=k8")
+    again = build_vm(ds, VmConfig(segmenter="groundtruth"), recording_ids=["k8"])
+    assert [x.status for x in again.recordings] == ["done"]
+    assert len(load_panoramas(ds, "k8")) == again.recordings[0].panoramas
+    for bad in (float("nan"), float("inf"), 1e-7, -1.0):
+        with pytest.raises(Exception, match="voxel_m must be"):
+            VmConfig(voxel_m=bad)

@@ -72,7 +72,7 @@ def test_panoramas_equal_a_plain_recomputation(built: Path) -> None:
     clouds = []
     for i, k in enumerate(keyframes):
         labels = cv2.imdecode(np.frombuffer(kf.column("semantic_png")[i].as_py(), np.uint8), -1)
-        c = backproject(k.depth_m, k.camera, k.t_world_camera, k.rgb, labels, 10.0)
+        c = backproject(k.depth_m, k.camera, k.t_world_camera, k.rgb, labels, np.inf)
         off = (c.points_m - origin) / 0.05
         cells = np.floor(off).astype(int)
         dist = ((off - cells - 0.5) ** 2).sum(1)

@@ -111,3 +111,12 @@ def test_reprojection_is_within_the_quantisation() -> None:
     assert np.max(np.abs(d - nearest[lin])) <= 10 / 255 / 2 + 1e-9
     dirs = pixel_directions()
     np.testing.assert_allclose(np.linalg.norm(dirs, axis=-1), 1.0)
+
+
+def test_the_nearest_point_wins_however_close_the_two_are() -> None:
+    # two points on one ray, 80 nm apart (float32 would call them equal), the farther first
+    pts = np.array([[5.00000008, 0.0, 0.0], [5.0, 0.0, 0.0], [5.0, 0.0, 0.0]])
+    pano = render_panorama(pts, np.zeros((3, 3), np.uint8), np.array([1, 2, 3], np.uint8))
+    assert pano[4, 90, 180] == 2  # the nearer; of the two equal ones, the lower index
+    pano = render_panorama(pts[::-1], np.zeros((3, 3), np.uint8), np.array([3, 2, 1], np.uint8))
+    assert pano[4, 90, 180] == 3

@@ -61,9 +61,9 @@ def _expected(rgb: np.ndarray) -> np.ndarray:
     return np.array([3, 6, 5, 7], np.uint8)[np.argmax(scores, axis=2)]
 
 
-def _save(model: torch.nn.Module, path: Path) -> Path:
+def _save(model: torch.nn.Module, path: Path, size: tuple[int, int] = (48, 64)) -> Path:
     model.eval()
-    example = torch.zeros(1, 3, 48, 64)
+    example = torch.zeros(1, 3, *size)
     side = {2: torch.export.Dim("h", min=8, max=4096), 3: torch.export.Dim("w", min=8, max=4096)}
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")  # TorchScript and the TorchScript-based ONNX export
@@ -293,6 +293,8 @@ def test_segmenter_settings_that_do_not_fit(tmp_path: Path) -> None:
         VmConfig(segmenter="onnx")
     with pytest.raises(ConfigError, match="runs none"):
         VmConfig(segmenter="geometric", model=str(tmp_path))
+    with pytest.raises(ConfigError, match="runs no model"):
+        VmConfig(segmenter="geometric", label_map="ade20k-150")
     with pytest.raises(ConfigError, match="does not exist"):
         VmConfig(segmenter="onnx", model=str(tmp_path / "none.onnx"))
     with pytest.raises(ConfigError, match="neither a file nor a shipped map"):
@@ -300,3 +302,41 @@ def test_segmenter_settings_that_do_not_fit(tmp_path: Path) -> None:
     (tmp_path / "x.json").write_text("{")
     with pytest.raises(ConfigError, match="not JSON"):
         LabelMap.load(tmp_path / "x.json")
+
+
+class FixedSize(torch.nn.Module):
+    """Works on 64x96 images alone (a learned bias the size of the image)."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.net = ColourNet()
+        self.bias = torch.nn.Parameter(torch.zeros(1, 4, 64, 96))
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return self.net(x) + self.bias
+
+
+def test_the_probe_runs_at_the_keyframes_size(walk: Path, tmp_path: Path) -> None:
+    model = _save(FixedSize(), tmp_path / "fixed.onnx", (64, 96))
+    (tmp_path / "map.json").write_text(json.dumps(MAP))
+    cfg = VmConfig(segmenter="onnx", model=str(model), label_map=str(tmp_path / "map.json"))
+    assert build_vm(walk, cfg, force=True).ok  # 96x64 keyframes: fits
+    with pytest.raises(ConfigError, match="failed on an input of shape"):
+        make_segmenter("onnx", model, tmp_path / "map.json")  # probed at 224x224: does not
+
+
+@pytest.mark.parametrize(
+    ("field", "value"),
+    [
+        ("mean", ["a", 0, 0]),
+        ("std", [0.2, "x", 0.2]),
+        ("scale", "abc"),
+        ("std", [float("nan")] * 3),
+    ],
+)
+def test_label_map_numbers_must_be_numbers(field: str, value: object, tmp_path: Path) -> None:
+    doc = {**MAP, "input": {**MAP["input"], field: value}}  # type: ignore[dict-item]
+    p = tmp_path / "m.json"
+    p.write_text(json.dumps(doc))
+    with pytest.raises(ConfigError, match=f"input.{field}"):
+        LabelMap.load(p)

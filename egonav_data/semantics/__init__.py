@@ -11,7 +11,7 @@ from ..errors import ConfigError
 from .base import Keyframe, Segmenter
 from .geometric import GeometricSegmenter
 from .groundtruth import GroundTruthSegmenter
-from .model import SHIPPED_MAPS, LabelMap, OnnxSegmenter, TorchScriptSegmenter
+from .model import SHIPPED_MAPS, LabelMap, OnnxSegmenter, TorchScriptSegmenter, label_map_text
 
 SEGMENTERS: dict[str, str] = {
     "groundtruth": "the recording's own class images (synthetic recordings have them)",
@@ -27,16 +27,18 @@ def make_segmenter(
     model: str | Path | None = None,
     label_map: str | Path | None = None,
     device: str = "cpu",
+    probe_size: tuple[int, int] | None = None,
 ) -> Segmenter:
-    """The segmenter `name`; the model ones load and probe their model here, so that a bad
-    file is refused at once."""
+    """The segmenter `name`; the model ones load and probe their model here (on a blank
+    image of `probe_size` (H, W), the keyframes' size), so that a bad file is refused at
+    once."""
     if name not in SEGMENTERS:
         raise ConfigError(f"unknown segmenter {name!r}; choose one of {', '.join(SEGMENTERS)}")
     if name in MODEL_SEGMENTERS:
         if not model:
             raise ConfigError(f"segmenter {name!r} runs a model: give its file (--model FILE)")
         cls = TorchScriptSegmenter if name == "torchscript" else OnnxSegmenter
-        return cls(model, label_map or SHIPPED_MAPS[0], device)
+        return cls(model, label_map or SHIPPED_MAPS[0], device, probe_size)
     if model:
         raise ConfigError(
             f"a model file ({model}) was given, but segmenter {name!r} runs none; use "
@@ -56,5 +58,6 @@ __all__ = [
     "OnnxSegmenter",
     "Segmenter",
     "TorchScriptSegmenter",
+    "label_map_text",
     "make_segmenter",
 ]

@@ -21,6 +21,7 @@ one of the 8 classes of SPEC §3.3:
 from __future__ import annotations
 
 import json
+import math
 import warnings
 import zipfile
 from dataclasses import dataclass
@@ -65,9 +66,18 @@ class LabelMap:
     @classmethod
     def from_dict(cls, doc: Any, where: str = "label map") -> LabelMap:
         def bad(what: str) -> ConfigError:
-            return ConfigError(
-                f"label map {where}: {what}; see egonav_data/semantics/model.py for the format"
+            return ConfigError(f"label map {where}: {what}; see docs/vm.md for the format")
+
+        def numbers(key: str, val: Any, count: int) -> list[float]:
+            ok = (
+                isinstance(val, list)
+                and len(val) == count
+                and all(isinstance(v, int | float) and not isinstance(v, bool) for v in val)
+                and all(math.isfinite(v) for v in val)
             )
+            if not ok:
+                raise bad(f"input.{key} is {val!r}; give {count} finite numbers")
+            return [float(v) for v in val]
 
         if not isinstance(doc, dict) or doc.get("format") != "egonav-label-map":
             raise bad('no "format": "egonav-label-map" at the top')
@@ -99,17 +109,15 @@ class LabelMap:
             and all(isinstance(v, int) and v > 0 for v in size)
         ):
             raise bad(f"input.size is {size!r}; give [height, width] in pixels, or null")
-        mean, std = inp.get("mean", [0.0] * 3), inp.get("std", [1.0] * 3)
-        for key, val in (("mean", mean), ("std", std)):
-            if not (isinstance(val, list) and len(val) == 3):
-                raise bad(f"input.{key} is {val!r}; give three numbers (R, G, B)")
+        mean = numbers("mean", inp.get("mean", [0.0] * 3), 3)
+        std = numbers("std", inp.get("std", [1.0] * 3), 3)
         if any(v <= 0 for v in std):
             raise bad(f"input.std is {std!r}; each must be positive")
-        scale = float(inp.get("scale", 255.0))
+        (scale,) = numbers("scale", [inp.get("scale", 255.0)], 1)
         if scale <= 0:
             raise bad(f"input.scale is {scale}; it must be positive")
         return cls(
-            str(doc.get("name", where)),
+            f"{doc['name']} ({where})" if doc.get("name") and doc["name"] != where else where,
             tuple(names),
             lut,
             scale,
@@ -138,9 +146,14 @@ class LabelMap:
         if out.ndim == 4 and out.shape[0] == 1:
             out = out[0]
         if out.ndim == 3 and np.issubdtype(out.dtype, np.floating):
+            if not np.isfinite(out).all():
+                raise EgonavDataError(
+                    f"{who} gives non-finite class scores (NaN or inf) for a keyframe; check "
+                    "the model and its input normalisation in the label map"
+                )
             if out.shape[0] != self.num_classes:
                 raise EgonavDataError(
-                    f"{who} gives {out.shape[0]} class scores but label map {self.name!r} "
+                    f"{who} gives {out.shape[0]} class scores but label map {self.name} "
                     f"lists {self.num_classes} classes; use the label map of the classes the "
                     "model was trained on"
                 )
@@ -155,7 +168,7 @@ class LabelMap:
             if ids.size and (ids.min() < 0 or ids.max() >= self.num_classes):
                 raise EgonavDataError(
                     f"{who} gives class ids {ids.min()}..{ids.max()} but label map "
-                    f"{self.name!r} lists {self.num_classes} classes (0..{self.num_classes - 1})"
+                    f"{self.name} lists {self.num_classes} classes (0..{self.num_classes - 1})"
                 )
         else:
             raise EgonavDataError(
@@ -167,6 +180,19 @@ class LabelMap:
         if ids.shape != shape:
             ids = cv2.resize(ids, (shape[1], shape[0]), interpolation=cv2.INTER_NEAREST)
         return self.lut[ids]
+
+
+def _one_line(exc: BaseException) -> str:
+    """An exception as one line: the last non-empty line of its message (TorchScript puts
+    its traceback first), at most 300 characters."""
+    lines = [line.strip() for line in str(exc).splitlines() if line.strip()]
+    text = f"{type(exc).__name__}: {lines[-1] if lines else ''}"
+    return text if len(text) <= 300 else text[:297] + "..."
+
+
+def label_map_text(spec: str | Path) -> str:
+    """The text of a label map file or shipped map (what resuming hashes)."""
+    return _read_map(spec)[0]
 
 
 def _read_map(spec: str | Path) -> tuple[str, str]:
@@ -196,12 +222,17 @@ class _ModelSegmenter:
 
     name = "model"
 
-    def __init__(self, model: str | Path, label_map: str | Path = "ade20k-150") -> None:
+    def __init__(
+        self,
+        model: str | Path,
+        label_map: str | Path = "ade20k-150",
+        probe_size: tuple[int, int] | None = None,
+    ) -> None:
         self.model_path = _model_file(model, self.name)
         self.labels = LabelMap.load(label_map)
         self._who = f"{self.name} model {self.model_path.name}"
         self._load()
-        probe = np.zeros((*(self.labels.size or _PROBE_SIZE), 3), np.uint8)
+        probe = np.zeros((*(self.labels.size or probe_size or _PROBE_SIZE), 3), np.uint8)
         try:
             out = self._run(self.labels.preprocess(probe))
             self.labels.to_classes(out, probe.shape[:2], self._who)
@@ -221,7 +252,7 @@ class _ModelSegmenter:
             return self._infer(x)
         except Exception as exc:
             raise EgonavDataError(
-                f"{self._who} failed on an input of shape {x.shape}: {exc}".rstrip()
+                f"{self._who} failed on an input of shape {x.shape}: {_one_line(exc)}"
                 + "; it must take one float32 image (1, 3, H, W)"
                 + ("" if self.labels.size else ", or set input.size in the label map")
             ) from exc
@@ -238,14 +269,23 @@ class TorchScriptSegmenter(_ModelSegmenter):
     name = "torchscript"
 
     def __init__(
-        self, model: str | Path, label_map: str | Path = "ade20k-150", device: str = "cpu"
+        self,
+        model: str | Path,
+        label_map: str | Path = "ade20k-150",
+        device: str = "cpu",
+        probe_size: tuple[int, int] | None = None,
     ) -> None:
         self.device = device
-        super().__init__(model, label_map)
+        super().__init__(model, label_map, probe_size)
 
     def _load(self) -> None:
         import torch
 
+        if self.device.startswith("cuda") and not torch.cuda.is_available():
+            raise ConfigError(
+                f"device {self.device} asked for, but torch sees no CUDA device here; use "
+                "--device cpu"
+            )
         try:
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore", DeprecationWarning)
@@ -258,7 +298,7 @@ class TorchScriptSegmenter(_ModelSegmenter):
         except Exception as exc:
             raise ConfigError(
                 f"{self.model_path} is not a TorchScript model or torch.export program "
-                f"({type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''}); save "
+                f"({_one_line(exc)}); save "
                 "one with torch.jit.trace(model, example).save(path) or torch.export.save"
             ) from exc
         self._torch = torch
@@ -291,10 +331,14 @@ class OnnxSegmenter(_ModelSegmenter):
     name = "onnx"
 
     def __init__(
-        self, model: str | Path, label_map: str | Path = "ade20k-150", device: str = "cpu"
+        self,
+        model: str | Path,
+        label_map: str | Path = "ade20k-150",
+        device: str = "cpu",
+        probe_size: tuple[int, int] | None = None,
     ) -> None:
         self.device = device
-        super().__init__(model, label_map)
+        super().__init__(model, label_map, probe_size)
 
     def _load(self) -> None:
         import onnxruntime as ort
@@ -314,7 +358,7 @@ class OnnxSegmenter(_ModelSegmenter):
         except Exception as exc:
             raise ConfigError(
                 f"{self.model_path} is not an ONNX model onnxruntime can load "
-                f"({type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''}); "
+                f"({_one_line(exc)}); "
                 "export one with torch.onnx.export"
             ) from exc
         inputs = self._session.get_inputs()
