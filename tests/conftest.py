@@ -66,3 +66,10 @@ def assert_keyframe_rule(frames: dict, keyframes: dict, max_late: int = 0) -> No
         ]
         assert fired, f"keyframe {j + 1} at frame {b} without the rule firing"
         assert b - fired[0] <= max_late, (j, b, fired[0])
+
+
+def snapshot(root: Path) -> dict[str, bytes]:
+    """Every file under `root` and its bytes: to show a refused run left a dataset as it was."""
+    return {
+        str(p.relative_to(root)): p.read_bytes() for p in sorted(root.rglob("*")) if p.is_file()
+    }

@@ -18,7 +18,7 @@ from egonav_data.build_vm import VmConfig, _keyframe_at, build_vm, load_panorama
 from egonav_data.semantics import GeometricSegmenter
 from egonav_data.synth import SynthConfig, write_synthetic_recording
 
-from .conftest import real
+from .conftest import real, snapshot
 
 
 @pytest.fixture(scope="module")
@@ -28,12 +28,6 @@ def walk_dataset(tmp_path_factory: pytest.TempPathFactory) -> Path:
     write_synthetic_recording(rec, SynthConfig(duration_s=12.0, width=160, height=96, seed=2))
     assert ingest([rec], folder / "ds").ok
     return folder / "ds"
-
-
-def _snapshot(root: Path) -> dict[str, bytes]:
-    return {
-        str(p.relative_to(root)): p.read_bytes() for p in sorted(root.rglob("*")) if p.is_file()
-    }
 
 
 def test_a_panorama_for_every_frame_and_labelled_keyframes(walk_dataset: Path) -> None:
@@ -66,10 +60,10 @@ def test_a_panorama_for_every_frame_and_labelled_keyframes(walk_dataset: Path) -
 
 def test_resumes_and_redoes_on_request(walk_dataset: Path) -> None:
     build_vm(walk_dataset, VmConfig(segmenter="groundtruth"), force=True)
-    before = _snapshot(walk_dataset / "vm")
+    before = snapshot(walk_dataset / "vm")
     again = build_vm(walk_dataset, VmConfig(segmenter="groundtruth"))
     assert [r.status for r in again.recordings] == ["skipped"]
-    assert _snapshot(walk_dataset / "vm") == before
+    assert snapshot(walk_dataset / "vm") == before
     other = build_vm(walk_dataset, VmConfig(segmenter="geometric"))
     assert [r.status for r in other.recordings] == ["done"]
     assert not list(walk_dataset.rglob(".tmp-*"))
@@ -93,17 +87,17 @@ def test_geometric_segmenter_against_the_ground_truth(walk_dataset: Path) -> Non
 def test_bad_input_is_refused_and_the_dataset_untouched(tmp_path: Path) -> None:
     src = real("evo_pose_bags", "freiburg1_xyz-groundtruth.txt")
     ingest([src], tmp_path / "poses")
-    before = _snapshot(tmp_path / "poses")
+    before = snapshot(tmp_path / "poses")
     r = build_vm(tmp_path / "poses")
     assert not r.ok and "no keyframes" in r.recordings[0].reason
-    assert _snapshot(tmp_path / "poses") == before
+    assert snapshot(tmp_path / "poses") == before
     # groundtruth classes asked of a recording that has none
     kitchen = real("sevenscenes_redkitchen")
     ingest([kitchen], tmp_path / "kitchen", IngestConfig(world_up="-y"))
-    before = _snapshot(tmp_path / "kitchen")
+    before = snapshot(tmp_path / "kitchen")
     r = build_vm(tmp_path / "kitchen", VmConfig(segmenter="groundtruth"))
     assert not r.ok and "no ground-truth classes" in r.recordings[0].reason
-    assert _snapshot(tmp_path / "kitchen") == before
+    assert snapshot(tmp_path / "kitchen") == before
     with pytest.raises(Exception, match="unknown segmenter"):
         VmConfig(segmenter="dinov2")
     out = CliRunner().invoke(build_main, [str(tmp_path / "nothing")])
@@ -171,13 +165,13 @@ def test_damaged_keyframes_fail_alone_and_unknown_columns_are_kept(tmp_path: Pat
     p8 = ds / "keyframes/recording_id=k8/part-0.parquet"
     t8 = pq.read_table(p8)
     pq.write_table(t8.append_column("lab_note", pa.array(["x"] * t8.num_rows)), p8)
-    before = _snapshot(ds / "keyframes/recording_id=k7")
+    before = snapshot(ds / "keyframes/recording_id=k7")
     r = build_vm(ds, VmConfig(segmenter="groundtruth"))
     status = {x.recording_id: x for x in r.recordings}
     assert status["k7"].status == "failed" and "cx = nan" in status["k7"].reason
     assert status["k8"].status == "done"
     assert not (ds / "vm/recording_id=k7").exists()
-    assert _snapshot(ds / "keyframes/recording_id=k7") == before
+    assert snapshot(ds / "keyframes/recording_id=k7") == before
     kept = pq.read_table(p8)
     assert kept.column("lab_note").to_pylist() == ["x"] * t8.num_rows
     assert set(kept.column("segmenter").to_pylist()) == {"groundtruth"}

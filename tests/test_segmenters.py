@@ -20,6 +20,8 @@ from egonav_data.errors import ConfigError, EgonavDataError
 from egonav_data.semantics import LabelMap, make_segmenter
 from egonav_data.synth import SynthConfig, write_synthetic_recording
 
+from .conftest import snapshot
+
 # four model classes: "red", "green", "blue" by the strongest channel, "dark" below all
 MAP = {
     "format": "egonav-label-map",
@@ -106,12 +108,6 @@ def walk(tmp_path_factory: pytest.TempPathFactory) -> Path:
     write_synthetic_recording(rec, SynthConfig(duration_s=5.0, width=96, height=64, seed=3))
     assert ingest([rec], folder / "ds").ok
     return folder / "ds"
-
-
-def _snapshot(root: Path) -> dict[str, bytes]:
-    return {
-        str(p.relative_to(root)): p.read_bytes() for p in sorted(root.rglob("*")) if p.is_file()
-    }
 
 
 def test_the_shipped_ade20k_map() -> None:
@@ -218,7 +214,7 @@ def test_a_changed_model_file_is_rebuilt(
 def test_bad_models_and_label_maps_are_refused_and_the_dataset_untouched(
     models: dict[str, Path], walk: Path, tmp_path: Path
 ) -> None:
-    before = _snapshot(walk)
+    before = snapshot(walk)
     junk = tmp_path / "junk.onnx"
     junk.write_bytes(b"this is not a model\n" * 20)
     wrong_map = tmp_path / "wrong.json"
@@ -235,7 +231,7 @@ def test_bad_models_and_label_maps_are_refused_and_the_dataset_untouched(
         cfg = VmConfig(segmenter=kind, model=str(model), label_map=str(label_map or ""))
         with pytest.raises(EgonavDataError, match=message.replace("(", r"\(").replace(")", r"\)")):
             build_vm(walk, cfg, force=True)
-        assert _snapshot(walk) == before, kind
+        assert snapshot(walk) == before, kind
     # through the command: a clear message and exit 2, nothing written
     out = CliRunner().invoke(
         build_main,
@@ -251,7 +247,7 @@ def test_bad_models_and_label_maps_are_refused_and_the_dataset_untouched(
         ],
     )
     assert out.exit_code == 2 and "gives 5 class scores" in out.output, out.output
-    assert _snapshot(walk) == before
+    assert snapshot(walk) == before
     # and with the model that fits: done, with the time by stage in the summary
     ok = CliRunner().invoke(
         build_main,

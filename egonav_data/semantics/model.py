@@ -226,8 +226,10 @@ class _ModelSegmenter:
         self,
         model: str | Path,
         label_map: str | Path = "ade20k-150",
+        device: str = "cpu",
         probe_size: tuple[int, int] | None = None,
     ) -> None:
+        self.device = device
         self.model_path = _model_file(model, self.name)
         self.labels = LabelMap.load(label_map)
         self._who = f"{self.name} model {self.model_path.name}"
@@ -267,16 +269,6 @@ class TorchScriptSegmenter(_ModelSegmenter):
     torch.export program (torch.export.save, a .pt2 file)."""
 
     name = "torchscript"
-
-    def __init__(
-        self,
-        model: str | Path,
-        label_map: str | Path = "ade20k-150",
-        device: str = "cpu",
-        probe_size: tuple[int, int] | None = None,
-    ) -> None:
-        self.device = device
-        super().__init__(model, label_map, probe_size)
 
     def _load(self) -> None:
         import torch
@@ -329,16 +321,6 @@ class OnnxSegmenter(_ModelSegmenter):
     """An ONNX file, run by onnxruntime (CPU, or CUDA with device="cuda" where installed)."""
 
     name = "onnx"
-
-    def __init__(
-        self,
-        model: str | Path,
-        label_map: str | Path = "ade20k-150",
-        device: str = "cpu",
-        probe_size: tuple[int, int] | None = None,
-    ) -> None:
-        self.device = device
-        super().__init__(model, label_map, probe_size)
 
     def _load(self) -> None:
         import onnxruntime as ort
