@@ -43,10 +43,10 @@ from .pointcloud import backproject
 from .readers.base import sha256_of
 from .semantics import (
     MODEL_SEGMENTERS,
-    SEGMENTERS,
     SHIPPED_MAPS,
     Keyframe,
     Segmenter,
+    check_segmenter,
     label_map_text,
     make_segmenter,
 )
@@ -82,26 +82,7 @@ class VmConfig:
     voxel_m: float = 0.05
 
     def __post_init__(self) -> None:
-        if self.segmenter not in SEGMENTERS:
-            raise ConfigError(
-                f"unknown segmenter {self.segmenter!r}; choose one of {', '.join(SEGMENTERS)}"
-            )
-        if self.segmenter in MODEL_SEGMENTERS and not self.model:
-            raise ConfigError(
-                f"segmenter {self.segmenter!r} runs a model: give its file (--model FILE)"
-            )
-        if self.model and self.segmenter not in MODEL_SEGMENTERS:
-            raise ConfigError(
-                f"a model file ({self.model}) was given, but segmenter {self.segmenter!r} runs "
-                f"none; use --segmenter {' or '.join(MODEL_SEGMENTERS)}"
-            )
-        if self.label_map and self.segmenter not in MODEL_SEGMENTERS:
-            raise ConfigError(
-                f"a label map ({self.label_map}) was given, but segmenter {self.segmenter!r} "
-                f"runs no model; use --segmenter {' or '.join(MODEL_SEGMENTERS)} with --model"
-            )
-        if self.model and not Path(self.model).is_file():
-            raise ConfigError(f"model file {self.model!r} does not exist")
+        check_segmenter(self.segmenter, self.model, self.label_map)
         for name in ("window_s", "max_range_m"):
             if not (0 < getattr(self, name) < math.inf):
                 raise ConfigError(f"{name} must be positive and finite, got {getattr(self, name)}")
@@ -263,18 +244,12 @@ def _segment(segmenter: Segmenter, k: Keyframe) -> NDArray[np.uint8]:
             f"segmenter {segmenter.name!r} gave labels of shape {labels.shape} for keyframe "
             f"{k.index} of {k.depth_m.shape}; it must label every pixel"
         )
-    if labels.dtype != np.uint8:
-        if labels.size and (labels.min() < 0 or labels.max() > OTHER):
-            raise EgonavDataError(
-                f"segmenter {segmenter.name!r} gave class ids {labels.min()}..{labels.max()} "
-                f"for keyframe {k.index}; the classes are 0..{OTHER} (SPEC §3.3)"
-            )
-        labels = labels.astype(np.uint8)
-    elif labels.size and labels.max() > OTHER:
+    if labels.size and (labels.min() < 0 or labels.max() > OTHER):
         raise EgonavDataError(
-            f"segmenter {segmenter.name!r} gave class id {labels.max()} for keyframe {k.index}; "
-            f"the classes are 0..{OTHER} (SPEC §3.3)"
+            f"segmenter {segmenter.name!r} gave class ids {labels.min()}..{labels.max()} "
+            f"for keyframe {k.index}; the classes are 0..{OTHER} (SPEC §3.3)"
         )
+    labels = labels.astype(np.uint8, copy=False)
     return labels
 
 

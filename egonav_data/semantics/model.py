@@ -208,7 +208,8 @@ def _read_map(spec: str | Path) -> tuple[str, str]:
     return path.read_text(encoding="utf-8"), str(path)
 
 
-def _model_file(path: str | Path, kind: str) -> Path:
+def model_file(path: str | Path, kind: str) -> Path:
+    """The path of a model file, which must exist."""
     p = Path(path)
     if not p.is_file():
         raise ConfigError(f"{kind} model file {str(path)!r} does not exist; give --model FILE")
@@ -230,7 +231,7 @@ class _ModelSegmenter:
         probe_size: tuple[int, int] | None = None,
     ) -> None:
         self.device = device
-        self.model_path = _model_file(model, self.name)
+        self.model_path = model_file(model, self.name)
         self.labels = LabelMap.load(label_map)
         self._who = f"{self.name} model {self.model_path.name}"
         self._load()
