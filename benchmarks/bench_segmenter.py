@@ -35,9 +35,9 @@ def main() -> None:
     import pyarrow.parquet as pq
 
     from egonav_data import ingest
-    from egonav_data.build_vm import _keyframe_at
-    from egonav_data.dataset import CLASS_NAMES
-    from egonav_data.semantics import make_segmenter
+    from egonav_data.classes import CLASS_NAMES
+    from egonav_data.pipeline.build_vm import _keyframe_at
+    from egonav_data.stages.semantics import make_segmenter
     from egonav_data.synth import SynthConfig, write_synthetic_recording
 
     w, h = map(int, args.size.split("x"))

@@ -41,12 +41,12 @@ def main() -> None:
     torch.set_num_threads(args.cores)
 
     from egonav_data import ingest, load_frames
-    from egonav_data.build_vm import VmConfig, _keyframe_at, _lift_range, build_vm
     from egonav_data.geometry import ego_frame, invert
-    from egonav_data.memory import KeyframeWindow
-    from egonav_data.panorama import Renderer
-    from egonav_data.pointcloud import backproject
-    from egonav_data.semantics import GeometricSegmenter
+    from egonav_data.pipeline.build_vm import VmConfig, _keyframe_at, _lift_range, build_vm
+    from egonav_data.stages.memory import KeyframeWindow
+    from egonav_data.stages.panorama import Renderer
+    from egonav_data.stages.pointcloud import backproject
+    from egonav_data.stages.semantics import GeometricSegmenter
 
     ds = ROOT / "bench_out/vm_ds"
     rid = args.recording.stem

@@ -7,8 +7,8 @@ from pathlib import Path
 
 import click
 
-from egonav_data.build_vm import VmConfig, build_vm
-from egonav_data.semantics import SEGMENTERS, SHIPPED_MAPS
+from egonav_data.pipeline.build_vm import VmConfig, build_vm
+from egonav_data.stages.semantics import SEGMENTERS, SHIPPED_MAPS
 
 from .common import EXIT_FAILED, handle_errors
 
@@ -95,7 +95,7 @@ def main(
     )
     click.echo(report.summary())
     if preview:
-        from egonav_data.vm_preview import write_previews
+        from egonav_data.pipeline.preview import write_previews
 
         for r in report.recordings:
             if r.status != "failed":

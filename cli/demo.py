@@ -11,12 +11,12 @@ from pathlib import Path
 import click
 import numpy as np
 
-from egonav_data.build_vm import VmConfig, build_vm
 from egonav_data.config import IngestConfig
-from egonav_data.dataset import load_frames, load_keyframes
-from egonav_data.ingest import ingest
+from egonav_data.pipeline.build_vm import VmConfig, build_vm
+from egonav_data.pipeline.ingest import ingest
+from egonav_data.pipeline.preview import write_previews
+from egonav_data.store.layout import load_frames, load_keyframes
 from egonav_data.synth import SynthConfig, write_synthetic_recording
-from egonav_data.vm_preview import write_previews
 
 from .common import EXIT_FAILED, handle_errors, parse_resolution
 

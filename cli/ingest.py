@@ -9,7 +9,7 @@ from pathlib import Path
 import click
 
 from egonav_data.config import WORLD_UP_AXES, IngestConfig
-from egonav_data.ingest import ingest
+from egonav_data.pipeline.ingest import ingest
 
 from .common import EXIT_FAILED, handle_errors, parse_topics
 

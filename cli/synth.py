@@ -7,8 +7,8 @@ from pathlib import Path
 
 import click
 
+from egonav_data.recording.writers import FORMATS
 from egonav_data.synth import SPLITS, SynthConfig, write_synthetic_recording
-from egonav_data.writers import FORMATS
 
 from .common import handle_errors, parse_resolution
 

@@ -2,10 +2,8 @@
 
 from __future__ import annotations
 
-__version__ = "0.1.0"
-
+from ._version import __version__
 from .config import IngestConfig
-from .dataset import Dataset, load_frames, load_keyframes
 from .errors import (
     ConfigError,
     DatasetError,
@@ -14,8 +12,10 @@ from .errors import (
     RecordingError,
     RoleError,
 )
-from .ingest import ingest, ingest_recording
-from .readers import open_recording
+from .geometry import ego_frame
+from .pipeline.ingest import ingest, ingest_recording
+from .recording import open_recording
+from .store.layout import Dataset, load_frames, load_keyframes
 from .types import IngestReport, RecordingReport
 
 __all__ = [
@@ -30,6 +30,7 @@ __all__ = [
     "RecordingReport",
     "RoleError",
     "__version__",
+    "ego_frame",
     "ingest",
     "ingest_recording",
     "load_frames",

@@ -11,7 +11,7 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy.spatial.transform import Rotation
 
-from egonav_data.geometry import ego_frame
+from egonav_data import ego_frame
 
 __all__ = ["ego_frame", "ortho6d_to_rotation", "to_ego_states"]
 

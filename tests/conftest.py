@@ -46,7 +46,7 @@ def assert_keyframe_rule(frames: dict, keyframes: dict, max_late: int = 0) -> No
     """Keyframes obey SPEC §3.1: the first frame, then the first frame (with images; at most
     `max_late` frames after) where the camera turned > 15 deg or moved > 1 m since the last."""
     from egonav_data.geometry import invert, matrix
-    from egonav_data.keyframes import rotation_angle_deg
+    from egonav_data.stages.keyframes import rotation_angle_deg
 
     kf = keyframes["frame_index"]
     t_wc = keyframes["T_world_camera"]

@@ -17,9 +17,10 @@ from egonav_cli.ingest import main
 from scipy.spatial.transform import Rotation
 
 from egonav_data.config import IngestConfig
-from egonav_data.dataset import Dataset, load_frames
 from egonav_data.errors import DatasetError
-from egonav_data.ingest import ingest, ingest_recording
+from egonav_data.pipeline.ingest import ingest, ingest_recording
+from egonav_data.recording.writers import RecordingWriter
+from egonav_data.store.layout import Dataset, load_frames
 from egonav_data.synth.recording import (
     BODY_FRAME,
     COLOR_INFO_TOPIC,
@@ -32,7 +33,6 @@ from egonav_data.synth.recording import (
     t_body_camera,
 )
 from egonav_data.types import RecordingReport
-from egonav_data.writers import RecordingWriter
 
 START_NS = 1_700_000_000_000_000_000
 POSE_HZ = 100

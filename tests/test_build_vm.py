@@ -14,8 +14,8 @@ from click.testing import CliRunner
 from egonav_cli.build_vm import main as build_main
 
 from egonav_data import IngestConfig, ingest, load_frames, load_keyframes
-from egonav_data.build_vm import VmConfig, _keyframe_at, build_vm, load_panoramas
-from egonav_data.semantics import GeometricSegmenter
+from egonav_data.pipeline.build_vm import VmConfig, _keyframe_at, build_vm, load_panoramas
+from egonav_data.stages.semantics import GeometricSegmenter
 from egonav_data.synth import SynthConfig, write_synthetic_recording
 
 from .conftest import real, snapshot

@@ -8,7 +8,8 @@ import cv2
 import numpy as np
 import pytest
 
-from egonav_data.decode import (
+from egonav_data.errors import DecodeError
+from egonav_data.recording.decode import (
     COMPRESSED,
     IMAGE,
     Deserializer,
@@ -19,9 +20,8 @@ from egonav_data.decode import (
     decode_pose,
     image_header,
 )
-from egonav_data.errors import DecodeError
+from egonav_data.recording.writers import Messages
 from egonav_data.types import RawMessage
-from egonav_data.writers import Messages
 
 RNG = np.random.default_rng(3)
 T_NS = 1_700_000_000_123_456_789
@@ -168,7 +168,7 @@ def test_pose_and_camera_info(msgs: Messages) -> None:
 def test_fast_pose_parser_equals_the_general_one(msgs: Messages, frame: str) -> None:
     """Header strings of every length: the in-place parser must find the pose where the
     general deserializer does (CDR aligns doubles to 8 bytes)."""
-    from egonav_data.decode import POSE_COV, POSE_STAMPED, _fast_pose
+    from egonav_data.recording.decode import POSE_COV, POSE_STAMPED, _fast_pose
 
     de = Deserializer()
     p, q = np.array([1.25, -2.5, 3.0]), np.array([0.1, -0.2, 0.3, np.sqrt(0.86)])

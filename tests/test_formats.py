@@ -11,9 +11,9 @@ import pyarrow.dataset as pads
 import pyarrow.parquet as pq
 
 from egonav_data import Dataset, ingest, load_frames, load_keyframes
-from egonav_data.dataset import decode_color_jpeg
-from egonav_data.depth import decode_depth_png
 from egonav_data.geometry import matrix
+from egonav_data.stages.depth import decode_depth_png
+from egonav_data.store.layout import decode_color_jpeg
 from egonav_data.synth import Camera, Renderer, SynthConfig, make_world, write_synthetic_recording
 
 from .conftest import assert_keyframe_rule
@@ -176,8 +176,8 @@ def test_chunk_compressions_give_the_same_dataset(tiny_mcap: Path, tmp_path: Pat
 
 def test_peeked_messages_carry_their_headers(tiny_mcap: Path) -> None:
     from egonav_data import open_recording
-    from egonav_data.decode import image_header
-    from egonav_data.readers.mcap import PEEK_BYTES
+    from egonav_data.recording.decode import image_header
+    from egonav_data.recording.mcap import PEEK_BYTES
 
     topic = "/camera/camera/color/image_raw"
     with open_recording(tiny_mcap) as r:

@@ -10,7 +10,7 @@ import pytest
 from mcap.writer import Writer as McapWriter
 
 from egonav_data import Dataset, IngestConfig, ingest, load_frames, load_keyframes
-from egonav_data.writers import Messages, RecordingWriter
+from egonav_data.recording.writers import Messages, RecordingWriter
 
 T0 = 1_700_000_000_000_000_000
 OPT = np.array([-0.5, 0.5, -0.5, 0.5])
@@ -215,7 +215,7 @@ def test_a_file_of_the_same_name_from_elsewhere_does_not_replace_silently(
 
 @pytest.mark.parametrize("fmt", ["mcap"])
 def test_damaged_keyframe_chunk_leaves_that_keyframe_out(fmt: str, tmp_path: Path) -> None:
-    from egonav_data.readers.mcap import McapRecording
+    from egonav_data.recording.mcap import McapRecording
 
     path = _rig(
         tmp_path / "d.mcap", [i / 100 for i in range(300)], lambda t: t, [i / 10 for i in range(30)]

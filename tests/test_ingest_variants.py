@@ -9,9 +9,9 @@ import numpy as np
 from mcap.writer import Writer as McapWriter
 
 from egonav_data import Dataset, ingest, load_frames, load_keyframes
-from egonav_data.dataset import decode_color_jpeg
-from egonav_data.depth import decode_depth_png
-from egonav_data.writers import Messages, RecordingWriter
+from egonav_data.recording.writers import Messages, RecordingWriter
+from egonav_data.stages.depth import decode_depth_png
+from egonav_data.store.layout import decode_color_jpeg
 
 T0 = 1_700_000_000_000_000_000
 OPT = np.array([-0.5, 0.5, -0.5, 0.5])  # optical frame looking along +x of base_link

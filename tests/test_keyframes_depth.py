@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from egonav_data.depth import clean_depth, decode_depth_png, encode_depth_png, register_depth
-from egonav_data.keyframes import latest_keyframe_index, rotation_angle_deg, select_keyframes
+from egonav_data.stages.depth import clean_depth, decode_depth_png, encode_depth_png, register_depth
+from egonav_data.stages.keyframes import latest_keyframe_index, rotation_angle_deg, select_keyframes
 from egonav_data.types import CameraIntrinsics
 
 

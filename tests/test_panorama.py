@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from egonav_data.panorama import (
+from egonav_data.stages.panorama import (
     COLS,
     ROWS,
     pixel_directions,

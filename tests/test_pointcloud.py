@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from egonav_data.panorama import render_panorama
-from egonav_data.pointcloud import PointCloud, backproject, voxel_downsample
+from egonav_data.stages.panorama import render_panorama
+from egonav_data.stages.pointcloud import PointCloud, backproject, voxel_downsample
 from egonav_data.types import CameraIntrinsics
 
 CAM = CameraIntrinsics(50.0, 50.0, 31.5, 23.5, 64, 48)

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from egonav_data import ingest
-from egonav_data.readers.base import HashingFile
+from egonav_data.recording.base import HashingFile
 
 
 @pytest.mark.parametrize("threaded", [True, False])

@@ -9,10 +9,10 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from egonav_data import Dataset, IngestConfig, ingest, load_frames, load_keyframes, open_recording
-from egonav_data.dataset import decode_color_jpeg
-from egonav_data.decode import Deserializer, decode_transforms
-from egonav_data.depth import decode_depth_png
-from egonav_data.writers import RecordingWriter
+from egonav_data.recording.decode import Deserializer, decode_transforms
+from egonav_data.recording.writers import RecordingWriter
+from egonav_data.stages.depth import decode_depth_png
+from egonav_data.store.layout import decode_color_jpeg
 
 from .conftest import assert_keyframe_rule, real
 
@@ -96,7 +96,7 @@ def test_rs_record_bag_intrinsics_depth_units_and_extrinsic(tmp_path: Path) -> N
 
 
 def _raw_depth_m(src: Path) -> np.ndarray:
-    from egonav_data.decode import decode_depth
+    from egonav_data.recording.decode import decode_depth
 
     with open_recording(src) as r:
         msg = next(r.messages(["/device_0/sensor_0/Depth_0/image/data"]))
@@ -104,8 +104,8 @@ def _raw_depth_m(src: Path) -> np.ndarray:
 
 
 def test_rs_record_depth_to_color_extrinsic() -> None:
-    from egonav_data.ingest import _cameras, _scan
-    from egonav_data.roles import resolve_roles
+    from egonav_data.pipeline.ingest import _cameras, _scan
+    from egonav_data.recording.roles import resolve_roles
     from egonav_data.types import DropCounts
 
     src = real("realsense_d435_single", "single_depth_color_640x480.bag")

@@ -21,9 +21,9 @@ from click.testing import CliRunner
 from egonav_cli.ingest import main
 
 from egonav_data.config import IngestConfig
-from egonav_data.dataset import TMP_PREFIX, Dataset
 from egonav_data.errors import ConfigError
-from egonav_data.ingest import ingest
+from egonav_data.pipeline.ingest import ingest
+from egonav_data.store import TMP_PREFIX, Dataset
 from egonav_data.synth import SynthConfig, write_synthetic_recording
 
 ROOT = Path(__file__).resolve().parents[1]

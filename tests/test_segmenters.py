@@ -15,9 +15,9 @@ from click.testing import CliRunner
 from egonav_cli.build_vm import main as build_main
 
 from egonav_data import ingest
-from egonav_data.build_vm import VmConfig, _keyframe_at, build_vm
 from egonav_data.errors import ConfigError, EgonavDataError
-from egonav_data.semantics import LabelMap, make_segmenter
+from egonav_data.pipeline.build_vm import VmConfig, _keyframe_at, build_vm
+from egonav_data.stages.semantics import LabelMap, make_segmenter
 from egonav_data.synth import SynthConfig, write_synthetic_recording
 
 from .conftest import snapshot

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from egonav_data.sync import clean_track, interpolate_pose, to_grid
+from egonav_data.stages.sync import clean_track, interpolate_pose, to_grid
 from egonav_data.types import DropCounts, PoseTrack
 
 MS = 1_000_000

@@ -13,7 +13,7 @@ from click.testing import CliRunner
 from egonav_cli.synth import main as synth_main
 
 from egonav_data import ingest, load_frames
-from egonav_data.depth import clean_depth
+from egonav_data.stages.depth import clean_depth
 from egonav_data.synth import (
     Camera,
     DepthNoise,

@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 from numpy.typing import NDArray
 
-from ..dataset import CLASS_COLORS, CLASS_NAMES
+from ..classes import CLASS_COLORS, CLASS_NAMES
 from .walker import Walk
 from .world import CELL_M, GRASS, INDOOR, PATH, PLAZA, STAIRS, World
 

@@ -12,10 +12,10 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy.spatial.transform import Rotation
 
-from .. import __version__
-from ..dataset import write_json_atomic
+from .._version import __version__
+from ..atomic import write_json_atomic
 from ..errors import ConfigError
-from ..writers import FORMATS, RecordingWriter
+from ..recording.writers import FORMATS, RecordingWriter
 from .sensors import Camera, DepthNoise, Renderer, SensorNoise
 from .walker import Walk, plan_walk
 from .world import World, build_mesh, plan_world

@@ -7,10 +7,10 @@ from collections import defaultdict, deque
 import numpy as np
 from numpy.typing import NDArray
 
+from ..errors import RoleError
+from ..geometry import invert, matrix, split
+from ..types import PoseTrack
 from .decode import PoseSample
-from .errors import RoleError
-from .geometry import invert, matrix, split
-from .types import PoseTrack
 
 
 class TfTree:

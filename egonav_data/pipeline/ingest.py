@@ -27,17 +27,12 @@ from numpy.typing import NDArray
 from scipy.spatial.transform import Rotation
 from tqdm import tqdm
 
-from . import __version__
-from .config import IngestConfig
-from .dataset import (
-    FRAMES_SCHEMA,
-    KEYFRAMES_SCHEMA,
-    Dataset,
-    atomic_path,
-    parquet_options,
-    write_json_atomic,
-)
-from .decode import (
+from .._version import __version__
+from ..config import IngestConfig
+from ..errors import ConfigError, DecodeError, EgonavDataError, RecordingError, RoleError
+from ..geometry import matrix, world_up_rotation
+from ..recording import Recording, discover_sources, open_recording, sha256_of
+from ..recording.decode import (
     Deserializer,
     PoseSample,
     check_encoding,
@@ -51,17 +46,21 @@ from .decode import (
     image_header,
     message_time,
 )
-from .depth import clean_depth, encode_depth_png, register_depth
-from .errors import ConfigError, DecodeError, EgonavDataError, RecordingError, RoleError
-from .geometry import matrix, world_up_rotation
-from .keyframes import latest_keyframe_index, select_keyframes
-from .parallel import map_in_processes
-from .readers import Recording, discover_sources, open_recording, sha256_of
-from .readers.folders import optical_extrinsic
-from .roles import Roles, require_roles, resolve_roles
-from .sync import Grid, clean_track, empty_grid, interpolate_pose, segment_around, to_grid
-from .tf import TfTree
-from .types import (
+from ..recording.native import optical_extrinsic
+from ..recording.roles import Roles, require_roles, resolve_roles
+from ..recording.tf import TfTree
+from ..stages.depth import clean_depth, encode_depth_png, register_depth
+from ..stages.keyframes import latest_keyframe_index, select_keyframes
+from ..stages.sync import Grid, clean_track, empty_grid, interpolate_pose, segment_around, to_grid
+from ..store import (
+    FRAMES_SCHEMA,
+    KEYFRAMES_SCHEMA,
+    Dataset,
+    atomic_path,
+    parquet_options,
+    write_json_atomic,
+)
+from ..types import (
     CameraIntrinsics,
     DropCounts,
     ImageStamp,
@@ -70,6 +69,7 @@ from .types import (
     RawMessage,
     RecordingReport,
 )
+from .parallel import map_in_processes
 
 ProgressFn = Callable[[int], None]
 KEYFRAME_BATCH = 8
@@ -966,7 +966,7 @@ def ingest(
             _worker,
             calls,
             workers,
-            "egonav_data.ingest",
+            "egonav_data.pipeline.ingest",
             lambda k, exc: RecordingReport(
                 str(todo[k][0]), todo[k][1], "failed", f"worker process failed: {exc}"
             ),

@@ -7,7 +7,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from ..errors import ConfigError
+from ...errors import ConfigError
 from .base import Keyframe, Segmenter
 from .geometric import GeometricSegmenter
 from .groundtruth import GroundTruthSegmenter

@@ -8,7 +8,7 @@ from typing import Protocol
 import numpy as np
 from numpy.typing import NDArray
 
-from ..types import CameraIntrinsics
+from ...types import CameraIntrinsics
 
 
 @dataclass(frozen=True)

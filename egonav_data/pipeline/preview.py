@@ -8,9 +8,10 @@ from pathlib import Path
 import numpy as np
 import pyarrow.parquet as pq
 
+from ..classes import CLASS_COLORS, CLASS_NAMES
+from ..stages.pointcloud import PointCloud, backproject, voxel_downsample
+from ..store import Dataset, load_frames
 from .build_vm import _keyframe_at, load_panoramas
-from .dataset import CLASS_COLORS, CLASS_NAMES, Dataset, load_frames
-from .pointcloud import PointCloud, backproject, voxel_downsample
 
 
 def write_previews(dataset: str | Path, recording_id: str, count: int, out_dir: Path) -> list[Path]:

@@ -10,7 +10,7 @@ from numpy.typing import NDArray
 from scipy.ndimage import median_filter
 from scipy.spatial.transform import Rotation, Slerp
 
-from .types import DropCounts, PoseTrack
+from ..types import DropCounts, PoseTrack
 
 
 def clean_track(

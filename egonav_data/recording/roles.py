@@ -5,7 +5,10 @@ from __future__ import annotations
 import os
 from dataclasses import dataclass, field
 
-from .config import IngestConfig
+from ..config import IngestConfig
+from ..errors import RoleError
+from ..types import TopicInfo
+from .base import RecordingExtras
 from .decode import (
     CAMERA_INFO,
     COMPRESSED,
@@ -20,10 +23,7 @@ from .decode import (
     TRANSFORM,
     TRANSFORM_STAMPED,
 )
-from .errors import RoleError
-from .readers.base import RecordingExtras
-from .readers.folders import INFO_TYPE
-from .types import TopicInfo
+from .native import INFO_TYPE
 
 POSE_PREFERENCE = (ODOMETRY, "egonav/msg/Pose", POSE_STAMPED, POSE_COV, TRANSFORM_STAMPED)
 

@@ -25,23 +25,14 @@ import pyarrow.parquet as pq
 from numpy.typing import NDArray
 from tqdm import tqdm
 
-from .dataset import (
-    Dataset,
-    atomic_path,
-    column_array,
-    decode_color_jpeg,
-    parquet_options,
-    write_json_atomic,
-)
-from .depth import decode_depth_png
-from .errors import ConfigError, DatasetError, EgonavDataError
-from .geometry import ego_frame, invert
-from .memory import KeyframeWindow
-from .panorama import CHANNELS, EMPTY_DEPTH, PIXELS, Renderer
-from .parallel import map_in_processes
-from .pointcloud import backproject
-from .readers.base import sha256_of
-from .semantics import (
+from ..errors import ConfigError, DatasetError, EgonavDataError
+from ..geometry import ego_frame, invert
+from ..recording.base import sha256_of
+from ..stages.depth import decode_depth_png
+from ..stages.memory import KeyframeWindow
+from ..stages.panorama import CHANNELS, EMPTY_DEPTH, PIXELS, Renderer
+from ..stages.pointcloud import backproject
+from ..stages.semantics import (
     MODEL_SEGMENTERS,
     SHIPPED_MAPS,
     Keyframe,
@@ -50,8 +41,17 @@ from .semantics import (
     label_map_text,
     make_segmenter,
 )
-from .semantics.geometric import OTHER
-from .types import CameraIntrinsics
+from ..stages.semantics.geometric import OTHER
+from ..store import (
+    Dataset,
+    atomic_path,
+    column_array,
+    decode_color_jpeg,
+    parquet_options,
+    write_json_atomic,
+)
+from ..types import CameraIntrinsics
+from .parallel import map_in_processes
 
 VM_SCHEMA = pa.schema(
     [
@@ -505,7 +505,7 @@ def build_vm(
             _build_one,
             args,
             workers,
-            "egonav_data.build_vm",
+            "egonav_data.pipeline.build_vm",
             lambda k, exc: VmRecordingReport(ids[k], "failed", f"worker process failed: {exc}"),
             progress,
             fork_ok=cfg.segmenter not in MODEL_SEGMENTERS,  # a loaded model's threads

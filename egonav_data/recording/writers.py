@@ -21,8 +21,8 @@ from rosbags.rosbag2 import StoragePlugin
 from rosbags.rosbag2 import Writer as Bag2Writer
 from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 
-from .dataset import temporary_path
-from .errors import ConfigError
+from ..atomic import temporary_path
+from ..errors import ConfigError
 
 Format = Literal["mcap", "ros1-bag", "ros2-bag"]
 FORMATS = ("mcap", "ros1-bag", "ros2-bag")

@@ -7,8 +7,8 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from .errors import ConfigError
-from .types import CameraIntrinsics
+from ..errors import ConfigError
+from ..types import CameraIntrinsics
 
 
 @dataclass(frozen=True)

@@ -12,11 +12,11 @@ from typing import Any, TypeVar
 
 from tqdm import tqdm
 
-from .errors import ConfigError
+from ..errors import ConfigError
 
 
 def pool_context(
-    preload: str = "egonav_data.ingest", fork_ok: bool = True
+    preload: str = "egonav_data.pipeline.ingest", fork_ok: bool = True
 ) -> mp.context.BaseContext:
     """How worker processes start: `EGONAV_MP_START` (fork, forkserver, spawn) if set; else
     fork where it is safe and cheap (Linux, no other Python thread running: the workers start

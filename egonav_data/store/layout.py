@@ -8,13 +8,10 @@ names that start with a dot. A recording counts as present only once its marker
 
 from __future__ import annotations
 
-import contextlib
 import json
 import os
-import socket
 import time
-import uuid
-from collections.abc import Iterator, Sequence
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
@@ -24,30 +21,20 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 from numpy.typing import NDArray
 
-from . import __version__
-from .errors import DatasetError
+from .._version import __version__
+from ..atomic import (
+    TMP_PREFIX,
+    remove_stale_temporaries,
+    temporary_path,
+)
+from ..classes import CLASS_NAMES
+from ..errors import DatasetError
 
 FORMAT_VERSION = 1
-CLASS_NAMES = ("floor", "stair", "door", "wall", "obstacle", "human", "terrain", "other")
-CLASS_COLORS = np.array(
-    [
-        [128, 128, 128],
-        [230, 160, 40],
-        [140, 80, 30],
-        [200, 200, 170],
-        [200, 50, 50],
-        [150, 70, 200],
-        [60, 150, 60],
-        [30, 30, 40],
-    ],
-    np.uint8,
-)
-"""A colour per class, for pictures (previews)."""
 INFO_PATH = "meta/info.json"
 RECORDINGS_DIR = "meta/recordings"
 TABLES = ("frames", "keyframes", "vm")
 PART_NAME = "part-0.parquet"
-TMP_PREFIX = ".tmp-"
 
 VEC3 = pa.list_(pa.float64(), 3)
 FRAMES_SCHEMA = pa.schema(
@@ -88,48 +75,11 @@ KEYFRAMES_SCHEMA = pa.schema(
 )
 
 
-def temporary_path(target: Path) -> Path:
-    tag = f"{socket.gethostname()}-{os.getpid()}-{uuid.uuid4().hex[:8]}"
-    return target.parent / f"{TMP_PREFIX}{target.name}.{tag}"
-
-
 def parquet_options(schema: pa.Schema) -> dict[str, Any]:
     """Writer options for a table: zstd; dictionaries and min/max statistics only for the
     small columns (images and panoramas are unique blobs: both would only cost time)."""
     small = [f.name for f in schema if not pa.types.is_binary(f.type)]
     return {"compression": "zstd", "use_dictionary": small, "write_statistics": small}
-
-
-@contextlib.contextmanager
-def atomic_path(target: Path) -> Iterator[Path]:
-    """A temporary path to write; renamed onto `target` on success, removed on failure."""
-    target.parent.mkdir(parents=True, exist_ok=True)
-    tmp = temporary_path(target)
-    try:
-        yield tmp
-        os.replace(tmp, target)
-    except BaseException:
-        with contextlib.suppress(FileNotFoundError):
-            tmp.unlink()
-        raise
-
-
-def write_json_atomic(target: Path, data: Any) -> None:
-    with atomic_path(target) as tmp:
-        tmp.write_text(json.dumps(data, indent=2, sort_keys=True) + "\n")
-
-
-def remove_stale_temporaries(folder: Path, name: str = "") -> int:
-    """Delete temporaries of `name` (all if empty) left in `folder` by killed runs; how many."""
-    n = 0
-    if not folder.is_dir():
-        return 0
-    for p in folder.iterdir():
-        if p.name.startswith(TMP_PREFIX + name):
-            with contextlib.suppress(FileNotFoundError):
-                p.unlink()
-                n += 1
-    return n
 
 
 def _creation_leftover(p: Path) -> bool:

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import NDArray
 
-from ..errors import EgonavDataError
+from ...errors import EgonavDataError
 from .base import Keyframe
 
 

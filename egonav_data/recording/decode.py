@@ -16,9 +16,9 @@ import numpy as np
 from numpy.typing import NDArray
 from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 
-from .errors import DecodeError
-from .readers.folders import NativeCameraInfo, NativeImage, NativePose
-from .types import CameraIntrinsics, RawMessage
+from ..errors import DecodeError
+from ..types import CameraIntrinsics, RawMessage
+from .native import NativeCameraInfo, NativeImage, NativePose
 
 IMAGE = "sensor_msgs/msg/Image"
 COMPRESSED = "sensor_msgs/msg/CompressedImage"

@@ -6,7 +6,7 @@ import cv2
 import numpy as np
 from numpy.typing import NDArray
 
-from .types import CameraIntrinsics
+from ..types import CameraIntrinsics
 
 
 def clean_depth(

@@ -33,8 +33,8 @@ import cv2
 import numpy as np
 from numpy.typing import NDArray
 
-from ..dataset import CLASS_NAMES
-from ..errors import ConfigError, EgonavDataError
+from ...classes import CLASS_NAMES
+from ...errors import ConfigError, EgonavDataError
 from .base import Keyframe
 
 SHIPPED_MAPS = ("ade20k-150",)
@@ -197,7 +197,7 @@ def label_map_text(spec: str | Path) -> str:
 
 def _read_map(spec: str | Path) -> tuple[str, str]:
     if str(spec) in SHIPPED_MAPS:
-        ref = resources.files("egonav_data.semantics") / "label_maps" / f"{spec}.json"
+        ref = resources.files("egonav_data.stages.semantics") / "label_maps" / f"{spec}.json"
         return ref.read_text(encoding="utf-8"), str(spec)
     path = Path(spec)
     if not path.is_file():
