@@ -20,7 +20,7 @@ from .common import EXIT_FAILED, handle_errors
     type=click.Choice(list(SEGMENTERS)),
     default="geometric",
     show_default=True,
-    help="; ".join(f"{k}: {v}" for k, v in SEGMENTERS.items()) + ".",
+    help="; ".join(f"{k}: {v.description}" for k, v in SEGMENTERS.items()) + ".",
 )
 @click.option(
     "--model",

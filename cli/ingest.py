@@ -55,6 +55,12 @@ from .common import EXIT_FAILED, handle_errors, parse_topics
     help="Take every N-th recording starting at I (0-based), for job arrays.",
 )
 @click.option("--force", is_flag=True, help="Redo recordings already in the dataset.")
+@click.option(
+    "--split",
+    type=click.Choice(["train", "val", "test", "none"], case_sensitive=False),
+    help="Record this split for every recording (over a synthetic sidecar's; none clears "
+    "it). Changing it on a recording already done rewrites its marker only.",
+)
 @click.option("--pose-only", is_flag=True, help="Ingest trajectories alone (no images needed).")
 @click.option(
     "--static-pose",
@@ -87,6 +93,7 @@ def main(
     workers: int,
     shard: str | None,
     force: bool,
+    split: str | None,
     pose_only: bool,
     static_pose: bool,
     time_source: str | None,
@@ -124,6 +131,7 @@ def main(
         shard=shard,
         force=force,
         progress=not quiet and sys.stderr.isatty(),
+        split=split,
     )
     click.echo(result.summary())
     if report:

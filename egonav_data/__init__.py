@@ -16,16 +16,20 @@ from .geometry import ego_frame
 from .pipeline.ingest import ingest, ingest_recording
 from .recording import open_recording
 from .store.layout import Dataset, load_frames, load_keyframes
+from .store.reads import SPLITS, DatasetReader, KeyframeImages, load_panoramas
 from .types import IngestReport, RecordingReport
 
 __all__ = [
+    "SPLITS",
     "ConfigError",
     "Dataset",
     "DatasetError",
+    "DatasetReader",
     "DecodeError",
     "EgonavDataError",
     "IngestConfig",
     "IngestReport",
+    "KeyframeImages",
     "RecordingError",
     "RecordingReport",
     "RoleError",
@@ -35,5 +39,6 @@ __all__ = [
     "ingest_recording",
     "load_frames",
     "load_keyframes",
+    "load_panoramas",
     "open_recording",
 ]

@@ -21,6 +21,22 @@ from .errors import ConfigError
 ROLES = ("pose", "color", "depth", "color_info", "depth_info", "semantic", "joints")
 WORLD_UP_AXES = ("+x", "-x", "+y", "-y", "+z", "-z")
 TIME_SOURCES = ("header", "log")
+SPLITS = ("train", "val", "test")
+
+
+def check_split(split: str | None) -> str | None:
+    """A split name as a recording's marker holds it: `train`, `val`, `test`, or None (`none`
+    or an empty string clear it). Anything else is a ConfigError that lists the names."""
+    if split is None:
+        return None
+    name = str(split).strip().lower()
+    if name in ("", "none", "null"):
+        return None
+    if name not in SPLITS:
+        raise ConfigError(
+            f"unknown split {split!r}; a split is one of {', '.join(SPLITS)} (or none to clear it)"
+        )
+    return name
 
 
 @dataclass(frozen=True)
@@ -34,7 +50,10 @@ class IngestConfig:
     keyframe_angle_deg: float = 15.0
     keyframe_distance_m: float = 1.0
     image_tolerance_s: float = 0.05
-    """A keyframe takes the colour and depth images nearest its time, if within this."""
+    """A keyframe takes the (paired) depth image nearest its time, if within this."""
+    color_depth_tolerance_s: float = 0.02
+    """A depth image is paired with the colour image nearest its own stamp, if within this;
+    a depth image without one is never a keyframe's (counted as `depth_without_color`)."""
     reorder_window_s: float = 0.5
     """Messages up to this far behind the newest are put back in order; older ones are dropped."""
     time_source: str = "header"
@@ -79,6 +98,7 @@ class IngestConfig:
             "keyframe_angle_deg",
             "keyframe_distance_m",
             "image_tolerance_s",
+            "color_depth_tolerance_s",
             "reorder_window_s",
             "depth_max_m",
         ):

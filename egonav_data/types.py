@@ -129,12 +129,19 @@ class RecordingReport:
     dropped: DropCounts = field(default_factory=DropCounts)
     warnings: list[str] = field(default_factory=list)
     seconds: float = 0.0
+    split: str | None = None
+    """The split its marker records (train, val, test or None)."""
+    unpaired_depth: int = 0
+    """Depth images with no colour image within `color_depth_tolerance_s` of their own stamp
+    (never a keyframe's where there is a colour stream); not messages lost."""
 
     def as_dict(self) -> dict[str, Any]:
         return {
             "source": self.source,
             "recording_id": self.recording_id,
             "status": self.status,
+            "split": self.split,
+            "unpaired_depth": self.unpaired_depth,
             "reason": self.reason,
             "frames": self.frames,
             "keyframes": self.keyframes,
@@ -184,8 +191,12 @@ class IngestReport:
         ]
         for r in self.by_status("done"):
             d = [f"{v} {k.replace('_', ' ')}" for k, v in r.dropped.as_dict().items() if v]
+            if r.unpaired_depth:
+                d.append(f"{r.unpaired_depth} depth images without a colour image")
             if d:
                 lines.append(f"  {r.recording_id}: left out: {', '.join(d)}")
             lines.extend(f"  {r.recording_id}: warning: {w}" for w in r.warnings)
+        for r in self.by_status("skipped"):  # e.g. a split changed in the marker alone
+            lines.extend(f"  {r.recording_id}: {w}" for w in r.warnings)
         lines.extend(f"  FAILED {r.source}: {r.reason}" for r in self.by_status("failed"))
         return "\n".join(lines)

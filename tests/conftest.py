@@ -73,3 +73,32 @@ def snapshot(root: Path) -> dict[str, bytes]:
     return {
         str(p.relative_to(root)): p.read_bytes() for p in sorted(root.rglob("*")) if p.is_file()
     }
+
+
+@pytest.fixture(scope="session")
+def built_dataset(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """Two 6 s synthetic walks (train and test split, the second under a numeric name),
+    ingested, their visual memory built from ground-truth classes. Read-only: copy it
+    (`copy_dataset`) before changing it."""
+    from egonav_data import ingest
+    from egonav_data.pipeline.build_vm import VmConfig, build_vm
+
+    folder = tmp_path_factory.mktemp("built")
+    recs = []
+    for name, split, seed in (("walk.mcap", "train", 1), ("0001.mcap", "test", 2)):
+        cfg = SynthConfig(duration_s=6.0, width=96, height=64, seed=seed, split=split)
+        write_synthetic_recording(folder / name, cfg)
+        recs.append(folder / name)
+    report = ingest(recs, folder / "ds")
+    assert report.ok, report.summary()
+    vm = build_vm(folder / "ds", VmConfig(segmenter="groundtruth"))
+    assert vm.ok, vm.summary()
+    return folder / "ds"
+
+
+def copy_dataset(src: Path, dst: Path) -> Path:
+    """A writable copy of a fixture's dataset."""
+    import shutil
+
+    shutil.copytree(src, dst)
+    return dst

@@ -13,8 +13,8 @@ import pytest
 from click.testing import CliRunner
 from egonav_cli.build_vm import main as build_main
 
-from egonav_data import IngestConfig, ingest, load_frames, load_keyframes
-from egonav_data.pipeline.build_vm import VmConfig, _keyframe_at, build_vm, load_panoramas
+from egonav_data import IngestConfig, ingest, load_frames, load_keyframes, load_panoramas
+from egonav_data.pipeline.build_vm import VmConfig, _keyframe_at, build_vm
 from egonav_data.stages.semantics import GeometricSegmenter
 from egonav_data.synth import SynthConfig, write_synthetic_recording
 

@@ -95,9 +95,12 @@ def test_layout_and_columns_follow_the_spec(tiny_mcap: Path, tmp_path: Path) -> 
     for key in ("recording_id", "source", "source_sha256", "config_hash", "status", "counts"):
         assert key in marker
     assert marker["status"] == "done" and len(marker["source_sha256"]) == 64
+    # the partition folder carries recording_id, the files do not (one source of it)
     frames = pq.read_table(root / "frames/recording_id=walk/part-0.parquet")
     types = {f.name: str(f.type) for f in frames.schema}
-    assert types["recording_id"] == "string" and types["frame_index"] == "int32"
+    assert "recording_id" not in types and types["frame_index"] == "int32"
+    folder = pq.read_table(root / "frames")
+    assert folder.column("recording_id").to_pylist() == ["walk"] * frames.num_rows
     assert types["t_ns"] == "int64" and types["segment_id"] == "int32"
     for name, size in (
         ("position_m", 3),
@@ -164,9 +167,7 @@ def test_chunk_compressions_give_the_same_dataset(tiny_mcap: Path, tmp_path: Pat
     report = ingest(paths, tmp_path / "ds")
     assert report.ok, report.summary()
     tables = [
-        pq.read_table(tmp_path / f"ds/{t}/recording_id={p.stem}/part-0.parquet").drop(
-            ["recording_id"]
-        )
+        pq.read_table(tmp_path / f"ds/{t}/recording_id={p.stem}/part-0.parquet")
         for p in paths
         for t in ("frames", "keyframes")
     ]

@@ -9,9 +9,9 @@ import numpy as np
 import pyarrow.parquet as pq
 import pytest
 
-from egonav_data import ingest, load_frames
+from egonav_data import ingest, load_frames, load_panoramas
 from egonav_data.geometry import ego_frame, invert
-from egonav_data.pipeline.build_vm import VmConfig, _keyframe_at, build_vm, load_panoramas
+from egonav_data.pipeline.build_vm import VmConfig, _keyframe_at, build_vm
 from egonav_data.stages.memory import KeyframeWindow
 from egonav_data.stages.panorama import render_panorama
 from egonav_data.stages.pointcloud import PointCloud, backproject

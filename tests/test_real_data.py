@@ -67,13 +67,13 @@ def test_rs_record_bag_intrinsics_depth_units_and_extrinsic(tmp_path: Path) -> N
         names = {t.name: t for t in r.topics()}
         assert names["/device_0/sensor_0/Depth_0/image/data"].count == 2
         assert names["/device_0/sensor_1/Color_0/image/data"].count == 1
-    # its colour and depth are 0.1 s apart: with the default tolerance no keyframe, and why
+    # its colour and depth are 0.1 s apart: with the default pairing bound no keyframe, and why
     near = _one(ingest([src], tmp_path / "tight", IngestConfig(static_pose=True)))
-    assert near.keyframes == 0
-    assert any("image_tolerance_s" in w and "0.102 s apart" in w for w in near.warnings)
-    cfg = IngestConfig(static_pose=True, image_tolerance_s=0.1)
+    assert near.keyframes == 0 and near.unpaired_depth == 2
+    assert any("color_depth_tolerance_s" in w and "0.102 s apart" in w for w in near.warnings)
+    cfg = IngestConfig(static_pose=True, color_depth_tolerance_s=0.11)
     rec = _one(ingest([src], tmp_path / "ds", cfg))
-    assert rec.keyframes == 1
+    assert rec.keyframes == 1 and rec.unpaired_depth == 1
     marker = Dataset.open(tmp_path / "ds").marker(rec.recording_id)
     assert marker is not None
     cam = marker["camera"]

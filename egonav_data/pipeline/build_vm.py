@@ -11,6 +11,7 @@ rewritten with `semantic_png` and `segmenter` filled; the recording's json recor
 from __future__ import annotations
 
 import hashlib
+import json
 import math
 import os
 import time
@@ -28,9 +29,8 @@ from tqdm import tqdm
 from ..errors import ConfigError, DatasetError, EgonavDataError
 from ..geometry import ego_frame, invert
 from ..recording.base import sha256_of
-from ..stages.depth import decode_depth_png
 from ..stages.memory import KeyframeWindow
-from ..stages.panorama import CHANNELS, EMPTY_DEPTH, PIXELS, Renderer
+from ..stages.panorama import EMPTY_DEPTH, PIXELS, Renderer
 from ..stages.pointcloud import backproject
 from ..stages.semantics import (
     MODEL_SEGMENTERS,
@@ -43,26 +43,19 @@ from ..stages.semantics import (
 )
 from ..stages.semantics.geometric import OTHER
 from ..store import (
+    INFO_PATH,
+    PANORAMA_BYTES,
+    VM_SCHEMA,
     Dataset,
     atomic_path,
     column_array,
-    decode_color_jpeg,
     parquet_options,
     write_json_atomic,
 )
-from ..types import CameraIntrinsics
+from ..store.reads import file_sha256, keyframe_from_row
 from .parallel import map_in_processes
 
-VM_SCHEMA = pa.schema(
-    [
-        ("recording_id", pa.string()),
-        ("frame_index", pa.int32()),
-        ("t_ns", pa.int64()),
-        ("panorama", pa.binary()),
-    ]
-)
-VM_BATCH = 64
-PANORAMA_BYTES = CHANNELS * PIXELS  # 324,000
+VM_BATCH = 16  # rows a row group: a random read decodes at most 16 panoramas
 
 
 @dataclass(frozen=True)
@@ -158,23 +151,9 @@ class VmReport:
 
 
 def _keyframe_at(table: pa.Table, i: int) -> Keyframe:
-    row = {
-        name: table.column(name)[i].as_py()
-        for name in ("keyframe_index", "t_ns", "fx", "fy", "cx", "cy", "width", "height")
-    }
-    t_wc = np.asarray(table.column("T_world_camera")[i].as_py(), np.float64).reshape(4, 4)
-    depth = decode_depth_png(table.column("depth_png_mm")[i].as_py())
-    jpeg = table.column("color_jpeg")[i].as_py()
-    rgb = decode_color_jpeg(jpeg) if jpeg is not None else np.zeros((*depth.shape, 3), np.uint8)
-    has_gt = "semantic_groundtruth_png" in table.schema.names  # an optional column
-    gt_png = table.column("semantic_groundtruth_png")[i].as_py() if has_gt else None
-    gt = (
-        np.asarray(cv2.imdecode(np.frombuffer(gt_png, np.uint8), cv2.IMREAD_UNCHANGED), np.uint8)
-        if gt_png
-        else None
-    )
-    cam = CameraIntrinsics(row["fx"], row["fy"], row["cx"], row["cy"], row["width"], row["height"])
-    return Keyframe(int(row["keyframe_index"]), int(row["t_ns"]), rgb, depth, cam, t_wc, gt)
+    """Row `i` of a keyframes table as the segmenters' record."""
+    k = keyframe_from_row(table, i)
+    return Keyframe(k.index, k.t_ns, k.rgb, k.depth_m, k.camera, k.t_world_camera, k.groundtruth)
 
 
 def _check(table: pa.Table, rid: str) -> None:
@@ -284,7 +263,6 @@ class _VmBatch:
         )
         table = pa.Table.from_arrays(
             [
-                pa.array([self.rid] * n, pa.string()),
                 pa.array(self.index, pa.int32()),
                 pa.array(self.t_ns, pa.int64()),
                 panoramas,
@@ -436,7 +414,14 @@ def _build_one(
     ds = Dataset.open(root)
     marker = ds.marker(rid) or {}
     done = marker.get("vm", {})
-    if not force and done.get("config") == key and _vm_rows(ds, rid) == done.get("panoramas"):
+    frames_path = ds.table_path("frames", rid)
+    frames_sha = file_sha256(frames_path) if frames_path.exists() else None
+    if (
+        not force
+        and done.get("config") == key
+        and done.get("frames_sha256") == frames_sha
+        and _vm_rows(ds, rid) == done.get("panoramas")
+    ):
         return VmRecordingReport(rid, "skipped")
     ds.remove_temporaries(rid)
     try:
@@ -450,6 +435,7 @@ def _build_one(
         return VmRecordingReport(rid, "failed", reason)
     marker["vm"] = {
         "config": key,
+        "frames_sha256": frames_sha,  # what it was built from: a re-ingest shows
         "panoramas": r.panoramas,
         "keyframes_segmented": r.keyframes,
         "mean_points_per_panorama": round(r.mean_points, 1),
@@ -499,32 +485,27 @@ def build_vm(
             args, disable=not progress, desc="recordings", unit="rec"
         ):
             report.recordings.append(_build_one(root, cfg_dict, key_, rid, redo, progress))
-        return report
-    report.recordings.extend(
-        map_in_processes(
-            _build_one,
-            args,
-            workers,
-            "egonav_data.pipeline.build_vm",
-            lambda k, exc: VmRecordingReport(ids[k], "failed", f"worker process failed: {exc}"),
-            progress,
-            fork_ok=cfg.segmenter not in MODEL_SEGMENTERS,  # a loaded model's threads
+    else:
+        report.recordings.extend(
+            map_in_processes(
+                _build_one,
+                args,
+                workers,
+                "egonav_data.pipeline.build_vm",
+                lambda k, exc: VmRecordingReport(ids[k], "failed", f"worker failed: {exc}"),
+                progress,
+                fork_ok=cfg.segmenter not in MODEL_SEGMENTERS,  # a loaded model's threads
+            )
         )
-    )
+    if any(r.status == "done" for r in report.recordings):
+        _record_settings(ds, key)
     return report
 
 
-def load_panoramas(
-    dataset: str | Path | Dataset, recording_id: str, frame_indices: NDArray[np.int64] | None = None
-) -> NDArray[np.uint8]:
-    """(K, 5, 180, 360) uint8 panoramas of a recording (all frames, or those asked for)."""
-    ds = dataset if isinstance(dataset, Dataset) else Dataset.open(dataset)
-    table = pq.read_table(ds.table_path("vm", recording_id))
-    fi = column_array(table, "frame_index")
-    rows = range(len(fi)) if frame_indices is None else np.searchsorted(fi, frame_indices)
-    col = table.column("panorama")
-    return (
-        np.stack([np.frombuffer(col[int(i)].as_py(), np.uint8).reshape(5, 180, 360) for i in rows])
-        if len(fi)
-        else np.zeros((0, 5, 180, 360), np.uint8)
-    )
+def _record_settings(ds: Dataset, key: dict[str, Any]) -> None:
+    """The settings of the latest build in `meta/info.json` (each recording's marker holds
+    those it was built with: where several builds filled one dataset, the markers decide)."""
+    info = json.loads((ds.root / INFO_PATH).read_text())
+    info.setdefault("vm", {})["built_with"] = key
+    write_json_atomic(ds.root / INFO_PATH, info)
+    ds.info = info

@@ -8,8 +8,11 @@ decoded, registered, cleaned and encoded one at a time. Memory stays bounded by 
 
 from __future__ import annotations
 
+import contextlib
+import json
 import os
 import re
+import shutil
 import time
 import traceback
 from array import array
@@ -28,7 +31,7 @@ from scipy.spatial.transform import Rotation
 from tqdm import tqdm
 
 from .._version import __version__
-from ..config import IngestConfig
+from ..config import SPLITS, IngestConfig, check_split
 from ..errors import ConfigError, DecodeError, EgonavDataError, RecordingError, RoleError
 from ..geometry import matrix, world_up_rotation
 from ..recording import Recording, discover_sources, open_recording, sha256_of
@@ -58,6 +61,7 @@ from ..store import (
     Dataset,
     atomic_path,
     parquet_options,
+    typed_safe_id,
     write_json_atomic,
 )
 from ..types import (
@@ -390,6 +394,29 @@ def _nearest(stamps: list[ImageStamp], times: NDArray[np.int64], tol_ns: int) ->
     return np.where(np.abs(st[pick] - times) <= tol_ns, pick, -1)
 
 
+def _pair_images(
+    stamps: dict[str, list[ImageStamp]], roles: Roles, cfg: IngestConfig
+) -> tuple[list[ImageStamp], dict[str, NDArray[np.int64]], int]:
+    """The depth images a keyframe may take, each with the colour and label images taken with
+    it: the ones nearest the depth image's own stamp, within `color_depth_tolerance_s`.
+
+    With a colour stream, a depth image without colour that close is left out (and counted:
+    the third value). Returns those depth images (sorted by time) and, for each, the index of
+    its colour and semantic image in `stamps` (-1: none)."""
+    depth = stamps.get("depth", [])
+    t_depth = np.array([st.t_ns for st in depth], dtype=np.int64)
+    tol = round(cfg.color_depth_tolerance_s * 1e9)
+    partner = {role: _nearest(stamps.get(role, []), t_depth, tol) for role in ("color", "semantic")}
+    if not roles.color:
+        return depth, partner, 0
+    keep = np.flatnonzero(partner["color"] >= 0)
+    return (
+        [depth[int(i)] for i in keep],
+        {role: p[keep] for role, p in partner.items()},
+        int(t_depth.size - keep.size),
+    )
+
+
 def _sorted_unique(stamps: list[ImageStamp], drops: DropCounts) -> list[ImageStamp]:
     out: list[ImageStamp] = []
     for st in sorted(stamps, key=lambda s: s.t_ns):
@@ -403,7 +430,7 @@ def _sorted_unique(stamps: list[ImageStamp], drops: DropCounts) -> list[ImageSta
 def _no_keyframe_reason(
     stamps: dict[str, list[ImageStamp]], roles: Roles, cfg: IngestConfig
 ) -> str:
-    """Why no frame could become a keyframe: the images' times and the tolerance."""
+    """Why no frame could become a keyframe: the images' times and the tolerances."""
     tol = cfg.image_tolerance_s
     depth = np.array([s.t_ns for s in stamps.get("depth", [])], dtype=np.int64)
     color = np.array([s.t_ns for s in stamps.get("color", [])], dtype=np.int64)
@@ -411,11 +438,15 @@ def _no_keyframe_reason(
         i = np.clip(np.searchsorted(color, depth), 0, color.size - 1)
         j = np.clip(i - 1, 0, color.size - 1)
         gap = np.minimum(np.abs(color[i] - depth), np.abs(color[j] - depth)).min() / 1e9
-        return (
-            f"no keyframe: no frame has colour and depth within image_tolerance_s={tol} s "
-            f"(the closest colour and depth images are {gap:.3f} s apart); raise "
-            "image_tolerance_s in the config"
-        )
+        if gap > cfg.color_depth_tolerance_s:
+            return (
+                "no keyframe: no depth image has a colour image within "
+                f"color_depth_tolerance_s={cfg.color_depth_tolerance_s} s of its stamp (the "
+                f"closest colour and depth images are {gap:.3f} s apart); raise "
+                "color_depth_tolerance_s in the config if they were taken together"
+            )
+    if not color.size and roles.color:
+        return f"no keyframe: the colour topic {roles.color!r} has no message"
     return (
         f"no keyframe: no frame has its images within image_tolerance_s={tol} s, or the "
         "images lie outside the pose stream's time span"
@@ -476,7 +507,6 @@ class _KeyframeWriter:
     def add(self, job: _KeyframeJob, cam: CameraIntrinsics) -> None:
         self.rows.append(
             {
-                "recording_id": self.recording_id,
                 "keyframe_index": self.count,
                 "frame_index": job.frame_index,
                 "t_ns": job.t_ns,
@@ -584,7 +614,6 @@ def _frames_table(
         return pa.FixedSizeListArray.from_arrays(pa.array(a.reshape(-1), pa.float64()), k)
 
     cols = {
-        "recording_id": pa.array([recording_id] * n, pa.string()),
         "frame_index": pa.array(np.arange(n, dtype=np.int32)),
         "t_ns": pa.array(grid.t_ns),
         "segment_id": pa.array(grid.segment_id),
@@ -654,14 +683,11 @@ def _process(
         if not stamps.get("depth"):
             raise RecordingError(f"{path}: the depth topic {roles.depth!r} has no message")
         cams = _cameras(scan, roles, cfg, rec, body, path)
-        tol = round(cfg.image_tolerance_s * 1e9)
-        near = {
-            role: _nearest(stamps.get(role, []), grid.t_ns, tol)
-            for role in ("color", "depth", "semantic")
-        }
-        has = near["depth"] >= 0
-        if roles.color:
-            has &= near["color"] >= 0
+        # each depth image with the colour (and labels) taken with it; a frame takes the
+        # nearest such depth image, and the keyframe's pose is at that depth image's stamp
+        depth_imgs, partner, report.unpaired_depth = _pair_images(stamps, roles, cfg)
+        near_depth = _nearest(depth_imgs, grid.t_ns, round(cfg.image_tolerance_s * 1e9))
+        has = near_depth >= 0
         t_wb = matrix(grid.position_m, grid.orientation_xyzw)
         is_kf, drops.keyframe_without_images = select_keyframes(
             t_wb @ cams.t_body_camera,
@@ -675,10 +701,14 @@ def _process(
         track_of_segment = {
             int(sg): int(tk) for sg, tk in zip(grid.segment_id, track_id, strict=True)
         }
+        picked: dict[str, list[Hashable]] = {r: [] for r in ("color", "depth", "semantic")}
         for k, fi in enumerate(np.flatnonzero(is_kf)):
-            needs = {role for role in ("color", "depth", "semantic") if near[role][fi] >= 0}
-            di = int(near["depth"][fi])
-            t_img = stamps["depth"][di].t_ns
+            di = int(near_depth[fi])
+            idx = {"depth": di, **{role: int(partner[role][di]) for role in partner}}
+            needs = {role for role, i in idx.items() if i >= 0}
+            for role, i in idx.items():
+                picked[role].append(stamps[role][i].locator if i >= 0 else None)
+            t_img = depth_imgs[di].t_ns
             # the pose at the image's time, from this frame's segment only: never across a gap
             seg_track = segment_around(
                 tracks[track_of_segment[int(grid.segment_id[fi])]],
@@ -688,14 +718,7 @@ def _process(
             pos, quat = interpolate_pose(seg_track, t_img)
             t_wc = matrix(pos, quat) @ cams.t_body_camera
             jobs.append(_KeyframeJob(k, int(fi), int(grid.t_ns[fi]), t_img, t_wc, needs=needs))
-        for role in ("color", "depth", "semantic"):
-            lst = stamps.get(role, [])
-            locs[role] = [
-                lst[int(near[role][j.frame_index])].locator
-                if near[role][j.frame_index] >= 0
-                else None
-                for j in jobs
-            ]
+        locs = picked
 
     frames_target = ds.table_path("frames", recording_id)
     kf_target = ds.table_path("keyframes", recording_id)
@@ -715,7 +738,11 @@ def _process(
             frames_tmp,
             compression="zstd",
         )
+        # the recording leaves the dataset (no marker) before its old tables are replaced;
+        # its panoramas were built from the old frames, so they go before the new frames land
+        # (its labels go with the old keyframes' table; the new marker has no `vm` entry)
         ds.marker_path(recording_id).unlink(missing_ok=True)
+        _remove_vm(ds, recording_id)
     report.frames, report.keyframes = len(grid), n_kf
     report.segments, report.gaps = grid.segments, grid.gaps
     report.warnings.extend(rec.warnings)
@@ -749,6 +776,8 @@ def _process(
             "depth_unit_m": cams.depth_unit_m,
         },
         "tracks": len(tracks),
+        # track_id -> its pose topic (ETH/UCY: /ped/<pedestrian id>)
+        **({"track_topics": list(roles.pose_tracks)} if len(tracks) > 1 else {}),
         "effective_config": cfg.to_dict(),
     }
 
@@ -761,11 +790,18 @@ def ingest_recording(
     force: bool = False,
     progress: ProgressFn | None = None,
     threaded_hash: bool = True,
+    split: str | None = None,
 ) -> RecordingReport:
     """Ingest one recording into a dataset; never raises for a bad recording (see `.status`).
 
     The source's SHA-256 is computed from the bytes the first pass reads (the file is read
-    once); `threaded_hash` runs it on a thread of its own, worth it while cores are idle."""
+    once); `threaded_hash` runs it on a thread of its own, worth it while cores are idle.
+
+    `split` (`train`, `val`, `test`, or `none` to clear it) is recorded in the marker, over
+    the sidecar's (`<source>.json`, as egonav-synth writes). None keeps a split an earlier run
+    was asked for, else takes the sidecar's, else keeps the one recorded (docs/ingest.md). The
+    split is no part of the config hash: changing it on a recording already done rewrites the
+    marker only, nothing is decoded again."""
     cfg = config or IngestConfig()
     src = Path(source)
     rid = recording_id or recording_id_for(src)
@@ -782,6 +818,7 @@ def ingest_recording(
             raise RecordingError(f"recording {str(src)!r} does not exist")
         ds.remove_temporaries(rid)
         old = ds.marker(rid)
+        report.split, split_from = _resolve_split(src, split, old, report)
         if old and not force and old.get("source") not in (None, str(src.resolve())):
             raise RecordingError(
                 f"the dataset already holds a recording {rid!r} made from {old.get('source')}; "
@@ -801,9 +838,18 @@ def ingest_recording(
             report.keyframes = int(counts.get("keyframes", 0))
             report.segments = int(counts.get("segments", 0))
             report.gaps = int(counts.get("gaps", 0))
+            report.unpaired_depth = int(counts.get("unpaired_depth", 0))
             for k, v in dict(counts.get("dropped_messages", {})).items():
                 if hasattr(report.dropped, k):
                     setattr(report.dropped, k, int(v))
+            if (old.get("split"), old.get("split_from")) != (report.split, split_from):
+                if old.get("split") != report.split:  # only the marker changes, not the frames
+                    report.warnings.append(
+                        f"split set to {report.split or 'none'} (was "
+                        f"{old.get('split') or 'none'}); the recording was not read again"
+                    )
+                marker = {**old, "split": report.split, "split_from": split_from}
+                write_json_atomic(ds.marker_path(rid), marker)
             return report
         with open_recording(src, threaded_hash=threaded_hash) as rec:
             opened = rec
@@ -821,11 +867,14 @@ def ingest_recording(
                 "config_hash": cfg.hash(),
                 "config": cfg.to_dict(),
                 "status": "done",
+                "split": report.split,
+                "split_from": split_from,
                 "counts": {
                     "frames": report.frames,
                     "keyframes": report.keyframes,
                     "segments": report.segments,
                     "gaps": report.gaps,
+                    "unpaired_depth": report.unpaired_depth,
                     "dropped_messages": report.dropped.as_dict(),
                 },
                 "warnings": report.warnings,
@@ -854,6 +903,55 @@ def ingest_recording(
     return report
 
 
+def _remove_vm(ds: Dataset, recording_id: str) -> None:
+    """Delete a recording's `vm/` partition (and `vm/` itself once empty)."""
+    folder = ds.table_path("vm", recording_id).parent
+    with contextlib.suppress(FileNotFoundError):
+        shutil.rmtree(folder)
+    with contextlib.suppress(OSError):  # not empty: other recordings' panoramas
+        folder.parent.rmdir()
+
+
+def _sidecar_split(src: Path) -> str | None:
+    """The `split` of the source's sidecar `<source>.json` (egonav-synth writes one), if any."""
+    sidecar = Path(str(src) + ".json")
+    if not sidecar.is_file():
+        return None
+    try:
+        data = json.loads(sidecar.read_text())
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError):
+        return None
+    if not isinstance(data, dict) or data.get("split") is None:
+        return None
+    try:
+        return check_split(str(data["split"]))
+    except ConfigError as exc:
+        raise RecordingError(f"{sidecar}: {exc}") from None
+
+
+def _resolve_split(
+    src: Path, split: str | None, old: dict[str, Any] | None, report: RecordingReport
+) -> tuple[str | None, str | None]:
+    """The split to record and where it came from (`option`, `sidecar`, or None): the one
+    asked for (over the sidecar's); else one asked for by an earlier run (it stands until
+    another is asked for); else the sidecar's; else the one recorded before."""
+    sidecar = _sidecar_split(src)
+    if split is not None:
+        chosen = check_split(split)
+        if sidecar is not None and chosen != sidecar:
+            report.warnings.append(
+                f"split {chosen or 'none'} as asked, over the sidecar's {sidecar!r}"
+            )
+        return chosen, "option"
+    previous = old.get("split") if old else None
+    previous = previous if previous in SPLITS else None
+    if old and old.get("split_from") == "option":
+        return previous, "option"
+    if sidecar is not None:
+        return sidecar, "sidecar"
+    return previous, (old.get("split_from") if old and previous else None)
+
+
 # --------------------------------------------------------------------------- batches
 _ID_SAFE = re.compile(r"[^A-Za-z0-9_.-]+")
 
@@ -861,7 +959,7 @@ _ID_SAFE = re.compile(r"[^A-Za-z0-9_.-]+")
 def recording_id_for(path: Path) -> str:
     """A recording's id: its file or folder name without extension, made path-safe."""
     name = path.name if path.is_dir() else path.stem
-    return _ID_SAFE.sub("_", name).strip("._") or "recording"
+    return typed_safe_id(_ID_SAFE.sub("_", name).strip("._") or "recording")
 
 
 def assign_ids(paths: Sequence[Path]) -> list[str]:
@@ -872,7 +970,7 @@ def assign_ids(paths: Sequence[Path]) -> list[str]:
     for i in ids:
         counts[i] += 1
     ids = [
-        _ID_SAFE.sub("_", p.name).strip("._") if counts[i] > 1 else i
+        typed_safe_id(_ID_SAFE.sub("_", p.name).strip("._")) if counts[i] > 1 else i
         for i, p in zip(ids, paths, strict=True)
     ]
     depth = 0
@@ -884,7 +982,7 @@ def assign_ids(paths: Sequence[Path]) -> list[str]:
         for k, p in enumerate(paths):
             if counts[ids[k]] > 1:
                 parents = [_ID_SAFE.sub("_", q.name) for q in p.resolve().parents][:depth][::-1]
-                ids[k] = "_".join([*parents, _ID_SAFE.sub("_", p.name).strip("._")])
+                ids[k] = typed_safe_id("_".join([*parents, _ID_SAFE.sub("_", p.name).strip("._")]))
     return ids
 
 
@@ -902,7 +1000,13 @@ def parse_shard(spec: str | tuple[int, int] | None) -> tuple[int, int] | None:
 
 
 def _worker(
-    source: str, root: str, cfg_dict: dict[str, Any], rid: str, force: bool, threaded_hash: bool
+    source: str,
+    root: str,
+    cfg_dict: dict[str, Any],
+    rid: str,
+    force: bool,
+    threaded_hash: bool,
+    split: str | None = None,
 ) -> RecordingReport:
     return ingest_recording(
         source,
@@ -911,6 +1015,7 @@ def _worker(
         rid,
         force,
         threaded_hash=threaded_hash,
+        split=split,
     )
 
 
@@ -923,15 +1028,20 @@ def ingest(
     shard: str | tuple[int, int] | None = None,
     force: bool = False,
     progress: bool = False,
+    split: str | None = None,
 ) -> IngestReport:
     """Ingest recordings (files, or folders searched for them) into the dataset at `output`.
 
-    Bad recordings are reported as failed and the rest go on. Raises only for a bad call:
-    an output folder that is not a dataset (DatasetError) or a bad `shard` (ConfigError).
+    `split` (`train`, `val`, `test`; `none` clears it) is recorded for every recording, over
+    their sidecars' (see `ingest_recording`). Bad recordings are reported as failed and the
+    rest go on. Raises only for a bad call: an output folder that is not a dataset
+    (DatasetError), a bad `shard` or an unknown `split` (ConfigError).
     """
     cfg = config or IngestConfig()
     if workers < 1:
         raise ConfigError(f"workers must be at least 1, got {workers}")
+    if split is not None:
+        split = check_split(split) or "none"
     sh = parse_shard(shard)
     ds = Dataset.create_or_open(output, cfg.to_dict(), cfg.fps)
     report = IngestReport(str(output))
@@ -955,12 +1065,21 @@ def ingest(
                     unit="msg", disable=not progress, desc=rid[:30], leave=False, position=1
                 ) as msgs:
                     r = ingest_recording(
-                        p, ds, cfg, rid, force, msgs.update, threaded_hash=threaded_hash
+                        p,
+                        ds,
+                        cfg,
+                        rid,
+                        force,
+                        msgs.update,
+                        threaded_hash=threaded_hash,
+                        split=split,
                     )
                 report.recordings.append(r)
                 bar.update(1)
         return report
-    calls = [(str(p), str(ds.root), cfg.to_dict(), rid, force, threaded_hash) for p, rid in todo]
+    calls = [
+        (str(p), str(ds.root), cfg.to_dict(), rid, force, threaded_hash, split) for p, rid in todo
+    ]
     report.recordings.extend(
         map_in_processes(
             _worker,

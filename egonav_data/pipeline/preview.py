@@ -6,12 +6,11 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
-import pyarrow.parquet as pq
 
 from ..classes import CLASS_COLORS, CLASS_NAMES
 from ..stages.pointcloud import PointCloud, backproject, voxel_downsample
-from ..store import Dataset, load_frames
-from .build_vm import _keyframe_at, load_panoramas
+from ..store import Dataset
+from ..store.reads import DatasetReader, keyframe_from_row
 
 
 def write_previews(dataset: str | Path, recording_id: str, count: int, out_dir: Path) -> list[Path]:
@@ -23,11 +22,12 @@ def write_previews(dataset: str | Path, recording_id: str, count: int, out_dir: 
     from matplotlib.patches import Patch
 
     ds = Dataset.open(dataset)
+    reader = DatasetReader(ds)
     out_dir.mkdir(parents=True, exist_ok=True)
-    frames = load_frames(ds, [recording_id])
+    frames = reader.frames(recording_id)
     n = len(frames["t_ns"])
     picks = np.unique(np.linspace(0, n - 1, max(count, 1)).round().astype(int))
-    panos = load_panoramas(ds, recording_id, picks)
+    panos = reader.panoramas(recording_id, picks)
     fig, axes = plt.subplots(len(picks), 3, figsize=(15, 2.7 * len(picks) + 0.7), squeeze=False)
     for row, (fi, p) in enumerate(zip(picks, panos, strict=True)):
         axes[row, 0].imshow(np.transpose(p[:3], (1, 2, 0)))
@@ -57,18 +57,13 @@ def write_previews(dataset: str | Path, recording_id: str, count: int, out_dir: 
     fig.savefig(pano_path, dpi=90, bbox_inches="tight")
     plt.close(fig)
 
+    import pyarrow.parquet as pq
+
     kf = pq.read_table(ds.table_path("keyframes", recording_id))
     clouds = []
     for i in range(kf.num_rows):
-        k = _keyframe_at(kf, i)
-        png = kf.column("semantic_png")[i].as_py()
-        import cv2
-
-        labels = (
-            np.asarray(cv2.imdecode(np.frombuffer(png, np.uint8), cv2.IMREAD_UNCHANGED), np.uint8)
-            if png
-            else None
-        )
+        k = keyframe_from_row(kf, i, recording_id)
+        labels = k.labels
         stride = max(1, round(k.camera.width / 212))
         clouds.append(
             voxel_downsample(

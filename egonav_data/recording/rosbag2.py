@@ -1,17 +1,25 @@
-"""ROS 2 bag folders: `metadata.yaml` with sqlite3 (`.db3`) or MCAP storage."""
+"""ROS 2 bag folders: `metadata.yaml` with sqlite3 (`.db3`) or MCAP storage.
+
+sqlite3 bags, and compressed bags of either storage (zstd, per file or per message), are read
+through `rosbags.rosbag2.Reader`. Uncompressed MCAP storage goes to our MCAP reader, as a
+`.mcap` file would: it peeks at image headers without decompressing the pixels, checks chunk
+CRCs and salvages damaged files (docs/ingest.md gives the measured reasons).
+"""
 
 from __future__ import annotations
 
-import sqlite3
+from collections import defaultdict
 from collections.abc import Collection, Hashable, Iterable, Iterator
 from dataclasses import replace
 from pathlib import Path
 from typing import Any, cast
 
+from rosbags.interfaces import Connection, MessageDefinitionFormat
+from rosbags.rosbag2 import Reader as Bag2Reader
 from ruamel.yaml import YAML
 
 from ..errors import RecordingError
-from ..types import MessageEncoding, RawMessage, TopicInfo
+from ..types import RawMessage, TopicInfo
 from .base import RecordingBase, normalize_msgtype
 from .mcap import McapRecording
 
@@ -31,7 +39,11 @@ def _metadata(folder: Path) -> dict[str, Any]:
 
 
 class Ros2BagRecording(RecordingBase):
-    """A ROS 2 bag folder. Locators are (file index, row id) or (file index, mcap locator)."""
+    """A ROS 2 bag folder.
+
+    Locators: (file index, mcap locator) for MCAP storage read by our reader; else
+    (connection id, timestamp, k): the k-th message of that connection at that timestamp,
+    which `fetch` asks the bag for by its timestamp (an indexed lookup in sqlite3)."""
 
     format = "rosbag2"
 
@@ -39,58 +51,53 @@ class Ros2BagRecording(RecordingBase):
         self.path = folder
         self.warnings: list[str] = []
         info = _metadata(folder)
-        self._storage = str(info.get("storage_identifier", "sqlite3"))
-        if info.get("compression_mode"):
-            raise RecordingError(
-                f"{folder}: compressed ROS 2 bags (compression_mode="
-                f"{info['compression_mode']!r}) are not supported; run `ros2 bag decompress` "
-                "first or record with MCAP chunk compression instead"
-            )
-        files = [folder / p for p in info.get("relative_file_paths", [])]
-        if not files:
-            files = sorted(folder.glob("*.db3" if self._storage == "sqlite3" else "*.mcap"))
-        missing = [str(f) for f in files if not f.exists()]
-        if missing:
-            raise RecordingError(
-                f"{folder}: bag files listed in metadata.yaml are missing: {missing}"
-            )
-        if self._storage not in ("sqlite3", "mcap"):
-            raise RecordingError(
-                f"{folder}: storage {self._storage!r} is not supported (sqlite3, mcap)"
-            )
-        self._files = files
+        storage = str(info.get("storage_identifier", "sqlite3"))
+        if storage not in ("sqlite3", "mcap"):
+            raise RecordingError(f"{folder}: storage {storage!r} is not supported (sqlite3, mcap)")
+        compressed = str(info.get("compression_mode") or "").lower() not in ("", "none")
         self._mcaps: list[McapRecording] = []
-        self._dbs: list[sqlite3.Connection] = []
-        try:
-            if self._storage == "mcap":
+        self._bag: Bag2Reader | None = None
+        self._conns: dict[int, Connection] = {}
+        if storage == "mcap" and not compressed:
+            files = [folder / Path(p).name for p in info.get("relative_file_paths", [])]
+            if not files:
+                files = sorted(folder.glob("*.mcap"))
+            missing = [str(f) for f in files if not f.exists()]
+            if missing:
+                raise RecordingError(
+                    f"{folder}: bag files listed in metadata.yaml are missing: {missing}"
+                )
+            try:
                 for f in files:
                     self._mcaps.append(McapRecording(f))
-            else:
-                for f in files:
-                    db = sqlite3.connect(f"file:{f}?mode=ro", uri=True)
-                    self._dbs.append(db)
-                    try:
-                        db.execute("SELECT count(*) FROM topics").fetchone()
-                    except sqlite3.DatabaseError as exc:
-                        raise RecordingError(
-                            f"{f} is not a readable rosbag2 sqlite3 file: {exc}"
-                        ) from None
-        except BaseException:
-            self.close()
-            raise
+            except BaseException:
+                self.close()
+                raise
+            return
+        try:
+            bag = Bag2Reader(folder)
+            bag.open()
+        except Exception as exc:  # rosbags' ReaderError, sqlite's (apsw) errors, ...
+            raise RecordingError(f"{folder}: not a readable ROS 2 bag: {exc}") from None
+        self._bag = bag
+        self._conns = {c.id: c for c in bag.connections}
 
     def close(self) -> None:
         for m in self._mcaps:
             m.close()
-        for db in self._dbs:
-            db.close()
+        self._mcaps = []
+        if self._bag is not None:
+            bag, self._bag = self._bag, None
+            bag.close()
 
     def definitions(self) -> dict[str, str]:
-        return {k: v for m in self._mcaps for k, v in m.definitions().items()}
-
-    def _db_topics(self, db: sqlite3.Connection) -> dict[int, tuple[str, str, str]]:
-        rows = db.execute("SELECT id, name, type, serialization_format FROM topics").fetchall()
-        return {int(i): (str(n), normalize_msgtype(str(t)), str(s)) for i, n, t, s in rows}
+        if self._mcaps:
+            return {k: v for m in self._mcaps for k, v in m.definitions().items()}
+        return {
+            normalize_msgtype(c.msgtype): c.msgdef.data
+            for c in self._conns.values()
+            if c.msgdef.format == MessageDefinitionFormat.MSG and c.msgdef.data
+        }
 
     def topics(self) -> list[TopicInfo]:
         merged: dict[str, TopicInfo] = {}
@@ -102,14 +109,14 @@ class Ros2BagRecording(RecordingBase):
                     merged[t.name] = TopicInfo(t.name, t.msgtype, t.encoding, n)
             self.warnings = [w for m in self._mcaps for w in m.warnings]
             return list(merged.values())
-        for db in self._dbs:
-            counts = dict(db.execute("SELECT topic_id, count(*) FROM messages GROUP BY topic_id"))
-            for tid, (name, msgtype, ser) in self._db_topics(db).items():
-                prev = merged.get(name)
-                n = int(counts.get(tid, 0)) + (prev.count or 0 if prev else 0)
-                enc: MessageEncoding = "cdr" if ser == "cdr" else "native"
-                merged[name] = TopicInfo(name, msgtype, enc, n)
+        for c in self._conns.values():
+            prev = merged.get(c.topic)
+            n = int(c.msgcount) + (prev.count or 0 if prev else 0)
+            merged[c.topic] = TopicInfo(c.topic, normalize_msgtype(c.msgtype), "cdr", n)
         return list(merged.values())
+
+    def _connections(self, wanted: set[str] | None) -> list[Connection]:
+        return [c for c in self._conns.values() if wanted is None or c.topic in wanted]
 
     def messages(
         self, topics: Collection[str] | None = None, peek: Collection[str] = ()
@@ -120,45 +127,103 @@ class Ros2BagRecording(RecordingBase):
                 yield replace(msg, locator=(i, msg.locator))
             for w in m.warnings:
                 self.warn(w)
-        for i, db in enumerate(self._dbs):
-            tmap = self._db_topics(db)
-            ids = [
-                t
-                for t, (name, _, ser) in tmap.items()
-                if ser == "cdr" and (wanted is None or name in wanted)
-            ]
-            if not ids:
-                continue
-            q = (
-                f"SELECT id, topic_id, timestamp, data FROM messages WHERE topic_id IN "
-                f"({','.join('?' * len(ids))}) ORDER BY timestamp, id"
-            )
-            try:
-                for rid, tid, ts, data in db.execute(q, ids):
-                    name, msgtype, _ = tmap[tid]
-                    yield RawMessage(name, msgtype, int(ts), data, "cdr", (i, int(rid)))
-            except sqlite3.DatabaseError as exc:
-                self.warn(f"{self._files[i]}: read stopped by a database error: {exc}")
+        if self._bag is None:
+            return
+        conns = self._connections(wanted)
+        if not conns:  # rosbags reads every connection when given none
+            return
+        types = {c.id: normalize_msgtype(c.msgtype) for c in conns}
+        last: dict[int, tuple[int, int]] = {}  # connection -> (timestamp, messages at it)
+        try:
+            for c, ts, data in self._bag.messages(conns):
+                prev_ts, k = last.get(c.id, (-1, 0))
+                k = k + 1 if prev_ts == ts else 0
+                last[c.id] = (ts, k)
+                yield RawMessage(c.topic, types[c.id], int(ts), data, "cdr", (c.id, int(ts), k))
+        except Exception as exc:  # a damaged database: keep what was read before it
+            self.warn(f"{self.path}: read stopped by an error in the bag: {exc}")
 
     def fetch(self, locators: Iterable[Hashable]) -> Iterator[RawMessage]:
-        by_file: dict[int, list[Any]] = {}
-        for loc in locators:
-            pair = cast(tuple[int, Any], loc)
-            by_file.setdefault(int(pair[0]), []).append(pair[1])
-        for fi, inner_locs in sorted(by_file.items()):
-            if self._mcaps:
-                for msg in self._mcaps[fi].fetch(inner_locs):
+        if self._mcaps:
+            by_file: dict[int, list[Any]] = defaultdict(list)
+            for loc in locators:
+                pair = cast(tuple[int, Any], loc)
+                by_file[int(pair[0])].append(pair[1])
+            for fi, inner in sorted(by_file.items()):
+                for msg in self._mcaps[fi].fetch(inner):
                     yield replace(msg, locator=(fi, msg.locator))
-                continue
-            db = self._dbs[fi]
-            tmap = self._db_topics(db)
-            ids = sorted(int(r) for r in inner_locs)
-            for start in range(0, len(ids), 500):
-                part = ids[start : start + 500]
-                q = (
-                    f"SELECT id, topic_id, timestamp, data FROM messages WHERE id IN "
-                    f"({','.join('?' * len(part))}) ORDER BY id"
+            return
+        assert self._bag is not None
+        by_time: dict[int, set[tuple[int, int]]] = defaultdict(set)
+        for loc in locators:
+            cid, ts, k = cast(tuple[int, int, int], loc)
+            by_time[int(ts)].add((int(cid), int(k)))
+        if by_time and not self._indexed():
+            yield from self._fetch_in_one_pass(by_time)
+            return
+        for ts, keys in sorted(by_time.items()):
+            conns = [self._conns[cid] for cid in sorted({cid for cid, _ in keys})]
+            seen: dict[int, int] = defaultdict(int)
+            try:
+                for c, t, data in self._bag.messages(conns, start=ts, stop=ts + 1):
+                    key = (c.id, seen[c.id])
+                    seen[c.id] += 1
+                    if key in keys:
+                        keys.discard(key)
+                        msgtype = normalize_msgtype(c.msgtype)
+                        yield RawMessage(c.topic, msgtype, int(t), data, "cdr", (c.id, ts, key[1]))
+            except Exception as exc:
+                self.warn(f"{self.path}: a message could not be read back: {exc}")
+            for cid, k in sorted(keys):  # not found again: reported as unreadable
+                c = self._conns[cid]
+                yield RawMessage(
+                    c.topic, normalize_msgtype(c.msgtype), ts, None, "cdr", (cid, ts, k)
                 )
-                for rid, tid, ts, data in db.execute(q, part):
-                    name, msgtype, _ = tmap[tid]
-                    yield RawMessage(name, msgtype, int(ts), data, "cdr", (fi, int(rid)))
+
+    def _indexed(self) -> bool:
+        """Whether every sqlite3 file has an index on the message timestamps (rosbag2 since
+        Humble, rosbags): then a lookup by timestamp is cheap, else it scans the table."""
+        storages = getattr(getattr(self._bag, "storage", None), "storages", None)
+        if not storages:
+            return True
+        for st in storages:
+            db = getattr(st, "dbconn", None)
+            if db is None:  # not sqlite3 (compressed MCAP storage): its reader seeks
+                continue
+            try:
+                rows = list(
+                    db.execute(
+                        "SELECT sql FROM sqlite_master WHERE type = 'index' AND "
+                        "tbl_name = 'messages'"
+                    )
+                )
+            except Exception:
+                return False
+            if not any("timestamp" in str(r[0]).lower() for r in rows):
+                return False
+        return True
+
+    def _fetch_in_one_pass(self, by_time: dict[int, set[tuple[int, int]]]) -> Iterator[RawMessage]:
+        """The asked-for messages from one read over their topics' time span."""
+        assert self._bag is not None
+        cids = sorted({cid for keys in by_time.values() for cid, _ in keys})
+        conns = [self._conns[cid] for cid in cids]
+        last: dict[int, tuple[int, int]] = {}
+        try:
+            for c, ts, data in self._bag.messages(conns, start=min(by_time), stop=max(by_time) + 1):
+                prev_ts, k = last.get(c.id, (-1, 0))
+                k = k + 1 if prev_ts == ts else 0
+                last[c.id] = (ts, k)
+                keys = by_time.get(int(ts))
+                if keys is not None and (c.id, k) in keys:
+                    keys.discard((c.id, k))
+                    msgtype = normalize_msgtype(c.msgtype)
+                    yield RawMessage(c.topic, msgtype, int(ts), data, "cdr", (c.id, int(ts), k))
+        except Exception as exc:
+            self.warn(f"{self.path}: messages could not be read back: {exc}")
+        for ts, keys in sorted(by_time.items()):
+            for cid, k in sorted(keys):
+                c = self._conns[cid]
+                yield RawMessage(
+                    c.topic, normalize_msgtype(c.msgtype), ts, None, "cdr", (cid, ts, k)
+                )

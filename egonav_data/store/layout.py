@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import time
 from collections.abc import Sequence
 from pathlib import Path
@@ -39,7 +40,6 @@ PART_NAME = "part-0.parquet"
 VEC3 = pa.list_(pa.float64(), 3)
 FRAMES_SCHEMA = pa.schema(
     [
-        ("recording_id", pa.string()),
         ("frame_index", pa.int32()),
         ("t_ns", pa.int64()),
         ("segment_id", pa.int32()),
@@ -54,7 +54,6 @@ FRAMES_SCHEMA = pa.schema(
 )
 KEYFRAMES_SCHEMA = pa.schema(
     [
-        ("recording_id", pa.string()),
         ("keyframe_index", pa.int32()),
         ("frame_index", pa.int32()),
         ("t_ns", pa.int64()),
@@ -73,6 +72,56 @@ KEYFRAMES_SCHEMA = pa.schema(
         ("semantic_groundtruth_png", pa.binary()),
     ]
 )
+
+
+VM_SCHEMA = pa.schema(
+    [
+        ("frame_index", pa.int32()),
+        ("t_ns", pa.int64()),
+        ("panorama", pa.binary()),
+    ]
+)
+PANORAMA_SHAPE = (5, 180, 360)
+PANORAMA_BYTES = 5 * 180 * 360  # 324,000
+SCHEMAS = {"frames": FRAMES_SCHEMA, "keyframes": KEYFRAMES_SCHEMA, "vm": VM_SCHEMA}
+"""What each table's files hold. `recording_id` is not among the columns: the partition folder
+`recording_id=<id>` carries it, so that pyarrow, pandas, DuckDB and Polars read a table folder
+as it is (a column both in the files and in the folder names is a conflict to pyarrow and
+pandas); every reader of a table folder, ours included, shows it as a string column."""
+
+_TYPED = re.compile(
+    r"(?i)[+-]?(\d+\.?\d*|\.\d+)(e[+-]?\d+)?|nan|inf(inity)?|true|false|null|none"
+    r"|\d{4}-\d{1,2}-\d{1,2}([t_ ].*)?|\d{1,2}:\d{2}(:\d{2})?.*"
+)
+
+
+def typed_safe_id(recording_id: str) -> str:
+    """A recording id that no reader of the partition folders takes for a number, a date or a
+    boolean (`0001` would come back from pyarrow, DuckDB and Polars as the integer 1): such
+    names get `rec_` in front."""
+    return f"rec_{recording_id}" if _TYPED.fullmatch(recording_id) else recording_id
+
+
+def read_part(path: Path, columns: Sequence[str] | None = None) -> pa.Table:
+    """One partition file as it is, without partition columns (files written before the
+    partition folder alone carried the id still hold a `recording_id` column: it is dropped)."""
+    pf = pq.ParquetFile(path)
+    names = pf.schema_arrow.names
+    want = [c for c in (columns or names) if c != "recording_id"]
+    missing = [c for c in want if c not in names]
+    if missing:
+        raise DatasetError(
+            f"{path} has no column {missing[0]!r} (columns: {', '.join(names)}); it was written "
+            "by another tool or version: re-ingest the recording"
+        )
+    return pf.read(columns=want)
+
+
+def with_recording_id(table: pa.Table, recording_id: str) -> pa.Table:
+    """The table with `recording_id` (string) as its first column, as a table folder shows it."""
+    return table.add_column(
+        0, "recording_id", pa.array([recording_id] * table.num_rows, pa.string())
+    )
 
 
 def parquet_options(schema: pa.Schema) -> dict[str, Any]:
@@ -215,18 +264,21 @@ class Dataset:
         recording_ids: Sequence[str] | None = None,
         columns: Sequence[str] | None = None,
     ) -> pa.Table:
+        """A table of these recordings (all done ones by default), `recording_id` first."""
+        if table not in SCHEMAS:
+            raise DatasetError(f"no {table!r} table in a dataset; tables: {', '.join(TABLES)}")
         ids = self.recording_ids() if recording_ids is None else list(recording_ids)
         parts = []
         for rid in ids:
             p = self.table_path(table, rid)
             if p.exists():
-                parts.append(pq.read_table(p, columns=list(columns) if columns else None))
+                parts.append(with_recording_id(read_part(p, columns), rid))
         if not parts:
-            schema = {"frames": FRAMES_SCHEMA, "keyframes": KEYFRAMES_SCHEMA}.get(table)
-            if schema is None:
-                raise DatasetError(f"no {table!r} table in {self.root}")
+            schema = pa.schema([pa.field("recording_id", pa.string()), *SCHEMAS[table]])
             if columns:
-                schema = pa.schema([schema.field(c) for c in columns])
+                schema = pa.schema(
+                    [schema.field(c) for c in ["recording_id", *columns] if c != "recording_id"]
+                )
             return schema.empty_table()
         return pa.concat_tables(parts, promote_options="default")
 

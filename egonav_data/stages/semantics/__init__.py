@@ -1,11 +1,13 @@
 """Segmenters: keyframe images to the 8 classes of SPEC §3.3, behind one small interface.
 
-Adding one is one module plus one entry in `SEGMENTERS`.
+Adding one is one module plus one line in `SEGMENTERS`, the name-to-factory table.
 """
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from pathlib import Path
+from typing import Protocol
 
 from ...errors import ConfigError
 from .base import Keyframe, Segmenter
@@ -20,13 +22,59 @@ from .model import (
     model_file,
 )
 
-SEGMENTERS: dict[str, str] = {
-    "groundtruth": "the recording's own class images (synthetic recordings have them)",
-    "geometric": "classes from depth and gravity alone (no model)",
-    "torchscript": "a TorchScript model file (--model) with a label map",
-    "onnx": "an ONNX model file (--model) with a label map, run by onnxruntime",
+
+class SegmenterFactory(Protocol):
+    def __call__(
+        self,
+        model: str | Path | None,
+        label_map: str | Path | None,
+        device: str,
+        probe_size: tuple[int, int] | None,
+    ) -> Segmenter: ...
+
+
+@dataclass(frozen=True)
+class SegmenterEntry:
+    """A segmenter's line in the registry: what it is, how to make one, whether it runs a
+    model file (and so takes --model, --label-map and --device)."""
+
+    description: str
+    factory: SegmenterFactory
+    runs_model: bool = False
+
+
+def _model(cls: type[TorchScriptSegmenter] | type[OnnxSegmenter]) -> SegmenterFactory:
+    def make(
+        model: str | Path | None,
+        label_map: str | Path | None,
+        device: str,
+        probe_size: tuple[int, int] | None,
+    ) -> Segmenter:
+        assert model  # check_segmenter: the model ones have one
+        return cls(model, label_map or SHIPPED_MAPS[0], device, probe_size)
+
+    return make
+
+
+SEGMENTERS: dict[str, SegmenterEntry] = {
+    "groundtruth": SegmenterEntry(
+        "the recording's own class images (synthetic recordings have them)",
+        lambda *_: GroundTruthSegmenter(),
+    ),
+    "geometric": SegmenterEntry(
+        "classes from depth and gravity alone (no model)", lambda *_: GeometricSegmenter()
+    ),
+    "torchscript": SegmenterEntry(
+        "a TorchScript model file (--model) with a label map", _model(TorchScriptSegmenter), True
+    ),
+    "onnx": SegmenterEntry(
+        "an ONNX model file (--model) with a label map, run by onnxruntime",
+        _model(OnnxSegmenter),
+        True,
+    ),
 }
-MODEL_SEGMENTERS = ("torchscript", "onnx")
+"""Every segmenter by name: adding one is its module plus one line here."""
+MODEL_SEGMENTERS = tuple(k for k, e in SEGMENTERS.items() if e.runs_model)
 
 
 def check_segmenter(
@@ -64,13 +112,7 @@ def make_segmenter(
     image of `probe_size` (H, W), the keyframes' size), so that a bad file is refused at
     once."""
     check_segmenter(name, model, label_map)
-    if name == "groundtruth":
-        return GroundTruthSegmenter()
-    if name == "geometric":
-        return GeometricSegmenter()
-    assert model  # check_segmenter: the model ones have one
-    cls = TorchScriptSegmenter if name == "torchscript" else OnnxSegmenter
-    return cls(model, label_map or SHIPPED_MAPS[0], device, probe_size)
+    return SEGMENTERS[name].factory(model, label_map, device, probe_size)
 
 
 __all__ = [
@@ -83,6 +125,8 @@ __all__ = [
     "LabelMap",
     "OnnxSegmenter",
     "Segmenter",
+    "SegmenterEntry",
+    "SegmenterFactory",
     "TorchScriptSegmenter",
     "check_segmenter",
     "label_map_text",

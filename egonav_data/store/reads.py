@@ -1,0 +1,367 @@
+"""Exact, fast reads of a dataset: what the model side imports.
+
+Everything is addressed by `(recording_id, frame_index)`. A frame without a panorama is a
+`KeyError` that names it, never a neighbour's panorama. Reads open a recording's partition file
+once and touch only the row groups that hold the rows asked for (found from the row groups'
+`frame_index` statistics). Panoramas come back as views of the Arrow buffers that Parquet
+decoded into, without a copy.
+
+Before a recording's panoramas are handed out, its `vm/` rows are checked against its frames:
+the same count, `frame_index` and `t_ns`, and the frames file the visual memory was built from
+(its SHA-256 in the recording's marker). A mismatch is a `DatasetError` that says to rebuild.
+"""
+
+from __future__ import annotations
+
+import hashlib
+from collections.abc import Iterator, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import cv2
+import numpy as np
+import pyarrow as pa
+import pyarrow.parquet as pq
+from numpy.typing import NDArray
+
+from ..errors import DatasetError
+from ..stages.depth import decode_depth_png
+from ..types import CameraIntrinsics
+from .layout import (
+    KEYFRAMES_SCHEMA,
+    PANORAMA_BYTES,
+    PANORAMA_SHAPE,
+    Dataset,
+    column_array,
+    decode_color_jpeg,
+    read_part,
+)
+
+SPLITS = ("train", "val", "test")
+ANY_SPLIT = "any"
+_IMAGE_COLUMNS = ("color_jpeg", "depth_png_mm", "semantic_png", "semantic_groundtruth_png")
+
+
+def file_sha256(path: Path) -> str:
+    """SHA-256 of a file's bytes (a frames file is small: a 60 s recording is ~100 kB)."""
+    h = hashlib.sha256()
+    with path.open("rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
+@dataclass(frozen=True)
+class KeyframeImages:
+    """One keyframe, decoded: rgb (H, W, 3) uint8; depth_m (H, W) float32, 0 = invalid;
+    labels (H, W) uint8 class ids or None before segmentation; groundtruth (H, W) uint8 or
+    None; camera intrinsics; t_world_camera (4, 4)."""
+
+    recording_id: str
+    index: int
+    frame_index: int
+    t_ns: int
+    rgb: NDArray[np.uint8]
+    depth_m: NDArray[np.float32]
+    labels: NDArray[np.uint8] | None
+    groundtruth: NDArray[np.uint8] | None
+    camera: CameraIntrinsics
+    t_world_camera: NDArray[np.float64]
+
+
+def decode_png(data: bytes | None) -> NDArray[Any] | None:
+    """An 8- or 16-bit PNG as it was written (None stays None)."""
+    if not data:
+        return None
+    img = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED)
+    if img is None:
+        raise DatasetError("a keyframe's PNG column holds bytes that are not a readable PNG")
+    return np.asarray(img)
+
+
+def keyframe_from_row(table: pa.Table, i: int, recording_id: str = "") -> KeyframeImages:
+    """Row `i` of a keyframes table, decoded."""
+
+    def get(name: str) -> Any:
+        return table.column(name)[i].as_py() if name in table.schema.names else None
+
+    png = get("depth_png_mm")
+    try:
+        depth = decode_depth_png(png) if png else None
+    except ValueError:
+        depth = None
+    if depth is None:
+        raise DatasetError(
+            f"recording {recording_id!r}: keyframe row {i} has no readable depth_png_mm "
+            "(16-bit PNG, mm); re-ingest the recording"
+        )
+    jpeg = get("color_jpeg")
+    rgb = decode_color_jpeg(jpeg) if jpeg else np.zeros((*depth.shape, 3), np.uint8)
+    cam = CameraIntrinsics(get("fx"), get("fy"), get("cx"), get("cy"), get("width"), get("height"))
+    t_wc = np.asarray(get("T_world_camera"), np.float64).reshape(4, 4)
+    return KeyframeImages(
+        recording_id,
+        int(get("keyframe_index")),
+        int(get("frame_index")),
+        int(get("t_ns")),
+        rgb,
+        depth,
+        decode_png(get("semantic_png")),
+        decode_png(get("semantic_groundtruth_png")),
+        cam,
+        t_wc,
+    )
+
+
+def panorama_views(column: pa.ChunkedArray | pa.Array, where: str) -> NDArray[np.uint8]:
+    """(K, 5, 180, 360) uint8 over a binary column's buffers (no copy for one chunk)."""
+    chunks = column.chunks if isinstance(column, pa.ChunkedArray) else [column]
+    out = []
+    for chunk in chunks:
+        if len(chunk) == 0:
+            continue
+        if chunk.null_count:
+            raise DatasetError(f"{where}: a panorama is null; rebuild with egonav-build-vm --force")
+        _, off_buf, data_buf = chunk.buffers()
+        offsets = np.frombuffer(off_buf, np.int32, len(chunk) + 1, chunk.offset * 4)
+        if np.any(np.diff(offsets) != PANORAMA_BYTES):
+            k = int(np.argmax(np.diff(offsets) != PANORAMA_BYTES))
+            raise DatasetError(
+                f"{where}: panorama {k} has {int(offsets[k + 1] - offsets[k])} bytes, not "
+                f"{PANORAMA_BYTES} ({'x'.join(map(str, PANORAMA_SHAPE))} uint8); rebuild with "
+                "egonav-build-vm --force"
+            )
+        data = np.frombuffer(data_buf, np.uint8, PANORAMA_BYTES * len(chunk), int(offsets[0]))
+        view = data.reshape(len(chunk), *PANORAMA_SHAPE)
+        view.flags.writeable = False  # Arrow's memory: a caller's write would corrupt it
+        out.append(view)
+    if not out:
+        return np.zeros((0, *PANORAMA_SHAPE), np.uint8)
+    return out[0] if len(out) == 1 else np.concatenate(out)
+
+
+class _VmFile:
+    """One recording's vm partition: its index (frame_index, t_ns by row) read once, and the
+    row groups that hold each frame."""
+
+    def __init__(self, path: Path, recording_id: str) -> None:
+        self.where = f"recording {recording_id!r} ({path})"
+        self.file = pq.ParquetFile(path)
+        index = self.file.read(columns=["frame_index", "t_ns"])
+        self.frame_index = column_array(index, "frame_index").astype(np.int64)
+        self.t_ns = column_array(index, "t_ns").astype(np.int64)
+        md = self.file.metadata
+        sizes = [md.row_group(g).num_rows for g in range(md.num_row_groups)]
+        self.group_start = np.concatenate([[0], np.cumsum(sizes)]).astype(np.int64)
+
+    def rows(self, frame_indices: NDArray[np.int64]) -> NDArray[np.int64]:
+        """The row of each frame; KeyError naming the first frame without a panorama."""
+        order = np.argsort(self.frame_index, kind="stable")
+        at = np.searchsorted(self.frame_index, frame_indices, sorter=order)
+        at = np.minimum(at, len(order) - 1) if len(order) else at
+        rows = order[at] if len(order) else np.zeros(len(frame_indices), np.int64)
+        bad = (
+            np.ones(len(frame_indices), bool)
+            if not len(order)
+            else self.frame_index[rows] != frame_indices
+        )
+        if bad.any():
+            raise KeyError(
+                f"{self.where}: frame {int(frame_indices[np.argmax(bad)])} has no panorama"
+            )
+        return np.asarray(rows, np.int64)
+
+    def read_rows(self, rows: NDArray[np.int64]) -> NDArray[np.uint8]:
+        """Panoramas of these rows (any order), reading only their row groups."""
+        groups = np.unique(np.searchsorted(self.group_start, rows, side="right") - 1)
+        table = self.file.read_row_groups(groups.tolist(), columns=["panorama"])
+        views = panorama_views(table.column("panorama"), self.where)
+        # rows within the groups read: each group's rows are contiguous
+        starts = self.group_start[groups]
+        sizes = self.group_start[groups + 1] - starts
+        base = np.concatenate([[0], np.cumsum(sizes)[:-1]])
+        g = np.searchsorted(starts, rows, side="right") - 1
+        local = base[g] + rows - starts[g]
+        if len(local) == len(views) and np.array_equal(local, np.arange(len(views))):
+            return views
+        return views[local]
+
+
+class DatasetReader:
+    """Reads of one dataset folder (or a `Dataset`). Only recordings whose marker says done
+    are listed; any recording id can be asked for by name.
+
+    >>> r = DatasetReader("data/egonav")
+    >>> r.recordings(split="train")
+    >>> r.frames("walk_01")["position_m"]        # (N, 3)
+    >>> r.panorama("walk_01", 120)               # (5, 180, 360) uint8
+    """
+
+    def __init__(self, dataset: str | Path | Dataset) -> None:
+        self.dataset = dataset if isinstance(dataset, Dataset) else Dataset.open(dataset)
+        self._vm: dict[str, _VmFile] = {}
+        self._frames: dict[str, dict[str, NDArray[Any]]] = {}
+
+    # ------------------------------------------------------------ recordings
+    def recordings(self, split: str | None = ANY_SPLIT) -> list[str]:
+        """Done recordings, sorted; those of one split (`train`, `val`, `test`, or None for
+        recordings without one) when `split` names it."""
+        if split not in (*SPLITS, None, ANY_SPLIT):
+            raise DatasetError(
+                f"unknown split {split!r}; splits are {', '.join(SPLITS)} (or None for "
+                "recordings without one)"
+            )
+        markers = self.dataset.markers()
+        ids = [k for k, m in markers.items() if m.get("status") == "done"]
+        if split != ANY_SPLIT:
+            ids = [k for k in ids if markers[k].get("split") == split]
+        return sorted(ids)
+
+    def marker(self, recording_id: str) -> dict[str, Any]:
+        m = self.dataset.marker(recording_id)
+        if m is None or m.get("status") != "done":
+            raise KeyError(
+                f"recording {recording_id!r} is not in dataset {str(self.dataset.root)!r} "
+                f"(done: {', '.join(self.recordings()) or 'none'})"
+            )
+        return m
+
+    def split(self, recording_id: str) -> str | None:
+        split = self.marker(recording_id).get("split")
+        return str(split) if split is not None else None
+
+    # ------------------------------------------------------------ tables
+    def frames(self, recording_id: str) -> dict[str, NDArray[Any]]:
+        """The frames of one recording as numpy: `t_ns` (N,), `position_m` (N, 3),
+        `orientation_xyzw` (N, 4), `segment_id` (N,), `track_id` (N,), ... (read once)."""
+        if recording_id not in self._frames:
+            self.marker(recording_id)
+            path = self.dataset.table_path("frames", recording_id)
+            if not path.exists():
+                raise DatasetError(
+                    f"recording {recording_id!r}: its marker says done but {path} is missing; "
+                    "re-ingest it with egonav-ingest --force"
+                )
+            table = read_part(path)
+            self._frames[recording_id] = {n: column_array(table, n) for n in table.column_names}
+        return self._frames[recording_id]
+
+    def keyframes(self, recording_id: str, images: bool = False) -> dict[str, NDArray[Any]]:
+        """The keyframes of one recording as numpy; `T_world_camera` (K, 4, 4). With
+        `images`, the columns `color_jpeg`, `depth_png_mm`, `semantic_png` hold the encoded
+        bytes (JPEG, 16-bit PNG in mm, 8-bit PNG); `keyframe()` decodes one."""
+        self.marker(recording_id)
+        path = self.dataset.table_path("keyframes", recording_id)
+        if not path.exists():
+            cols = [f.name for f in KEYFRAMES_SCHEMA if images or f.name not in _IMAGE_COLUMNS]
+            return {
+                c: np.zeros((0, 4, 4) if c == "T_world_camera" else 0)
+                for c in cols
+                if c != "recording_id"
+            }
+        names = pq.ParquetFile(path).schema_arrow.names
+        cols = [c for c in names if images or c not in _IMAGE_COLUMNS]
+        table = read_part(path, cols)
+        out = {n: column_array(table, n) for n in table.column_names}
+        out["T_world_camera"] = out["T_world_camera"].reshape(-1, 4, 4)
+        return out
+
+    def keyframe(self, recording_id: str, keyframe_index: int) -> KeyframeImages:
+        """One keyframe, decoded (colour, depth in m, labels)."""
+        self.marker(recording_id)
+        path = self.dataset.table_path("keyframes", recording_id)
+        pf = pq.ParquetFile(path)
+        index = column_array(pf.read(columns=["keyframe_index"]), "keyframe_index")
+        hit = np.flatnonzero(index == keyframe_index)
+        if not len(hit):
+            raise KeyError(
+                f"recording {recording_id!r} has no keyframe {keyframe_index} "
+                f"({len(index)} keyframes)"
+            )
+        table = pf.read()
+        return keyframe_from_row(table, int(hit[0]), recording_id)
+
+    # ------------------------------------------------------------ panoramas
+    def has_panoramas(self, recording_id: str) -> bool:
+        return self.dataset.table_path("vm", recording_id).exists()
+
+    def _vm_file(self, recording_id: str) -> _VmFile:
+        if recording_id in self._vm:
+            return self._vm[recording_id]
+        marker = self.marker(recording_id)
+        path = self.dataset.table_path("vm", recording_id)
+        if not path.exists() or "vm" not in marker:
+            raise DatasetError(
+                f"recording {recording_id!r} has no visual memory (no {path.parent.name} in "
+                f"vm/); run egonav-build-vm {self.dataset.root}"
+            )
+        vm = _VmFile(path, recording_id)
+        self._check_vm(recording_id, vm, marker)
+        self._vm[recording_id] = vm
+        return vm
+
+    def _check_vm(self, rid: str, vm: _VmFile, marker: dict[str, Any]) -> None:
+        fix = f"rebuild it: egonav-build-vm {self.dataset.root} --force"
+        frames_path = self.dataset.table_path("frames", rid)
+        built_from = marker["vm"].get("frames_sha256")
+        if built_from is not None and built_from != file_sha256(frames_path):
+            raise DatasetError(
+                f"recording {rid!r}: its visual memory was built from other frames (the "
+                f"recording was ingested again since); {fix}"
+            )
+        f = self.frames(rid)
+        fi, ft = f["frame_index"].astype(np.int64), f["t_ns"].astype(np.int64)
+        if len(vm.frame_index) != len(fi):
+            raise DatasetError(
+                f"recording {rid!r}: vm/ holds {len(vm.frame_index)} panoramas for "
+                f"{len(fi)} frames; {fix}"
+            )
+        for name, a, b in (("frame_index", vm.frame_index, fi), ("t_ns", vm.t_ns, ft)):
+            if not np.array_equal(a, b):
+                k = int(np.argmax(a != b))
+                raise DatasetError(
+                    f"recording {rid!r}: vm/ row {k} has {name} {int(a[k])}, the frame there "
+                    f"has {int(b[k])}; {fix}"
+                )
+
+    def panorama(self, recording_id: str, frame_index: int) -> NDArray[np.uint8]:
+        """(5, 180, 360) uint8 panorama of one frame (R, G, B, D, S); KeyError if it has none."""
+        return self.panoramas(recording_id, [frame_index])[0]
+
+    def panoramas(
+        self, recording_id: str, frame_indices: Sequence[int] | NDArray[np.int64] | None = None
+    ) -> NDArray[np.uint8]:
+        """(K, 5, 180, 360) uint8 panoramas of these frames (all when None), in the order
+        asked; KeyError naming the first frame without one. Read-only views where possible."""
+        vm = self._vm_file(recording_id)
+        if frame_indices is None:
+            rows = np.arange(len(vm.frame_index), dtype=np.int64)
+        else:
+            rows = vm.rows(np.asarray(frame_indices, np.int64).reshape(-1))
+        if not len(rows):
+            return np.zeros((0, *PANORAMA_SHAPE), np.uint8)
+        return vm.read_rows(rows)
+
+    def iter_panoramas(
+        self, recording_ids: Sequence[str] | None = None
+    ) -> Iterator[tuple[str, NDArray[np.int64], NDArray[np.uint8]]]:
+        """Every panorama in storage order, a row group at a time: (recording_id,
+        frame_index (B,), panoramas (B, 5, 180, 360) uint8 read-only views). For sequential
+        passes (VAE training, latent caching)."""
+        for rid in self.recordings() if recording_ids is None else recording_ids:
+            vm = self._vm_file(rid)
+            for g in range(vm.file.metadata.num_row_groups):
+                table = vm.file.read_row_group(g, columns=["panorama"])
+                a, b = vm.group_start[g], vm.group_start[g + 1]
+                yield rid, vm.frame_index[a:b], panorama_views(table.column("panorama"), vm.where)
+
+
+def load_panoramas(
+    dataset: str | Path | Dataset,
+    recording_id: str,
+    frame_indices: Sequence[int] | NDArray[np.int64] | None = None,
+) -> NDArray[np.uint8]:
+    """(K, 5, 180, 360) uint8 panoramas of a recording (all frames, or those asked for);
+    KeyError for a frame without one."""
+    return DatasetReader(dataset).panoramas(recording_id, frame_indices)
