@@ -1,0 +1,379 @@
+"""Windows: the model's samples (SPEC §5), over one or several dataset folders.
+
+A window at frame t holds the `past_steps` states t-(P-1)k .. t and the `future_steps` states
+t+k .. t+Fk, all in the ego frame E(t), where k is the dataset's frames per model step
+(`fps / rate_hz`: 1 for the 20 Hz model on a 20 Hz dataset). A window never crosses a segment
+or a track: its frames are one contiguous run of equal `(track_id, segment_id)`. Recordings,
+not windows, are split into train / val / test: a recording's marker names its split where it
+has one (synthetic recordings, `egonav-ingest --split`); the others are assigned by a seeded
+hash of their id, so that adding a recording never moves another.
+
+With a latent cache (`LatentCache`) a window also holds the VM latent at t and the latents of
+the future frames; with `panoramas=True` it holds the (5, 180, 360) panorama at t.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import itertools
+import json
+import math
+from collections.abc import Callable, Iterator, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from numpy.typing import NDArray
+from scipy.spatial.transform import Rotation
+
+from egonav_data import SPLITS, DatasetReader
+
+from .config import ModelConfig
+from .errors import ConfigError, EgonavModelError
+
+__all__ = [
+    "LatentCache",
+    "RecordingKey",
+    "WindowError",
+    "WindowSpec",
+    "Windows",
+    "assign_splits",
+    "ego_states_batch",
+]
+
+SPLIT_FRACTIONS = (0.8, 0.1, 0.1)
+"""Shares of train, val and test for recordings whose marker names no split."""
+
+
+class WindowError(EgonavModelError):
+    """The data cannot give windows as configured (too short, no VM, not finite)."""
+
+
+@dataclass(frozen=True)
+class RecordingKey:
+    """A recording of one of the dataset folders a run reads."""
+
+    dataset: str
+    recording_id: str
+
+    def __str__(self) -> str:
+        return f"{self.recording_id} ({self.dataset})"
+
+
+@dataclass(frozen=True)
+class WindowSpec:
+    """Which frames a window takes: horizons in model steps, the model's rate, the stride
+    between windows (in model steps)."""
+
+    past_steps: int
+    future_steps: int
+    rate_hz: float
+    stride: int = 1
+
+    def __post_init__(self) -> None:
+        for name in ("past_steps", "future_steps", "stride"):
+            if getattr(self, name) < 1:
+                raise ConfigError(f"{name} must be at least 1, got {getattr(self, name)}")
+        if not (0 < self.rate_hz < math.inf):
+            raise ConfigError(f"rate_hz must be positive, got {self.rate_hz}")
+
+    @classmethod
+    def from_config(cls, cfg: ModelConfig) -> WindowSpec:
+        return cls(cfg.past_steps, cfg.future_steps, cfg.rate_hz, cfg.train.window_stride)
+
+    def frame_step(self, fps: float) -> int:
+        """Dataset frames per model step; a rate that does not divide the dataset's is refused."""
+        k = fps / self.rate_hz
+        if abs(k - round(k)) > 1e-6 or round(k) < 1:
+            raise ConfigError(
+                f"the model's rate_hz {self.rate_hz} does not divide the dataset's {fps} frames "
+                f"per second; use a rate of {fps} / n (e.g. {fps / max(1, round(k)):g})"
+            )
+        return round(k)
+
+    @property
+    def seconds(self) -> float:
+        """The span of one window: past and future, in seconds."""
+        return (self.past_steps + self.future_steps) / self.rate_hz
+
+
+def assign_splits(readers: Sequence[DatasetReader], seed: int = 0) -> dict[RecordingKey, str]:
+    """The split of every done recording of these datasets: its marker's where it has one,
+    else a seeded hash of its id into train / val / test at SPLIT_FRACTIONS."""
+    out = {}
+    edges = np.cumsum(SPLIT_FRACTIONS)
+    for reader in readers:
+        root = str(reader.dataset.root)
+        for rid in reader.recordings():
+            split = reader.split(rid)
+            if split is None:
+                h = hashlib.sha256(f"{seed}:{rid}".encode()).digest()
+                u = int.from_bytes(h[:8], "big") / 2**64
+                split = SPLITS[min(int(np.searchsorted(edges, u, side="right")), 2)]
+            out[RecordingKey(root, rid)] = split
+    return out
+
+
+def _yaw_frames(rot: NDArray[np.float64]) -> NDArray[np.float64]:
+    """(N, 3, 3) rotations of E in W: the yaw of each body rotation (N, 3, 3) alone."""
+    yaw = np.arctan2(rot[:, 1, 0], rot[:, 0, 0])
+    c, s = np.cos(yaw), np.sin(yaw)
+    r = np.zeros((len(yaw), 3, 3))
+    r[:, 0, 0], r[:, 0, 1], r[:, 1, 0], r[:, 1, 1], r[:, 2, 2] = c, -s, s, c, 1.0
+    return r
+
+
+def ego_states_batch(
+    position_m: NDArray[np.float64],
+    rotation: NDArray[np.float64],
+    origin_position_m: NDArray[np.float64],
+    origin_rotation: NDArray[np.float64],
+) -> NDArray[np.float64]:
+    """(B, T, 9) states in E of each window's origin: positions (B, T, 3) and body rotations
+    (B, T, 3, 3) in W; origins (B, 3) and (B, 3, 3) (body rotation at t)."""
+    r_we = _yaw_frames(origin_rotation)  # (B, 3, 3)
+    r_ew = np.transpose(r_we, (0, 2, 1))
+    pos = np.einsum("bij,btj->bti", r_ew, position_m - origin_position_m[:, None, :])
+    rot = np.einsum("bij,btjk->btik", r_ew, rotation)
+    return np.concatenate([pos, rot[..., :, 0], rot[..., :, 1]], axis=-1)
+
+
+class LatentCache:
+    """VM latents of every frame, per recording, made once per VAE: files
+    `<folder>/<vae_sha256[:16]>/<recording>.npy` (N, L) float32, with a json beside each that
+    names the VAE and the frames they were made from, so that neither a new VAE nor a
+    re-ingested recording ever reads stale latents."""
+
+    def __init__(
+        self,
+        folder: str | Path,
+        vae_sha256: str,
+        encode: Callable[[NDArray[np.uint8]], NDArray[np.float32]],
+        latent_dim: int,
+    ) -> None:
+        self.folder = Path(folder) / vae_sha256[:16]
+        self.vae_sha256 = vae_sha256
+        self.encode = encode
+        self.latent_dim = latent_dim
+        self._loaded: dict[RecordingKey, NDArray[np.float32]] = {}
+
+    def _paths(self, key: RecordingKey) -> tuple[Path, Path]:
+        tag = hashlib.sha256(key.dataset.encode()).hexdigest()[:8]
+        stem = f"{key.recording_id}-{tag}"
+        return self.folder / f"{stem}.npy", self.folder / f"{stem}.json"
+
+    def latents(self, reader: DatasetReader, key: RecordingKey) -> NDArray[np.float32]:
+        """(N, L) latents of the recording's frames, from the cache or encoded now."""
+        if key in self._loaded:
+            return self._loaded[key]
+        frames_sha = reader.marker(key.recording_id).get("vm", {}).get("frames_sha256")
+        stamp = {
+            "vae_sha256": self.vae_sha256,
+            "frames_sha256": frames_sha,
+            "frames": len(reader.frames(key.recording_id)["t_ns"]),
+        }
+        npy, meta = self._paths(key)
+        if npy.exists() and meta.exists():
+            try:
+                if json.loads(meta.read_text()) == stamp:
+                    arr = np.load(npy, allow_pickle=False)
+                    if arr.shape == (stamp["frames"], self.latent_dim):
+                        self._loaded[key] = arr
+                        return arr
+            except (OSError, ValueError):
+                pass  # unreadable: made again below
+        arr = np.empty((stamp["frames"], self.latent_dim), np.float32)
+        for _, fi, panos in reader.iter_panoramas([key.recording_id]):
+            arr[fi] = self.encode(panos)
+        self.folder.mkdir(parents=True, exist_ok=True)
+        tmp = npy.with_name(f".tmp-{npy.name}")
+        with tmp.open("wb") as f:
+            np.save(f, arr, allow_pickle=False)
+        tmp.replace(npy)
+        tmp_meta = meta.with_name(f".tmp-{meta.name}")
+        tmp_meta.write_text(json.dumps(stamp, sort_keys=True) + "\n")
+        tmp_meta.replace(meta)
+        self._loaded[key] = arr
+        return arr
+
+
+@dataclass
+class _Recording:
+    key: RecordingKey
+    reader: DatasetReader
+    position_m: NDArray[np.float64]
+    rotation: NDArray[np.float64]
+    latents: NDArray[np.float32] | None = None
+
+
+class Windows(torch.utils.data.Dataset[dict[str, Any]]):
+    """The windows of some recordings (one split of a run's datasets).
+
+    Items are dicts of numpy arrays: `past` (P, 9) and `future` (F, 9) float32 states in E(t);
+    with latents, `latent` (L,) at t and `future_latents` (F, L); with panoramas, `panorama`
+    (5, 180, 360) uint8 at t; and `recording` (index into `recordings`), `frame_index` (t).
+    `batch(indices)` builds a whole batch at once, vectorised.
+    """
+
+    def __init__(
+        self,
+        datasets: Sequence[str | Path | DatasetReader],
+        spec: WindowSpec,
+        split: str | None = "train",
+        *,
+        seed: int = 0,
+        latents: LatentCache | None = None,
+        panoramas: bool = False,
+        recordings: Sequence[RecordingKey] | None = None,
+    ) -> None:
+        self.spec = spec
+        self.readers: list[DatasetReader] = [_reader(d) for d in datasets]
+        self.splits = assign_splits(self.readers, seed)
+        by_root = {str(r.dataset.root): r for r in self.readers}
+        if recordings is None:
+            recordings = sorted(
+                (k for k, s in self.splits.items() if split is None or s == split),
+                key=lambda k: (k.dataset, k.recording_id),
+            )
+        self.latent_cache = latents
+        self.with_panoramas = panoramas
+        self.recordings: list[_Recording] = []
+        index: list[NDArray[np.int64]] = []
+        self.steps: list[int] = []
+        longest = (0.0, "")
+        for key in recordings:
+            reader = by_root[key.dataset]
+            k = spec.frame_step(float(reader.dataset.info.get("fps", 20.0)))
+            f = reader.frames(key.recording_id)
+            pos = np.asarray(f["position_m"], np.float64)
+            quat = np.asarray(f["orientation_xyzw"], np.float64)
+            _check_finite(key, pos, quat)
+            starts = _window_frames(f, k, spec)
+            run = _longest_run_s(f)
+            if run > longest[0]:
+                longest = (run, str(key))
+            if (panoramas or latents is not None) and not reader.has_panoramas(key.recording_id):
+                raise WindowError(
+                    f"recording {key} has no visual memory; run egonav-build-vm "
+                    f"{reader.dataset.root} (or train a model without panoramas)"
+                )
+            rec = _Recording(key, reader, pos, Rotation.from_quat(quat).as_matrix())
+            if latents is not None:
+                rec.latents = latents.latents(reader, key)
+            self.recordings.append(rec)
+            self.steps.append(k)
+            index.append(np.stack([np.full(len(starts), len(self.recordings) - 1), starts], 1))
+        self.index = np.concatenate(index) if index else np.zeros((0, 2), np.int64)
+        if recordings and not len(self.index):
+            raise WindowError(
+                f"no window of {spec.past_steps} past and {spec.future_steps} future steps at "
+                f"{spec.rate_hz:g} Hz fits in the {split or 'chosen'} recordings: one needs "
+                f"{spec.seconds:g} s of continuous tracking, and the longest segment is "
+                f"{longest[0]:.2f} s ({longest[1]}); record longer walks or shorten the horizons"
+            )
+
+    def __len__(self) -> int:
+        return len(self.index)
+
+    def __getitem__(self, i: int) -> dict[str, Any]:
+        b = self.batch([i])
+        return {k: v[0] if isinstance(v, np.ndarray) else v for k, v in b.items()}
+
+    def batch(self, indices: Sequence[int] | NDArray[np.int64]) -> dict[str, NDArray[Any]]:
+        """A batch of windows as stacked arrays (see the class docstring), vectorised per
+        recording."""
+        idx = np.asarray(indices, np.int64).reshape(-1)
+        p, f = self.spec.past_steps, self.spec.future_steps
+        out: dict[str, NDArray[Any]] = {
+            "past": np.empty((len(idx), p, 9), np.float32),
+            "future": np.empty((len(idx), f, 9), np.float32),
+            "recording": self.index[idx, 0],
+            "frame_index": self.index[idx, 1],
+        }
+        if self.latent_cache is not None:
+            dim = self.latent_cache.latent_dim
+            out["latent"] = np.empty((len(idx), dim), np.float32)
+            out["future_latents"] = np.empty((len(idx), f, dim), np.float32)
+        if self.with_panoramas:
+            out["panorama"] = np.empty((len(idx), 5, 180, 360), np.uint8)
+        for r in np.unique(out["recording"]):
+            sel = np.flatnonzero(out["recording"] == r)
+            rec, k = self.recordings[int(r)], self.steps[int(r)]
+            t = out["frame_index"][sel]
+            frames = t[:, None] + k * np.arange(-(p - 1), f + 1)[None, :]  # (B, P + F)
+            states = ego_states_batch(
+                rec.position_m[frames], rec.rotation[frames], rec.position_m[t], rec.rotation[t]
+            )
+            out["past"][sel] = states[:, :p]
+            out["future"][sel] = states[:, p:]
+            if rec.latents is not None:
+                out["latent"][sel] = rec.latents[t]
+                out["future_latents"][sel] = rec.latents[frames[:, p:]]
+            if self.with_panoramas:
+                out["panorama"][sel] = rec.reader.panoramas(rec.key.recording_id, t)
+        return out
+
+    def iter_batches(
+        self, batch_size: int, shuffle: bool, generator: np.random.Generator | None = None
+    ) -> Iterator[dict[str, NDArray[Any]]]:
+        """Batches over every window once (the last one may be short)."""
+        order = np.arange(len(self))
+        if shuffle:
+            (generator or np.random.default_rng()).shuffle(order)
+        for s in range(0, len(order), batch_size):
+            yield self.batch(order[s : s + batch_size])
+
+    def state_sample(self, max_windows: int = 20_000, seed: int = 0) -> dict[str, NDArray[Any]]:
+        """Past and future states (and latents) of up to `max_windows` windows, spread evenly:
+        what normalisation statistics are fitted on."""
+        n = len(self)
+        pick = np.unique(np.linspace(0, n - 1, min(n, max_windows)).round().astype(np.int64))
+        keep = ("past", "future", "latent", "future_latents")
+        parts = [self.batch(pick[s : s + 4096]) for s in range(0, len(pick), 4096)]
+        return {k: np.concatenate([b[k] for b in parts]) for k in keep if k in parts[0]}
+
+
+def _reader(d: str | Path | DatasetReader) -> DatasetReader:
+    """A reader for a dataset folder; a reader (or one with its methods) as it is."""
+    return d if not isinstance(d, str | Path) else DatasetReader(d)
+
+
+def _check_finite(key: RecordingKey, pos: NDArray[np.float64], quat: NDArray[np.float64]) -> None:
+    bad = ~(np.isfinite(pos).all(axis=1) & np.isfinite(quat).all(axis=1))
+    if bad.any():
+        raise WindowError(
+            f"recording {key}: frame {int(np.argmax(bad))} has a non-finite pose "
+            f"({int(bad.sum())} frames in all); re-ingest the recording"
+        )
+
+
+def _runs(f: dict[str, NDArray[Any]]) -> list[tuple[int, int]]:
+    """[start, end) of each run of frames with equal (track_id, segment_id) and rising t_ns."""
+    seg = np.asarray(f["segment_id"], np.int64)
+    track = np.asarray(f.get("track_id", np.zeros_like(seg)), np.int64)
+    t = np.asarray(f["t_ns"], np.int64)
+    if len(seg) == 0:
+        return []
+    cut = np.flatnonzero((seg[1:] != seg[:-1]) | (track[1:] != track[:-1]) | (t[1:] <= t[:-1]))
+    edges = np.concatenate([[0], cut + 1, [len(seg)]])
+    return [(int(a), int(b)) for a, b in itertools.pairwise(edges)]
+
+
+def _window_frames(f: dict[str, NDArray[Any]], k: int, spec: WindowSpec) -> NDArray[np.int64]:
+    """The frames t that have P-1 past and F future model steps inside their run, every
+    `stride` model steps."""
+    out = []
+    before, after = (spec.past_steps - 1) * k, spec.future_steps * k
+    for a, b in _runs(f):
+        first, last = a + before, b - 1 - after
+        if last >= first:
+            out.append(np.arange(first, last + 1, spec.stride * k, dtype=np.int64))
+    return np.concatenate(out) if out else np.zeros(0, np.int64)
+
+
+def _longest_run_s(f: dict[str, NDArray[Any]]) -> float:
+    t = np.asarray(f["t_ns"], np.int64)
+    runs = _runs(f)
+    return max(((t[b - 1] - t[a]) / 1e9 for a, b in runs), default=0.0)

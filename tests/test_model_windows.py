@@ -1,0 +1,167 @@
+"""Windows of SPEC §5: states in E(t), never across a segment or track, rates and horizons
+from the config, splits by recording, clear refusals."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from types import SimpleNamespace
+from typing import Any
+
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+
+from egonav_data import DatasetReader, ego_frame
+from egonav_model.ego import to_ego_states
+from egonav_model.windows import (
+    LatentCache,
+    RecordingKey,
+    WindowError,
+    Windows,
+    WindowSpec,
+    assign_splits,
+)
+
+
+class FakeReader:
+    """The parts of DatasetReader that windows use, over frames the test makes."""
+
+    def __init__(self, frames: dict[str, dict[str, Any]], splits: dict[str, str | None], fps=20.0):
+        self._frames = frames
+        self._splits = splits
+        self.dataset = SimpleNamespace(root=Path("/fake"), info={"fps": fps})
+
+    def recordings(self) -> list[str]:
+        return sorted(self._frames)
+
+    def split(self, rid: str) -> str | None:
+        return self._splits.get(rid)
+
+    def frames(self, rid: str) -> dict[str, Any]:
+        return self._frames[rid]
+
+    def has_panoramas(self, rid: str) -> bool:
+        return False
+
+
+def _walk(n: int, seed: int = 0, segments: list[int] | None = None, fps: float = 20.0) -> dict:
+    rng = np.random.default_rng(seed)
+    yaw = np.cumsum(rng.normal(0, 0.05, n))
+    pos = np.cumsum(np.stack([np.cos(yaw), np.sin(yaw), rng.normal(0, 0.01, n)], 1), 0) * 0.07
+    rot = Rotation.from_euler(
+        "zyx", np.stack([yaw, rng.normal(0, 0.05, n), rng.normal(0, 0.05, n)], 1)
+    )
+    seg = np.zeros(n, np.int32) if segments is None else np.asarray(segments, np.int32)
+    return {
+        "t_ns": (np.arange(n) * (1e9 / fps)).astype(np.int64),
+        "frame_index": np.arange(n, dtype=np.int32),
+        "segment_id": seg,
+        "track_id": np.zeros(n, np.int32),
+        "position_m": pos,
+        "orientation_xyzw": rot.as_quat(),
+    }
+
+
+def test_states_are_those_of_the_ego_frame_at_t() -> None:
+    f = _walk(260)
+    w = Windows([FakeReader({"a": f}, {"a": "train"})], WindowSpec(100, 100, 20.0))
+    assert len(w) == 260 - 199
+    for i in (0, 17, len(w) - 1):
+        item = w[i]
+        t = int(item["frame_index"])
+        t_we = ego_frame(f["position_m"][t], f["orientation_xyzw"][t])
+        want = to_ego_states(
+            f["position_m"][t - 99 : t + 101], f["orientation_xyzw"][t - 99 : t + 101], t_we
+        )
+        np.testing.assert_allclose(item["past"], want[:100], atol=1e-5)
+        np.testing.assert_allclose(item["future"], want[100:], atol=1e-5)
+        np.testing.assert_allclose(item["past"][-1, :3], 0, atol=1e-6)  # origin at t
+    batch = w.batch([0, 17])
+    np.testing.assert_allclose(batch["future"][1], w[17]["future"])
+
+
+def test_windows_never_cross_a_segment_or_a_track() -> None:
+    seg = [0] * 230 + [1] * 150 + [2] * 210
+    f = _walk(len(seg), segments=seg)
+    f["track_id"] = np.asarray([0] * 380 + [1] * 210, np.int32)
+    w = Windows([FakeReader({"a": f}, {"a": "train"})], WindowSpec(100, 100, 20.0))
+    t = w.index[:, 1]
+    # segment 0: 230 frames -> 31 windows; segment 1 is too short; track 1: 210 -> 11
+    assert len(w) == 31 + 11
+    for ti in t:
+        span = np.arange(ti - 99, ti + 101)
+        assert len(set(np.asarray(seg)[span])) == 1 and len(set(f["track_id"][span])) == 1
+
+
+def test_rate_horizons_and_stride_come_from_the_spec() -> None:
+    f = _walk(400)
+    w = Windows([FakeReader({"a": f}, {"a": "train"})], WindowSpec(8, 12, 2.5, stride=2))
+    k = 8  # 20 Hz frames per 2.5 Hz step
+    assert w.steps == [k]
+    first = 7 * k
+    np.testing.assert_array_equal(w.index[:3, 1], [first, first + 2 * k, first + 4 * k])
+    item = w[1]
+    assert item["past"].shape == (8, 9) and item["future"].shape == (12, 9)
+    t = int(item["frame_index"])
+    t_we = ego_frame(f["position_m"][t], f["orientation_xyzw"][t])
+    frames = t + k * np.arange(1, 13)
+    want = to_ego_states(f["position_m"][frames], f["orientation_xyzw"][frames], t_we)
+    np.testing.assert_allclose(item["future"], want, atol=1e-5)
+    with pytest.raises(Exception, match="does not divide"):
+        Windows([FakeReader({"a": f}, {"a": "train"})], WindowSpec(8, 12, 3.0))
+
+
+def test_splits_are_by_recording_seeded_and_stable() -> None:
+    frames = {f"r{i:03d}": _walk(10) for i in range(200)}
+    named = {"r000": "test", "r001": "val"}
+    splits = assign_splits([FakeReader(frames, named)], seed=3)
+    assert splits[RecordingKey("/fake", "r000")] == "test"
+    assert splits[RecordingKey("/fake", "r001")] == "val"
+    shares = {s: sum(v == s for v in splits.values()) / 200 for s in ("train", "val", "test")}
+    assert 0.7 < shares["train"] < 0.9 and 0.03 < shares["val"] < 0.18
+    fewer = assign_splits([FakeReader(dict(list(frames.items())[:50]), named)], seed=3)
+    assert all(splits[k] == v for k, v in fewer.items())  # adding recordings moves none
+    other = assign_splits([FakeReader(frames, named)], seed=4)
+    assert other != splits
+
+
+def test_too_short_recordings_say_how_many_seconds_are_needed() -> None:
+    f = _walk(150)
+    with pytest.raises(WindowError, match=r"needs 10 s .* longest segment is 7.45 s"):
+        Windows([FakeReader({"a": f}, {"a": "train"})], WindowSpec(100, 100, 20.0))
+
+
+def test_nan_in_the_data_names_the_recording_and_frame() -> None:
+    f = _walk(300)
+    f["position_m"][123, 1] = np.nan
+    with pytest.raises(WindowError, match=r"recording a \(/fake\): frame 123 has a non-finite"):
+        Windows([FakeReader({"a": f}, {"a": "train"})], WindowSpec(100, 100, 20.0))
+
+
+def test_latents_are_cached_per_vae_and_never_stale(built_dataset: Path, tmp_path: Path) -> None:
+    reader = DatasetReader(built_dataset)
+    calls = []
+
+    def encode(tag: float):
+        def f(panos: np.ndarray) -> np.ndarray:
+            calls.append(len(panos))
+            return np.repeat(panos[:, 3, 90, 180:182].astype(np.float32) + tag, 2, axis=1)
+
+        return f
+
+    spec = WindowSpec(20, 20, 20.0)
+    cache = LatentCache(tmp_path, "a" * 64, encode(0.0), 4)
+    w = Windows([reader], spec, "train", latents=cache)
+    n = len(reader.frames("walk")["t_ns"])
+    assert sum(calls) == n
+    item = w[5]
+    t = int(item["frame_index"])
+    np.testing.assert_array_equal(item["latent"][:2], reader.panorama("walk", t)[3, 90, 180:182])
+    np.testing.assert_array_equal(
+        item["future_latents"][0, :2], reader.panorama("walk", t + 1)[3, 90, 180:182]
+    )
+    Windows([reader], spec, "train", latents=LatentCache(tmp_path, "a" * 64, encode(0.0), 4))
+    assert sum(calls) == n  # read from the cache
+    w2 = Windows([reader], spec, "train", latents=LatentCache(tmp_path, "b" * 64, encode(1.0), 4))
+    assert sum(calls) == 2 * n  # another VAE: encoded again
+    np.testing.assert_array_equal(w2[5]["latent"], item["latent"] + 1.0)
