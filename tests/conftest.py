@@ -102,3 +102,33 @@ def copy_dataset(src: Path, dst: Path) -> Path:
 
     shutil.copytree(src, dst)
     return dst
+
+
+@pytest.fixture(scope="session")
+def split_dataset(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """Three 8 s synthetic walks, one each of train, val and test, 64x48, ingested with their
+    visual memory built from ground-truth classes. Read-only."""
+    from egonav_data import ingest
+    from egonav_data.pipeline.build_vm import VmConfig, build_vm
+
+    folder = tmp_path_factory.mktemp("splits")
+    recs = []
+    for split, seed in (("train", 1), ("val", 2), ("test", 3)):
+        cfg = SynthConfig(duration_s=8.0, width=64, height=48, seed=seed, split=split)
+        write_synthetic_recording(folder / f"{split}.mcap", cfg)
+        recs.append(folder / f"{split}.mcap")
+    assert ingest(recs, folder / "ds").ok
+    assert build_vm(folder / "ds", VmConfig(segmenter="groundtruth")).ok
+    return folder / "ds"
+
+
+SHORT_TOML = """
+base = "tiny"
+past_steps = 20
+future_steps = 20
+[train]
+checkpoint_every = 5
+val_every = 5
+batch_size = 8
+"""
+"""A tiny model over 1 s + 1 s windows, checkpointed every 5 steps: for training tests."""
