@@ -19,15 +19,14 @@ from egonav_data.stages.semantics import GeometricSegmenter
 from egonav_data.synth import SynthConfig, write_synthetic_recording
 
 from .conftest import real, snapshot
+from .rigs import ingested_walk
 
 
 @pytest.fixture(scope="module")
 def walk_dataset(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    folder = tmp_path_factory.mktemp("vm")
-    rec = folder / "walk.mcap"
-    write_synthetic_recording(rec, SynthConfig(duration_s=12.0, width=160, height=96, seed=2))
-    assert ingest([rec], folder / "ds").ok
-    return folder / "ds"
+    return ingested_walk(
+        tmp_path_factory.mktemp("vm"), duration_s=12.0, width=160, height=96, seed=2
+    )
 
 
 def test_a_panorama_for_every_frame_and_labelled_keyframes(walk_dataset: Path) -> None:

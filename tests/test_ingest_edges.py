@@ -12,9 +12,7 @@ from mcap.writer import Writer as McapWriter
 from egonav_data import Dataset, IngestConfig, ingest, load_frames, load_keyframes
 from egonav_data.recording.writers import Messages, RecordingWriter
 
-T0 = 1_700_000_000_000_000_000
-OPT = np.array([-0.5, 0.5, -0.5, 0.5])
-IDENT = np.array([0.0, 0.0, 0.0, 1.0])
+from .rigs import IDENT, T0, add_odom, camera_rig
 
 
 def _rig(
@@ -25,32 +23,13 @@ def _rig(
     info: bool = True,
     extra=None,
 ) -> Path:
-    with RecordingWriter(path, "mcap") as w:
+    with camera_rig(path) as w:
         m = w.msgs
-        w.add(
-            "/tf_static",
-            "tf2_msgs/msg/TFMessage",
-            T0,
-            m.tf(T0, [("base_link", "cam", np.zeros(3), OPT)]),
-        )
         events = [(t, "pose") for t in pose_times_s] + [(t, "img") for t in image_times_s]
         for t_s, kind in sorted(events):
             t = T0 + round(t_s * 1e9)
             if kind == "pose":
-                w.add(
-                    "/odom",
-                    "nav_msgs/msg/Odometry",
-                    t,
-                    m.odometry(
-                        t,
-                        "odom",
-                        "base_link",
-                        np.array([x_of_t(t_s), 0, 1.2]),
-                        IDENT,
-                        np.zeros(3),
-                        np.zeros(3),
-                    ),
-                )
+                add_odom(w, t, np.array([x_of_t(t_s), 0, 1.2]))
             else:
                 if info:
                     w.add(

@@ -11,12 +11,10 @@ import pytest
 
 from egonav_data import Dataset, IngestConfig, ingest, load_keyframes
 from egonav_data.errors import ConfigError
-from egonav_data.recording.writers import RecordingWriter
 from egonav_data.store.layout import decode_color_jpeg
 
-T0 = 1_700_000_000_000_000_000
-OPT = np.array([-0.5, 0.5, -0.5, 0.5])
-IDENT = np.array([0.0, 0.0, 0.0, 1.0])
+from .rigs import T0, add_odom, camera_rig
+
 SPEED = 2.0  # m/s along x: a keyframe every half second
 DURATION_S = 5.0
 # depth at 10 Hz, 24 ms after the grid's 50 ms ticks; for each, two colour images: A 34 ms
@@ -33,22 +31,14 @@ def _write(path: Path) -> Path:
         events.append((t - 0.034, "color", A_VALUE))
         if n < NO_B_FROM:
             events.append((t + 0.012, "color", B_VALUE))
-    with RecordingWriter(path, "mcap") as w:
+    with camera_rig(path) as w:
         m = w.msgs
-        w.add(
-            "/tf_static",
-            "tf2_msgs/msg/TFMessage",
-            T0,
-            m.tf(T0, [("base_link", "cam", np.zeros(3), OPT)]),
-        )
         info = m.camera_info(T0, "cam", 32, 24, 30.0, 30.0, 16.0, 12.0)
         w.add("/camera/color/camera_info", "sensor_msgs/msg/CameraInfo", T0, info)
         for t_s, kind, value in sorted(events):
             t = T0 + round(t_s * 1e9)
             if kind == "pose":
-                p = np.array([SPEED * t_s, 0.0, 1.2])
-                odom = m.odometry(t, "odom", "base_link", p, IDENT, np.zeros(3), np.zeros(3))
-                w.add("/odom", "nav_msgs/msg/Odometry", t, odom)
+                add_odom(w, t, np.array([SPEED * t_s, 0.0, 1.2]))
             elif kind == "color":
                 img = m.image(t, "cam", np.full((24, 32, 3), value, np.uint8), "rgb8")
                 w.add("/camera/color/image_raw", "sensor_msgs/msg/Image", t, img)

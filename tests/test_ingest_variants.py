@@ -9,12 +9,11 @@ import numpy as np
 from mcap.writer import Writer as McapWriter
 
 from egonav_data import Dataset, ingest, load_frames, load_keyframes
-from egonav_data.recording.writers import Messages, RecordingWriter
+from egonav_data.recording.writers import Messages
 from egonav_data.stages.depth import decode_depth_png
 from egonav_data.store.layout import decode_color_jpeg
 
-T0 = 1_700_000_000_000_000_000
-OPT = np.array([-0.5, 0.5, -0.5, 0.5])  # optical frame looking along +x of base_link
+from .rigs import OPT, T0, add_odom, camera_rig
 
 
 def _walk(n: int = 300, hz: float = 100.0) -> list[tuple[int, np.ndarray]]:
@@ -96,23 +95,10 @@ def test_compressed_colour_and_depth_and_joint_states(tmp_path: Path) -> None:
     ok2, png = cv2.imencode(".png", depth)
     assert ok and ok2
     names = ["hip_l", "knee_l", "hip_r", "knee_r"]
-    with RecordingWriter(path, "mcap") as w:
+    with camera_rig(path) as w:
         m = w.msgs
-        w.add(
-            "/tf_static",
-            "tf2_msgs/msg/TFMessage",
-            T0,
-            m.tf(T0, [("base_link", "cam", np.zeros(3), OPT)]),
-        )
         for i, (t, p) in enumerate(_walk()):
-            w.add(
-                "/odom",
-                "nav_msgs/msg/Odometry",
-                t,
-                m.odometry(
-                    t, "odom", "base_link", p, np.array([0, 0, 0, 1.0]), np.zeros(3), np.zeros(3)
-                ),
-            )
+            add_odom(w, t, p)
             w.add(
                 "/joint_states",
                 "sensor_msgs/msg/JointState",

@@ -21,6 +21,7 @@ from egonav_data.stages.semantics import LabelMap, make_segmenter
 from egonav_data.synth import SynthConfig, write_synthetic_recording
 
 from .conftest import snapshot
+from .rigs import ingested_walk
 
 # four model classes: "red", "green", "blue" by the strongest channel, "dark" below all
 MAP = {
@@ -103,11 +104,9 @@ def models(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
 
 @pytest.fixture(scope="module")
 def walk(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    folder = tmp_path_factory.mktemp("segwalk")
-    rec = folder / "walk.mcap"
-    write_synthetic_recording(rec, SynthConfig(duration_s=5.0, width=96, height=64, seed=3))
-    assert ingest([rec], folder / "ds").ok
-    return folder / "ds"
+    return ingested_walk(
+        tmp_path_factory.mktemp("segwalk"), duration_s=5.0, width=96, height=64, seed=3
+    )
 
 
 def test_the_shipped_ade20k_map() -> None:
