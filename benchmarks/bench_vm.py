@@ -1,6 +1,7 @@
 """Visual-memory speed on one core: panoramas per second from a 5 s window of 848x480
-keyframes, by stage, and the whole egonav-build-vm (geometric segmenter) on a 60 s recording,
-as x real time.
+keyframes, by stage, the share of a full render's pixels (every valid depth pixel) that the
+thinned window fills with the same depth code within one, and the whole egonav-build-vm
+(geometric segmenter) on a 60 s recording, as x real time.
 
 Uses the ingest benchmark's recording (bench_out/walk_848x480_60s_a.mcap; run
 benchmarks/bench_ingest.py first, or pass --recording). Targets: at least 400 panoramas/s
@@ -44,8 +45,8 @@ def main() -> None:
     from egonav_data.geometry import ego_frame, invert
     from egonav_data.pipeline.build_vm import VmConfig, _keyframe_at, _lift_range, build_vm
     from egonav_data.stages.memory import KeyframeWindow
-    from egonav_data.stages.panorama import Renderer
-    from egonav_data.stages.pointcloud import backproject
+    from egonav_data.stages.panorama import RenderCloud, Renderer, _folded
+    from egonav_data.stages.pointcloud import Thinning, backproject, distance_to_box
     from egonav_data.stages.semantics import GeometricSegmenter
 
     ds = ROOT / "bench_out/vm_ds"
@@ -63,20 +64,24 @@ def main() -> None:
     t_mid = int(f_t[mid])
     window_kf = [i for i in range(kf.num_rows) if t_mid - 5e9 < t[i] <= t_mid]
     origin = np.asarray(kf.column("T_world_camera")[0].as_py())[[3, 7, 11]]
-    memory = KeyframeWindow(5.0, 32, 0.05, origin)
-    stages: dict[str, list[float]] = {"decode": [], "segment": [], "backproject": [], "voxel": []}
+    cfg = VmConfig(segmenter="geometric")
+    memory = KeyframeWindow(5.0, 32, Thinning(cfg.cell_deg, cfg.voxel_m, tuple(origin)))
+    stages: dict[str, list[float]] = {"decode": [], "segment": [], "backproject": [], "thin": []}
     raw_points = 0
+    every_point = []  # the window's keyframes, every valid pixel: the full render's points
     for i in window_kf:
         a = time.perf_counter()
         k = _keyframe_at(kf, i)
         b = time.perf_counter()
         labels = seg(k)
         c = time.perf_counter()
-        stride = max(1, round(k.camera.width / 424))
-        depth_m = _lift_range(k, f_t, frames["position_m"], 5_000_000_000, 10.0)
-        cloud = backproject(k.depth_m, k.camera, k.t_world_camera, k.rgb, labels, depth_m, stride)
+        span = (0, len(f_t))
+        depth_m, lo, hi = _lift_range(k, f_t, frames["position_m"], span, 5_000_000_000, 10.0)
+        cloud = backproject(k.depth_m, k.camera, k.t_world_camera, k.rgb, labels, depth_m)
         d = time.perf_counter()
-        kept = memory.add(k.index, k.t_ns, cloud)
+        near = distance_to_box(cloud.points_m, lo, hi)
+        kept = memory.add(k.index, k.t_ns, cloud.take(near <= 10.0), near[near <= 10.0])
+        every_point.append(backproject(k.depth_m, k.camera, k.t_world_camera).points_m)
         e = time.perf_counter()
         raw_points += len(kept)
         for name, dt in zip(stages, (b - a, c - b, d - c, e - d), strict=True):
@@ -94,23 +99,35 @@ def main() -> None:
     for _ in range(3):
         for t_ew in poses:
             a = time.perf_counter()
-            renderer.render(cloud_w, t_ew, 10.0)
+            renderer.render(cloud_w, t_ew, 10.0, fill=cfg.fill_holes)
             times.append(time.perf_counter() - a)
     lin = np.empty(renderer.block, np.int64)
-    d2 = np.empty(renderer.block)
+    d2 = np.empty(renderer.block, np.float32)
     for t_ew in poses:  # the per-point geometry alone: transform, column, row, range
         a = time.perf_counter()
+        t_off = _folded(cloud_w.origin_m, t_ew)
         for s in range(0, len(cloud_w), renderer.block):
             e = min(len(cloud_w), s + renderer.block)
-            renderer._pixels(cloud_w.xyz[:, s:e], t_ew, 10.0, lin[: e - s], d2[: e - s])
+            renderer._pixels(cloud_w.xyz[:, s:e], t_off, 10.0, lin[: e - s], d2[: e - s])
         pixel_times.append(time.perf_counter() - a)
+    # fill share: of the pixels a render of every valid depth pixel fills, those the
+    # thinned window fills with the same depth code within one (|dD| <= 1)
+    full = RenderCloud.from_arrays(np.concatenate(every_point), origin_m=origin)
+    full_renderer, same, filled, ours, extra = Renderer(), 0, 0, 0, 0
+    for t_ew in poses[::5]:
+        want = full_renderer.render(full, t_ew, 10.0)[3].astype(int)
+        got = renderer.render(cloud_w, t_ew, 10.0, fill=cfg.fill_holes)[3].astype(int)
+        filled += int(np.count_nonzero(want != 255))
+        ours += int(np.count_nonzero(got != 255))
+        extra += int(np.count_nonzero((want == 255) & (got != 255)))
+        same += int(np.count_nonzero((want != 255) & (got != 255) & (abs(got - want) <= 1)))
     per_pano = statistics.median(times)
     per_pixels = statistics.median(pixel_times)
     builds, stage_s = [], []
     for _ in range(args.repeats):
         shutil.rmtree(ds / "vm", ignore_errors=True)
         a = time.perf_counter()
-        report = build_vm(ds, VmConfig(segmenter="geometric"), force=True)
+        report = build_vm(ds, cfg, force=True)
         builds.append(time.perf_counter() - a)
         assert report.ok, report.summary()
         stage_s.append(report.recordings[0].stages)
@@ -120,8 +137,11 @@ def main() -> None:
     result = {
         "cores": args.cores,
         "window_keyframes": len(window_kf),
-        "points_per_keyframe_after_voxel": raw_points / max(len(window_kf), 1),
+        "points_per_keyframe_after_thinning": raw_points / max(len(window_kf), 1),
         "points_in_window": len(cloud_w),
+        "points_in_window_every_pixel": len(full),
+        "fill_share_vs_full_render": same / max(filled, 1),
+        "filled_where_full_render_is_empty": extra / max(ours, 1),
         "panoramas_per_s": 1.0 / per_pano,
         "per_panorama_ms": {
             "geometry": 1000 * per_pixels,

@@ -10,6 +10,8 @@ from typing import Any, TypeVar
 import click
 
 from egonav_data.errors import ConfigError, DatasetError, EgonavDataError
+from egonav_model.errors import CheckpointError, EgonavModelError, ShapeError
+from egonav_model.errors import ConfigError as ModelConfigError
 
 EXIT_OK, EXIT_FAILED, EXIT_USAGE = 0, 1, 2
 F = TypeVar("F", bound=Callable[..., Any])
@@ -27,9 +29,9 @@ def handle_errors(fn: F) -> F:
     def wrapper(*args: Any, **kwargs: Any) -> Any:
         try:
             return fn(*args, **kwargs)
-        except (ConfigError, DatasetError) as exc:
+        except (ConfigError, DatasetError, ModelConfigError, CheckpointError, ShapeError) as exc:
             fail(str(exc), EXIT_USAGE)
-        except EgonavDataError as exc:
+        except (EgonavDataError, EgonavModelError) as exc:
             fail(str(exc), EXIT_FAILED)
         except KeyboardInterrupt:
             fail(

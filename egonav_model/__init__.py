@@ -1,10 +1,89 @@
-"""EgoNav model: windows of ego-frame states and visual memory, the VAE, the diffusion model.
+"""EgoNav model: the ego frame and states, the panorama VAE, the trajectory diffusion model.
 
-Built so far: the ego frame E(t) and the 9-number state of SPEC §5 (`egonav_model.ego`).
+The ego-frame helpers (`egonav_model.ego`) lean on `egonav_data`; they are imported on first
+use, so that the model core (config, VAE, UNet, samplers, checkpoints) imports without it.
 """
 
 from __future__ import annotations
 
-from .ego import ego_frame, ortho6d_to_rotation, to_ego_states
+from typing import Any
 
-__all__ = ["ego_frame", "ortho6d_to_rotation", "to_ego_states"]
+from .checkpoint import (
+    Checkpoint,
+    load_checkpoint,
+    load_into,
+    load_optimizer_state,
+    optimizer_path,
+    save_checkpoint,
+)
+from .config import (
+    CONFIG_NAMES,
+    NUM_CLASSES,
+    PANORAMA_SHAPE,
+    VARIANTS,
+    DiffusionConfig,
+    ModelConfig,
+    TrainConfig,
+    UNetConfig,
+    VAEConfig,
+    load_config,
+    model_config,
+    named_config,
+)
+from .diffusion import EMA, TrajectoryDiffusion
+from .errors import CheckpointError, ConfigError, EgonavModelError, ShapeError
+from .normalize import Normalizer
+from .schedulers import SAMPLERS, DDIMSampler, DDPMSampler, HybridSampler, Sampler, make_sampler
+from .unet1d import ConditionalUnet1D
+from .vae import PanoramaVAE, VAELoss, panorama_to_input
+
+__all__ = [
+    "CONFIG_NAMES",
+    "EMA",
+    "NUM_CLASSES",
+    "PANORAMA_SHAPE",
+    "SAMPLERS",
+    "VARIANTS",
+    "Checkpoint",
+    "CheckpointError",
+    "ConditionalUnet1D",
+    "ConfigError",
+    "DDIMSampler",
+    "DDPMSampler",
+    "DiffusionConfig",
+    "EgonavModelError",
+    "HybridSampler",
+    "ModelConfig",
+    "Normalizer",
+    "PanoramaVAE",
+    "Sampler",
+    "ShapeError",
+    "TrainConfig",
+    "TrajectoryDiffusion",
+    "UNetConfig",
+    "VAEConfig",
+    "VAELoss",
+    "ego_frame",
+    "load_checkpoint",
+    "load_config",
+    "load_into",
+    "load_optimizer_state",
+    "make_sampler",
+    "model_config",
+    "named_config",
+    "optimizer_path",
+    "ortho6d_to_rotation",
+    "panorama_to_input",
+    "save_checkpoint",
+    "to_ego_states",
+]
+
+_EGO = ("ego_frame", "ortho6d_to_rotation", "to_ego_states")
+
+
+def __getattr__(name: str) -> Any:
+    if name in _EGO:
+        from . import ego
+
+        return getattr(ego, name)
+    raise AttributeError(f"module 'egonav_model' has no attribute {name!r}")

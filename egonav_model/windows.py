@@ -31,7 +31,7 @@ from scipy.spatial.transform import Rotation
 from egonav_data import SPLITS, DatasetReader
 
 from .config import ModelConfig
-from .errors import ConfigError, EgonavModelError
+from .errors import ConfigError
 
 __all__ = [
     "LatentCache",
@@ -47,11 +47,11 @@ SPLIT_FRACTIONS = (0.8, 0.1, 0.1)
 """Shares of train, val and test for recordings whose marker names no split."""
 
 
-class WindowError(EgonavModelError):
+class WindowError(ConfigError):
     """The data cannot give windows as configured (too short, no VM, not finite)."""
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, order=True)
 class RecordingKey:
     """A recording of one of the dataset folders a run reads."""
 

@@ -8,6 +8,10 @@ import pytest
 from egonav_data.stages.panorama import (
     COLS,
     ROWS,
+    RenderCloud,
+    Renderer,
+    depth_code,
+    fill_holes,
     pixel_directions,
     pixel_of,
     render_panorama,
@@ -44,7 +48,23 @@ def test_conventions_ahead_left_behind_up_and_depth_code() -> None:
     empty = np.ones((180, 360), bool)
     empty[90, 180] = False
     assert np.all(p[3][empty] == 255) and np.all(p[4][empty] == 7) and np.all(p[0][empty] == 0)
-    assert _one([20.0, 0.0, 0.0])[3, 90, 180] == 255  # beyond 10 m: coded as 10 m
+    far = _one([20.0, 0.0, 0.0])  # beyond 10 m: coded as 10 m, and never as empty
+    assert far[:, 90, 180].tolist() == [10, 20, 30, 254, 3]
+
+
+def test_a_point_at_the_range_limit_is_filled_in_every_channel() -> None:
+    """At exactly 10 m (kept by a 10 m range) and beyond: D is 254, not the empty 255, as
+    R, G, B and the class say the pixel is filled; just past the range (10 µm, which the
+    float32 squared distance resolves): empty throughout."""
+    pts = np.array([[10.0, 0.0, 0.0], [0.0, 10.0, 0.0], [0.0, 0.0, -10.0], [0.0, -10.00001, 0]])
+    cloud = RenderCloud.from_arrays(pts, np.full((4, 3), 9, np.uint8), np.full(4, 2, np.uint8))
+    pano = Renderer().render(cloud, max_range_m=10.0)
+    for v, u in ((90, 180), (90, 90), (179, 90)):
+        assert pano[:, v, u].tolist() == [9, 9, 9, 254, 2], (v, u)
+    assert pano[:, 90, 270].tolist() == [0, 0, 0, 255, 7]
+    filled = pano[3] != 255
+    assert np.array_equal(filled, pano[4] != 7) and np.array_equal(filled, pano[0] != 0)
+    np.testing.assert_array_equal(depth_code(np.array([9.99, 10.0, 10.5, 1e9])), [254] * 4)
 
 
 def test_a_wall_at_a_known_distance_and_bearing() -> None:
@@ -71,6 +91,9 @@ def test_floor_lies_in_the_bottom_half() -> None:
 
 @pytest.mark.parametrize("seed", range(3))
 def test_equals_a_brute_force_renderer_pixel_for_pixel(seed: int) -> None:
+    """The float32 renderer against the definition in float64, one point at a time: equal
+    but for pixels whose winner lies within float32 rounding (about 1e-4 degrees) of a pixel
+    edge, at most 0.1% of the filled pixels, and there the depth code within one."""
     rng = np.random.default_rng(seed)
     n = 3000
     pts = rng.normal(size=(n, 3)) * rng.uniform(0.5, 12, (n, 1))
@@ -87,9 +110,12 @@ def test_equals_a_brute_force_renderer_pixel_for_pixel(seed: int) -> None:
         if d < best[v, u]:
             best[v, u] = d
             want[:3, v, u] = rgb[i]
-            want[3, v, u] = int(np.floor(min(d, 10) / 10 * 255))
+            want[3, v, u] = min(int(np.floor(min(d, 10) / 10 * 255)), 254)
             want[4, v, u] = cls[i]
-    np.testing.assert_array_equal(got, want)
+    differ = (got != want).any(axis=0)
+    assert differ.sum() <= max(1, 0.001 * (want[3] != 255).sum()), differ.sum()
+    both = differ & (got[3] != 255) & (want[3] != 255)
+    assert np.all(np.abs(got[3][both].astype(int) - want[3][both]) <= 1)
 
 
 def test_reprojection_is_within_the_quantisation() -> None:
@@ -114,9 +140,47 @@ def test_reprojection_is_within_the_quantisation() -> None:
 
 
 def test_the_nearest_point_wins_however_close_the_two_are() -> None:
-    # two points on one ray, 80 nm apart (float32 would call them equal), the farther first
-    pts = np.array([[5.00000008, 0.0, 0.0], [5.0, 0.0, 0.0], [5.0, 0.0, 0.0]])
+    # two points on one ray, 2 µm apart (the float32 squared distance resolves 0.2 µm at 5 m;
+    # an int key of the distance to a millimetre would not), the farther first
+    pts = np.array([[5.000002, 0.0, 0.0], [5.0, 0.0, 0.0], [5.0, 0.0, 0.0]])
     pano = render_panorama(pts, np.zeros((3, 3), np.uint8), np.array([1, 2, 3], np.uint8))
     assert pano[4, 90, 180] == 2  # the nearer; of the two equal ones, the lower index
     pano = render_panorama(pts[::-1], np.zeros((3, 3), np.uint8), np.array([3, 2, 1], np.uint8))
     assert pano[4, 90, 180] == 3
+
+
+def test_fill_holes_fills_surface_holes_only() -> None:
+    """An empty pixel takes its nearest neighbour's point and code where at least 7 of its 8
+    neighbours are filled within 2 codes (columns wrap); not on a silhouette, not between
+    two depths."""
+    code = np.full((ROWS, COLS), 255, np.uint8)
+    idx = np.full((ROWS, COLS), 99, np.int64)
+    code[10:15, 10:15] = 50  # a surface with a hole at (12, 12)
+    code[11, 13] = 51  # a neighbour nearer is 50: the least code wins
+    code[12, 12] = 255
+    idx[10:15, 10:15] = np.arange(25).reshape(5, 5)
+    code[40:43, 40:43] = 80  # two depths: 8 neighbours filled but 80 and 90
+    code[42, 40:43] = 90
+    code[41, 41] = 255
+    code[60:62, 60:63] = 30  # a silhouette: (62, 61) has 6 filled neighbours
+    code[62, 60] = code[62, 62] = code[63, 60] = 30
+    code[100:103, 358:360] = 20  # wrap: (101, 0) sees columns 358..359 and 1
+    code[100:103, 0:2] = 20
+    code[101, 0] = 255
+    code[150:153, 150:154] = 70  # two holes side by side: 7 filled neighbours each
+    code[151, 151] = code[151, 152] = 255
+    before = code.copy()
+    n = fill_holes(code.ravel(), idx.ravel())
+    assert code[12, 12] == 50 and idx[12, 12] == idx[11, 11]  # the first of the least
+    assert code[41, 41] == 255 and code[62, 61] == 255
+    assert code[101, 0] == 20
+    assert code[151, 151] == 70 and code[151, 152] == 70
+    assert n == 4 and (code != before).sum() == 4
+    # and the renderer's option: a grid of points with one point taken out
+    ys, zs = np.meshgrid(np.linspace(-0.5, 0.5, 61), np.linspace(-0.5, 0.5, 61))
+    pts = np.stack([np.full(ys.size, 3.0), ys.ravel(), zs.ravel()], 1)
+    u, v, _ = pixel_of(pts)
+    pts = pts[~((u == 181) & (v == 89))]
+    cloud = RenderCloud.from_arrays(pts)
+    assert Renderer().render(cloud)[3, 89, 181] == 255
+    assert Renderer().render(cloud, fill=True)[3, 89, 181] == int(3.0 / 10 * 255)

@@ -31,7 +31,7 @@ from ..geometry import ego_frame, invert
 from ..recording.base import sha256_of
 from ..stages.memory import KeyframeWindow
 from ..stages.panorama import EMPTY_DEPTH, PIXELS, Renderer
-from ..stages.pointcloud import backproject
+from ..stages.pointcloud import Thinning, backproject, distance_to_box
 from ..stages.semantics import (
     MODEL_SEGMENTERS,
     SHIPPED_MAPS,
@@ -73,6 +73,12 @@ class VmConfig:
     max_keyframes: int = 32
     max_range_m: float = 10.0
     voxel_m: float = 0.05
+    """The largest cell of the thinning (m); 0: no thinning, every valid depth pixel."""
+    cell_deg: float = 0.7
+    """The thinning's cell, in degrees of arc at the least distance any frame sees it from
+    (a panorama pixel is 1 degree); 0: no thinning."""
+    fill_holes: bool = True
+    """Fill a panorama's under-sampling holes inside a surface (`panorama.fill_holes`)."""
 
     def __post_init__(self) -> None:
         check_segmenter(self.segmenter, self.model, self.label_map)
@@ -84,6 +90,11 @@ class VmConfig:
         if not (self.voxel_m == 0 or 0.001 <= self.voxel_m <= 10):
             raise ConfigError(
                 f"voxel_m must be 0 (none) or 0.001..10 m, got {self.voxel_m}; 0.05 is the default"
+            )
+        if not (self.cell_deg == 0 or 0.1 <= self.cell_deg <= 2):
+            raise ConfigError(
+                f"cell_deg must be 0 (none) or 0.1..2 degrees, got {self.cell_deg}; 0.7 is the "
+                "default (finer keeps more points, coarser leaves holes)"
             )
 
     def key(self) -> dict[str, Any]:
@@ -184,17 +195,34 @@ def _lift_range(
     k: Keyframe,
     f_t: NDArray[np.int64],
     f_pos: NDArray[np.float64],
+    span: tuple[int, int],
     window_ns: int,
     max_range_m: float,
-) -> float:
-    """How deep a keyframe's pixels can lie and still come within `max_range_m` of a frame
-    that remembers it: the range plus the farthest the body gets from the camera over the
-    frames of its window (exact, by the triangle inequality; depth is at most distance)."""
-    a, b = np.searchsorted(f_t, [k.t_ns, k.t_ns + window_ns], side="left")
-    if b <= a:
-        return max_range_m
-    reach = np.linalg.norm(f_pos[a:b] - k.t_world_camera[:3, 3], axis=1).max()
-    return max_range_m + float(reach)
+) -> tuple[float, NDArray[np.float64], NDArray[np.float64]]:
+    """Where the frames that remember a keyframe are: those of its span (frames a..b, in time
+    order) with t_k <= t < t_k + window. Returns how deep its pixels can lie and still come
+    within `max_range_m` of one of them (the range plus the farthest such a body gets from
+    the camera: exact by the triangle inequality, depth being at most distance), and the
+    box lo, hi (3,) of their body positions, to which no point is farther than from any of
+    them. Where no frame remembers it: depth 0 and the camera's position."""
+    a, b = span
+    lo, hi = a + np.searchsorted(f_t[a:b], [k.t_ns, k.t_ns + window_ns], side="left")
+    cam = k.t_world_camera[:3, 3]
+    if hi <= lo:
+        return 0.0, cam.copy(), cam.copy()
+    body = f_pos[lo:hi]
+    reach = np.linalg.norm(body - cam, axis=1).max()
+    return max_range_m + float(reach), body.min(axis=0), body.max(axis=0)
+
+
+def _spans(frames: pa.Table) -> NDArray[np.int64]:
+    """Each frame's span: runs of frames of one (track, segment), numbered from 0. A new
+    span starts the keyframe window afresh (a tracking gap can move the world)."""
+    seg = column_array(frames, "segment_id").astype(np.int64)
+    names = frames.schema.names
+    track = column_array(frames, "track_id").astype(np.int64) if "track_id" in names else 0 * seg
+    new = np.r_[True, (seg[1:] != seg[:-1]) | (track[1:] != track[:-1])] if len(seg) else seg
+    return np.cumsum(new) - 1
 
 
 def _with_column(table: pa.Table, name: str, values: pa.Array) -> pa.Table:
@@ -282,9 +310,10 @@ def build_recording(
     kf_path = ds.table_path("keyframes", rid)
     kf = pq.read_table(kf_path)
     _check(kf, rid)
-    frames = ds.read_table(
-        "frames", [rid], columns=["t_ns", "position_m", "orientation_xyzw", "keyframe_index"]
-    )
+    columns = ["t_ns", "position_m", "orientation_xyzw", "keyframe_index", "segment_id"]
+    if "track_id" in pq.read_schema(ds.table_path("frames", rid)).names:
+        columns.append("track_id")  # multi-track recordings
+    frames = ds.read_table("frames", [rid], columns=columns)
     f_t = column_array(frames, "t_ns")
     f_pos = column_array(frames, "position_m")
     f_quat = column_array(frames, "orientation_xyzw")
@@ -295,8 +324,14 @@ def build_recording(
             f"recording {rid!r}: {int(bad.sum())} frames have non-finite poses (first: frame "
             f"{int(np.argmax(bad))}); re-ingest the recording"
         )
+    f_span = _spans(frames)
+    span_start = np.searchsorted(f_span, np.arange(f_span[-1] + 2 if len(f_span) else 1))
+    kf_frame = column_array(kf, "frame_index")
     origin = np.asarray(kf.column("T_world_camera")[0].as_py(), np.float64)[[3, 7, 11]]
-    window = KeyframeWindow(cfg.window_s, cfg.max_keyframes, cfg.voxel_m, origin)
+    thinning = None
+    if cfg.voxel_m > 0 and cfg.cell_deg > 0:
+        thinning = Thinning(cfg.cell_deg, cfg.voxel_m, (origin[0], origin[1], origin[2]))
+    window = KeyframeWindow(cfg.window_s, cfg.max_keyframes, thinning)
     window_ns = window.window_ns
     renderer = Renderer()
     laps.lap("read")
@@ -321,25 +356,27 @@ def build_recording(
                     if not encoded:
                         raise EgonavDataError(f"keyframe {k.index}: labels cannot be encoded")
                     labels_png.append(png.tobytes())
-                    # about one sample a 424 px column: finer is lost in 5 cm voxels anyway
-                    stride = max(1, round(k.camera.width / 424))
-                    cloud = backproject(
-                        k.depth_m,
-                        k.camera,
-                        k.t_world_camera,
-                        k.rgb,
-                        labels,
-                        _lift_range(k, f_t, f_pos, window_ns, cfg.max_range_m),
-                        stride,
-                    )
-                    window.add(k.index, k.t_ns, cloud)
+                    # every valid pixel, each point's band set by its least distance to
+                    # the bodies that will remember it; none of them sees it within range:
+                    # left out
+                    span = int(f_span[min(max(int(kf_frame[next_kf]), 0), len(f_span) - 1)])
+                    bounds = (int(span_start[span]), int(span_start[span + 1]))
+                    depth, lo, hi = _lift_range(k, f_t, f_pos, bounds, window_ns, cfg.max_range_m)
+                    cloud = backproject(k.depth_m, k.camera, k.t_world_camera, k.rgb, labels, depth)
+                    near = distance_to_box(cloud.points_m, lo, hi)
+                    seen = near <= cfg.max_range_m
+                    if not seen.all():
+                        cloud, near = cloud.take(seen), near[seen]
+                    window.add(k.index, k.t_ns, cloud, near, span)
                     next_kf += 1
                     laps.lap("lift")
                 t = int(f_t[i])
-                cloud_w, _ = window.at(t)
+                cloud_w, _ = window.at(t, int(f_span[i]))
                 laps.lap("window")
                 t_ew = invert(ego_frame(f_pos[i], f_quat[i]))
-                pano = renderer.render(cloud_w, t_ew, cfg.max_range_m, batch.slot(i, t))
+                pano = renderer.render(
+                    cloud_w, t_ew, cfg.max_range_m, batch.slot(i, t), fill=cfg.fill_holes
+                )
                 laps.lap("render")
                 n_points += len(cloud_w)
                 n_filled += int(np.count_nonzero(pano[3] != EMPTY_DEPTH))

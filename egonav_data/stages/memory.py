@@ -1,10 +1,15 @@
 """The sliding window of keyframe clouds behind the visual memory (SPEC §3.4).
 
-Each keyframe's cloud is voxel down-sampled once when it comes in. The window at time t holds
-the keyframes of the last `window_s` (at most `max_keyframes`). Where keyframes in the window
-overlap, a voxel keeps the point of the newest keyframe that saw it (the scene as last seen:
-people who walked on are not left behind as ghosts), so the union is down-sampled as a whole
-without sorting it again: each keyframe's sorted voxel keys are looked up in the newer ones'.
+Each keyframe's cloud is thinned once when it comes in (`pointcloud.Thinning`: one point a
+cell of its distance band). The window at time t holds the keyframes of the last `window_s`
+(at most `max_keyframes`) of the current span, a (track, segment) of the recording: a new span
+starts the window afresh. Where keyframes of the window share a cell (the same band and
+cell), only the newest keyframe's point is kept: a duplicate of the same place, removed so
+that the union stays thinned without sorting it again (each keyframe's sorted keys are looked
+up in the newer ones'). This removes no free space: nothing is carved, so a person who walked
+on stays where each keyframe saw them until that keyframe leaves the window. The kept point
+stands in for the older one within the cell's size, and it stays in the window at least as
+long as the older one would have (newer keyframes leave later).
 """
 
 from __future__ import annotations
@@ -16,18 +21,20 @@ import numpy as np
 from numpy.typing import NDArray
 
 from .panorama import EMPTY_CLASS, RenderCloud
-from .pointcloud import PointCloud, voxel_select
+from .pointcloud import PointCloud, Thinning
 
 
 @dataclass
 class KeyframeCloud:
-    """One keyframe's down-sampled cloud as rows, xyz (3, N) and channels R, G, B, class
-    (4, N); its sorted voxel keys (empty without a voxel grid); and which of its points no
-    newer keyframe of the window covers."""
+    """One keyframe's thinned cloud as rows, xyz (3, N) float32 offsets from the window's
+    origin, and channels R, G, B, class (4, N);
+    its sorted cell keys (empty where nothing is thinned); which of its points no newer
+    keyframe of the window covers; and its span (track, segment)."""
 
     index: int
     t_ns: int
-    xyz: NDArray[np.float64]
+    span: int
+    xyz: NDArray[np.float32]
     channels: NDArray[np.uint8]
     keys: NDArray[np.int64]
     alive: NDArray[np.bool_]
@@ -45,27 +52,41 @@ def _covered(keys: NDArray[np.int64], newer: NDArray[np.int64]) -> NDArray[np.bo
 
 
 class KeyframeWindow:
-    """The keyframe clouds of the last `window_s` before each frame, as one render cloud."""
+    """The keyframe clouds of the last `window_s` before each frame, as one render cloud of
+    float32 offsets from `origin_m` (None: the thinning's origin, else the world's)."""
 
     def __init__(
         self,
         window_s: float,
         max_keyframes: int,
-        voxel_m: float,
+        thinning: Thinning | None = None,
         origin_m: NDArray[np.float64] | None = None,
     ) -> None:
         self.window_ns = round(window_s * 1e9)
         self.max_keyframes = max_keyframes
-        self.voxel_m = voxel_m
-        self.origin_m = origin_m
+        self.thinning = thinning
+        if origin_m is None:
+            origin_m = np.asarray(thinning.origin_m if thinning else (0.0, 0.0, 0.0))
+        self.origin_m = np.asarray(origin_m, np.float64).reshape(3)
+        self._span: int | None = None
         self._pending: deque[KeyframeCloud] = deque()  # added, not yet in the window
         self._members: list[KeyframeCloud] = []
-        self._cloud = RenderCloud.from_arrays(np.zeros((0, 3)))
+        self._cloud = RenderCloud.from_arrays(np.zeros((0, 3)), origin_m=self.origin_m)
 
-    def add(self, index: int, t_ns: int, cloud: PointCloud) -> KeyframeCloud:
-        """A keyframe's cloud (in the world frame), down-sampled here; keyframes in time order."""
-        if self.voxel_m > 0:
-            keep, keys = voxel_select(cloud.points_m, self.voxel_m, self.origin_m)
+    def add(
+        self,
+        index: int,
+        t_ns: int,
+        cloud: PointCloud,
+        near_m: NDArray[np.float64] | None = None,
+        span: int = 0,
+    ) -> KeyframeCloud:
+        """A keyframe's cloud (in the world frame), thinned here by each point's least
+        distance (N,) m to the frames that will render it (None: 0, every point in the
+        nearest band); keyframes in the order of the frames, a span's in time order."""
+        if self.thinning is not None and self.thinning.cell_deg > 0:
+            near = np.zeros(len(cloud)) if near_m is None else near_m
+            keep, keys = self.thinning.select(cloud.points_m, near)
             cloud = cloud.take(keep)
         else:
             keys = np.zeros(0, np.int64)
@@ -75,7 +96,8 @@ class KeyframeWindow:
         kc = KeyframeCloud(
             index,
             t_ns,
-            np.ascontiguousarray(cloud.points_m.T),
+            span,
+            np.ascontiguousarray((cloud.points_m - self.origin_m).T, np.float32),
             channels,
             keys,
             np.ones(len(cloud), bool),
@@ -83,17 +105,24 @@ class KeyframeWindow:
         self._pending.append(kc)
         return kc
 
-    def at(self, t_ns: int) -> tuple[RenderCloud, bool]:
-        """The window's cloud for a frame at `t_ns` (frames in time order), and whether it
-        changed since the last call."""
+    def at(self, t_ns: int, span: int = 0) -> tuple[RenderCloud, bool]:
+        """The window's cloud for a frame at `t_ns` of `span` (a span's frames in time
+        order), and whether it changed since the last call. Keyframes of another span, added
+        before this frame, are gone for good."""
+        if span != self._span:
+            self._members = [m for m in self._members if m.span == span]
+            self._span = span
+            changed = True
+        else:
+            changed = False
         members = [m for m in self._members if m.t_ns > t_ns - self.window_ns]
-        changed = len(members) != len(self._members)
-        while self._pending and self._pending[0].t_ns <= t_ns:
+        changed |= len(members) != len(self._members)
+        while self._pending and (self._pending[0].t_ns <= t_ns or self._pending[0].span != span):
             new = self._pending.popleft()
-            if new.t_ns <= t_ns - self.window_ns:
-                continue  # came and went between two frames
+            if new.span != span or new.t_ns <= t_ns - self.window_ns:
+                continue  # another span's, or came and went between two frames
             if len(new.keys):
-                for m in members:  # the newest keyframe wins the voxels it shares
+                for m in members:  # the newest keyframe's point stands for a shared cell
                     m.alive &= ~_covered(m.keys, new.keys)
             members.append(new)
             changed = True
@@ -112,7 +141,7 @@ class KeyframeWindow:
     def _render_cloud(self) -> RenderCloud:
         counts = [int(np.count_nonzero(m.alive)) for m in self._members]
         n = sum(counts)
-        xyz = np.empty((3, n))
+        xyz = np.empty((3, n), np.float32)
         channels = np.empty((4, n + 1), np.uint8)
         s = 0
         for m, count in zip(self._members, counts, strict=True):
@@ -126,4 +155,4 @@ class KeyframeWindow:
             s = e
         channels[:3, n] = 0
         channels[3, n] = EMPTY_CLASS
-        return RenderCloud(xyz, channels)
+        return RenderCloud(xyz, channels, self.origin_m)

@@ -1,0 +1,148 @@
+"""Training speed on 2 CPU threads: VAE panoramas/s and diffusion windows/s at a config's size
+(`cpu` by default), and how much of a step the data takes.
+
+Makes (or reuses) a synthetic dataset with its visual memory in bench_out/train/, then times
+`--steps` optimiser steps of each stage as `egonav-train` runs them (batches drawn as the
+trainer draws them, latents from the cache), after `--warmup` steps. Figures are medians of
+the per-step times.
+
+    .venv/bin/python benchmarks/bench_train.py [--config cpu] [--steps 20] [--json out.json]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _dataset(folder: Path) -> Path:
+    from egonav_data import ingest
+    from egonav_data.pipeline.build_vm import VmConfig, build_vm
+    from egonav_data.synth import SynthConfig, write_synthetic_recording
+
+    ds = folder / "ds"
+    if (ds / "vm").is_dir():
+        return ds
+    folder.mkdir(parents=True, exist_ok=True)
+    recs = []
+    for split, seed in (("train", 1), ("val", 2)):
+        rec = folder / f"{split}.mcap"
+        if not rec.exists():
+            cfg = SynthConfig(duration_s=30.0, width=212, height=120, seed=seed, split=split)
+            write_synthetic_recording(rec, cfg)
+        recs.append(rec)
+    assert ingest(recs, ds).ok
+    assert build_vm(ds, VmConfig(segmenter="groundtruth")).ok
+    return ds
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--config", default="cpu")
+    ap.add_argument("--steps", type=int, default=20)
+    ap.add_argument("--warmup", type=int, default=3)
+    ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--json", type=Path)
+    args = ap.parse_args()
+    import torch
+
+    torch.set_num_threads(args.threads)
+    from egonav_data import DatasetReader
+    from egonav_model.config import load_config
+    from egonav_model.diffusion import TrajectoryDiffusion
+    from egonav_model.train import (
+        _draws,
+        _PanoramaBatches,
+        _Ranks,
+        fit_normalizers,
+        model_inputs,
+    )
+    from egonav_model.vae import PanoramaVAE
+    from egonav_model.windows import Windows, WindowSpec
+
+    cfg = load_config(args.config)
+    reader = DatasetReader(_dataset(ROOT / "bench_out/train"))
+    spec = WindowSpec.from_config(cfg)
+    train_w = Windows([reader], spec, "train")
+    out: dict[str, float | str] = {"config": args.config, "threads": args.threads}
+
+    # the VAE stage
+    vae = PanoramaVAE(cfg)
+    opt = torch.optim.AdamW(vae.parameters(), lr=cfg.vae.lr)
+    batches = _PanoramaBatches(train_w, cfg.vae.batch_size, 0, _Ranks())
+    step_s, data_s = [], []
+    for step in range(args.warmup + args.steps):
+        t0 = time.perf_counter()
+        panos = torch.from_numpy(batches.get(step))
+        t1 = time.perf_counter()
+        loss = vae.loss(panos).total
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+        if step >= args.warmup:
+            step_s.append(time.perf_counter() - t0)
+            data_s.append(t1 - t0)
+    batches.close()
+    out["vae_panoramas_per_s"] = round(cfg.vae.batch_size / statistics.median(step_s), 1)
+    out["vae_data_share"] = round(statistics.median(data_s) / statistics.median(step_s), 3)
+    out["vae_parameters"] = sum(p.numel() for p in vae.parameters())
+
+    # the diffusion stage, on latents of this (untrained) VAE
+    from egonav_model.train import _encoder
+    from egonav_model.windows import LatentCache
+
+    cache = LatentCache(
+        ROOT / "bench_out/train/latents",
+        "bench" * 13,
+        _encoder(vae.eval(), torch.device("cpu")),
+        cfg.latent_dim,
+    )
+    t0 = time.perf_counter()
+    train_w = Windows([reader], spec, "train", latents=cache)
+    out["latent_cache_s"] = round(time.perf_counter() - t0, 2)
+    norms = fit_normalizers(train_w, cfg)
+    model = TrajectoryDiffusion(cfg)
+    opt = torch.optim.AdamW(model.parameters(), lr=cfg.train.lr)
+    from egonav_model.train import _DiffusionLoss
+
+    loss_m = _DiffusionLoss(model)
+    rng = np.random.default_rng(0)
+    gen = torch.Generator().manual_seed(0)
+    step_s, data_s = [], []
+    b = cfg.train.batch_size
+    for step in range(args.warmup + args.steps):
+        t0 = time.perf_counter()
+        target, past, latent = model_inputs(
+            train_w.batch(rng.integers(0, len(train_w), b)), cfg, norms, torch.device("cpu")
+        )
+        t1 = time.perf_counter()
+        loss = loss_m(target, past, latent, _draws(cfg, b, gen, _Ranks(), torch.device("cpu")))
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+        if step >= args.warmup:
+            step_s.append(time.perf_counter() - t0)
+            data_s.append(t1 - t0)
+    out["diffusion_windows_per_s"] = round(b / statistics.median(step_s), 1)
+    out["diffusion_data_share"] = round(statistics.median(data_s) / statistics.median(step_s), 3)
+    out["diffusion_parameters"] = sum(p.numel() for p in model.parameters())
+    print(
+        f"{args.config} on {args.threads} threads: VAE {out['vae_panoramas_per_s']} "
+        f"panoramas/s (data {100 * float(out['vae_data_share']):.1f}% of a step), diffusion "
+        f"{out['diffusion_windows_per_s']} windows/s (data "
+        f"{100 * float(out['diffusion_data_share']):.1f}%), latent cache "
+        f"{out['latent_cache_s']} s for {len(train_w)} windows' recordings"
+    )
+    if args.json:
+        args.json.write_text(json.dumps(out, indent=2) + "\n")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,643 @@
+"""Model configuration: frozen dataclasses, validated on construction, loadable from TOML.
+
+A `ModelConfig` fixes everything that decides a trained model: horizons and rate, which inputs
+it sees (the ablations), the VAE, the 1-D UNet, the noise schedule and the training settings.
+It is saved inside every checkpoint (`to_dict`) and compared on resume (`diff`).
+
+Three named sizes (`named_config`): `tiny` (tests, seconds on a CPU), `cpu` (the benchmark's
+size: trains here in minutes and samples 15 trajectories in well under a second on 2 threads)
+and `paper` (the paper's size, for GPUs). The paper's ablations are model variants
+(`model_config(name, base)`), each a config the evaluation can name. A TOML file overrides any
+field of a named base::
+
+    base = "cpu"              # optional; the caller's default otherwise
+    variant = "no_attention"  # optional; one of VARIANTS
+    future_steps = 100
+    [unet]
+    widths = [64, 128, 256]
+    [train]
+    lr = 3e-4
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import math
+import tomllib
+import typing
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, TypeVar
+
+from .errors import ConfigError
+
+__all__ = [
+    "CONFIG_NAMES",
+    "NUM_CLASSES",
+    "PANORAMA_SHAPE",
+    "VARIANTS",
+    "DiffusionConfig",
+    "ModelConfig",
+    "TrainConfig",
+    "UNetConfig",
+    "VAEConfig",
+    "load_config",
+    "model_config",
+    "named_config",
+]
+
+PANORAMA_SHAPE = (5, 180, 360)
+"""The visual memory of SPEC §3.4: channels R, G, B, D, S; 180 rows x 360 columns."""
+NUM_CLASSES = 8
+"""Semantic classes of SPEC §3.3 (floor ... other)."""
+
+BETA_SCHEDULES = ("linear", "scaled_linear", "squaredcos_cap_v2")
+PREDICTION_TYPES = ("epsilon",)
+MMD_KERNELS = ("imq", "rbf")
+CONDITIONING = ("add", "film")
+
+_T = TypeVar("_T")
+
+
+def _fail(name: str, value: object, need: str, fix: str = "") -> typing.NoReturn:
+    tail = f"; {fix}" if fix else ""
+    raise ConfigError(f"{name} must be {need}, got {value!r}{tail}")
+
+
+def _coerce(name: str, value: object, hint: object) -> object:
+    """`value` as the annotated type `hint` (ints stay ints, lists become tuples), or a clear
+    ConfigError naming the field."""
+    if hint is bool:
+        if not isinstance(value, bool):
+            _fail(name, value, "true or false")
+        return value
+    if hint is int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            _fail(name, value, "an integer")
+        return value
+    if hint is float:
+        if isinstance(value, bool) or not isinstance(value, int | float):
+            _fail(name, value, "a number")
+        if not math.isfinite(float(value)):
+            _fail(name, value, "a finite number")
+        return float(value)
+    if hint is str:
+        if not isinstance(value, str):
+            _fail(name, value, "a string")
+        return value
+    if typing.get_origin(hint) is tuple:
+        (item, _) = typing.get_args(hint)
+        if not isinstance(value, list | tuple):
+            _fail(name, value, "a list of integers")
+        return tuple(_coerce(f"{name}[{i}]", v, item) for i, v in enumerate(value))
+    raise AssertionError(f"no coercion for {hint!r}")  # pragma: no cover - a programming error
+
+
+def _check_fields(obj: object, prefix: str = "") -> None:
+    """Coerce every scalar field of a frozen dataclass to its annotated type, in place."""
+    hints = typing.get_type_hints(type(obj))
+    for f in dataclasses.fields(obj):  # type: ignore[arg-type]
+        hint = hints[f.name]
+        if dataclasses.is_dataclass(hint):
+            continue
+        value = _coerce(prefix + f.name, getattr(obj, f.name), hint)
+        object.__setattr__(obj, f.name, value)
+
+
+def _positive(obj: object, prefix: str, *names: str) -> None:
+    for name in names:
+        value = getattr(obj, name)
+        if not value > 0:
+            _fail(prefix + name, value, "positive")
+
+
+def _unit_interval(obj: object, prefix: str, *names: str, closed: bool = False) -> None:
+    for name in names:
+        value = getattr(obj, name)
+        ok = 0.0 <= value <= 1.0 if closed else 0.0 <= value < 1.0
+        if not ok:
+            _fail(prefix + name, value, "in [0, 1]" if closed else "in [0, 1)")
+
+
+def _one_of(obj: object, prefix: str, name: str, choices: tuple[str, ...]) -> None:
+    value = getattr(obj, name)
+    if value not in choices:
+        _fail(prefix + name, value, f"one of {', '.join(choices)}")
+
+
+@dataclass(frozen=True)
+class VAEConfig:
+    """The panorama VAE: (5, 180, 360) uint8 -> latent_dim numbers and back."""
+
+    widths: tuple[int, ...] = (32, 64, 128, 128)
+    """Channels after each down-sampling stage of the encoder (mirrored by the decoder)."""
+    strides: tuple[int, ...] = (2, 2, 3, 3)
+    """Down-sampling factor of each stage; their product must divide 180 and 360."""
+    kernel_size: int = 3
+    groups: int = 8
+    """GroupNorm groups; every width must be a multiple."""
+    mmd_kernel: str = "imq"
+    """InfoVAE's MMD kernel between batch latents and prior samples: `imq` or `rbf`."""
+    mmd_weight: float = 10.0
+    kl_weight: float = 1e-3
+    """A down-weighted KL (per latent dimension) beside the MMD keeps the encoder's variance
+    finite; 0 gives the pure MMD-VAE."""
+    l1_weight: float = 1.0
+    """L1 on R, G, B, D scaled to [0, 1]."""
+    ce_weight: float = 1.0
+    """Cross-entropy on the 8 classes."""
+    lr: float = 1e-3
+    batch_size: int = 32
+    max_steps: int = 20_000
+
+    def __post_init__(self) -> None:
+        p = "vae."
+        _check_fields(self, p)
+        if not self.widths:
+            _fail(p + "widths", self.widths, "a non-empty list")
+        if len(self.strides) != len(self.widths):
+            _fail(
+                p + "strides",
+                self.strides,
+                f"as long as vae.widths ({len(self.widths)} entries)",
+                "give one stride a stage",
+            )
+        factor = math.prod(self.strides)
+        _, h, w = PANORAMA_SHAPE
+        if any(s < 1 for s in self.strides) or h % factor or w % factor:
+            _fail(
+                p + "strides",
+                self.strides,
+                f"positive with a product dividing {h} and {w} (product {factor})",
+                "use e.g. [2, 2, 3, 3] (product 36)",
+            )
+        for i, width in enumerate(self.widths):
+            if width <= 0 or width % self.groups:
+                _fail(
+                    f"{p}widths[{i}]",
+                    width,
+                    f"a positive multiple of vae.groups={self.groups}",
+                    "change the width or vae.groups",
+                )
+        if self.kernel_size < 1 or self.kernel_size % 2 == 0:
+            _fail(p + "kernel_size", self.kernel_size, "an odd positive integer")
+        _one_of(self, p, "mmd_kernel", MMD_KERNELS)
+        for name in ("mmd_weight", "kl_weight", "l1_weight", "ce_weight"):
+            if getattr(self, name) < 0:
+                _fail(p + name, getattr(self, name), "zero or positive")
+        _positive(self, p, "lr", "batch_size", "max_steps", "groups")
+        if self.batch_size < 2:
+            _fail(p + "batch_size", self.batch_size, "at least 2 (the MMD compares a batch)")
+
+
+@dataclass(frozen=True)
+class UNetConfig:
+    """The 1-D conditional UNet over the future steps (Diffusion Policy's layout plus a stack
+    of transformer encoder blocks between the down and up paths, as EgoNav)."""
+
+    widths: tuple[int, ...] = (64, 128, 256)
+    """Channels of each level; levels = len(widths); the horizon is halved levels-1 times."""
+    kernel_size: int = 5
+    groups: int = 8
+    """GroupNorm groups; every width must be a multiple."""
+    blocks_per_level: int = 2
+    """Residual blocks a level on the down path (the up path has the same)."""
+    attention_layers: int = 2
+    """Transformer encoder blocks between the down and up paths (0 only via use_attention)."""
+    attention_heads: int = 4
+    attention_ff_mult: int = 2
+    """Feed-forward width of the attention blocks, as a multiple of the bottleneck width."""
+    cond_dim: int = 128
+    """Size of each condition's embedding (past states, current latent, timestep)."""
+    conditioning: str = "add"
+    """How the condition enters each block: `add` (a linear layer added to the block's output
+    activation, as the paper) or `film` (scale and shift, as Diffusion Policy)."""
+
+    def __post_init__(self) -> None:
+        p = "unet."
+        _check_fields(self, p)
+        if not self.widths:
+            _fail(p + "widths", self.widths, "a non-empty list")
+        _positive(self, p, "groups", "blocks_per_level", "attention_heads", "attention_ff_mult")
+        _positive(self, p, "cond_dim")
+        for i, width in enumerate(self.widths):
+            if width <= 0 or width % self.groups:
+                _fail(
+                    f"{p}widths[{i}]",
+                    width,
+                    f"a positive multiple of unet.groups={self.groups}",
+                    "change the width or unet.groups",
+                )
+        if self.kernel_size < 1 or self.kernel_size % 2 == 0:
+            _fail(p + "kernel_size", self.kernel_size, "an odd positive integer")
+        if self.attention_layers < 1:
+            _fail(
+                p + "attention_layers",
+                self.attention_layers,
+                "at least 1",
+                "switch attention off with use_attention = false (the no_attention variant)",
+            )
+        if self.widths[-1] % self.attention_heads:
+            _fail(
+                p + "attention_heads",
+                self.attention_heads,
+                f"a divisor of the bottleneck width unet.widths[-1]={self.widths[-1]}",
+            )
+        _one_of(self, p, "conditioning", CONDITIONING)
+
+    @property
+    def levels(self) -> int:
+        return len(self.widths)
+
+
+@dataclass(frozen=True)
+class DiffusionConfig:
+    """The noise schedule, the prediction target and classifier-free guidance."""
+
+    num_train_timesteps: int = 1000
+    beta_schedule: str = "squaredcos_cap_v2"
+    beta_start: float = 1e-4
+    """Only for the linear schedules."""
+    beta_end: float = 0.02
+    prediction_type: str = "epsilon"
+    clip_sample: bool = True
+    """Clamp the predicted clean sample to [-clip_sample_range, clip_sample_range] at each
+    step, as Diffusion Policy: it keeps an imperfect eps model from running away at the noisy
+    end of the chain. Train on min-max normalised data (`Normalizer.fit(..., "minmax")`)."""
+    clip_sample_range: float = 1.0
+    cfg_drop_prob: float = 0.1
+    """Both conditions (past states and latent) are dropped for this share of training samples."""
+    guidance_scale: float = 1.0
+    """At sampling: eps_u + scale (eps_c - eps_u). 1 is the conditional model alone (one pass)."""
+    hybrid_ddim_steps: int = 20
+    hybrid_ddpm_steps: int = 5
+    """The hybrid sampler's defaults: n DDIM steps down to step k, then k DDPM steps."""
+    ddim_steps: int = 30
+
+    def __post_init__(self) -> None:
+        p = "diffusion."
+        _check_fields(self, p)
+        _positive(self, p, "num_train_timesteps", "beta_start", "beta_end", "ddim_steps")
+        _positive(self, p, "hybrid_ddim_steps", "clip_sample_range")
+        if self.hybrid_ddpm_steps < 0:
+            _fail(p + "hybrid_ddpm_steps", self.hybrid_ddpm_steps, "zero or positive")
+        if self.beta_end <= self.beta_start:
+            _fail(p + "beta_end", self.beta_end, f"above diffusion.beta_start={self.beta_start}")
+        _one_of(self, p, "beta_schedule", BETA_SCHEDULES)
+        _one_of(self, p, "prediction_type", PREDICTION_TYPES)
+        _unit_interval(self, p, "cfg_drop_prob")
+        if self.guidance_scale < 0:
+            _fail(p + "guidance_scale", self.guidance_scale, "zero or positive")
+        if self.guidance_scale != 1.0 and self.cfg_drop_prob == 0.0:
+            _fail(
+                p + "guidance_scale",
+                self.guidance_scale,
+                "1 when diffusion.cfg_drop_prob is 0 (no unconditional model is trained)",
+                "set cfg_drop_prob above 0 or guidance_scale = 1",
+            )
+        t = self.num_train_timesteps
+        if self.ddim_steps > t:
+            _fail(p + "ddim_steps", self.ddim_steps, f"at most num_train_timesteps={t}")
+        if self.hybrid_ddim_steps + self.hybrid_ddpm_steps > t:
+            _fail(
+                p + "hybrid_ddim_steps",
+                self.hybrid_ddim_steps,
+                f"with hybrid_ddpm_steps at most num_train_timesteps={t} in all",
+            )
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """Optimisation of the diffusion model (the VAE's are in VAEConfig)."""
+
+    lr: float = 1e-4
+    weight_decay: float = 1e-6
+    batch_size: int = 256
+    max_steps: int = 100_000
+    warmup_steps: int = 500
+    grad_clip_norm: float = 1.0
+    ema_decay: float = 0.999
+    """EMA of the weights used for sampling; the effective decay warms up as
+    min(decay, (1 + n) / (10 + n)) over the first updates."""
+    window_stride: int = 1
+    """Frames between the starts of consecutive training windows (SPEC §5: overlapping, 1)."""
+    val_every: int = 1000
+    checkpoint_every: int = 1000
+    mixed_precision: bool = True
+    """bf16 autocast on CUDA; ignored on the CPU."""
+    num_workers: int = 2
+
+    def __post_init__(self) -> None:
+        p = "train."
+        _check_fields(self, p)
+        _positive(self, p, "lr", "batch_size", "max_steps", "window_stride", "val_every")
+        _positive(self, p, "checkpoint_every", "grad_clip_norm")
+        for name in ("weight_decay", "warmup_steps", "num_workers"):
+            if getattr(self, name) < 0:
+                _fail(p + name, getattr(self, name), "zero or positive")
+        _unit_interval(self, p, "ema_decay")
+
+
+@dataclass(frozen=True)
+class ModelConfig:
+    """Everything that decides a trained trajectory model (saved in every checkpoint)."""
+
+    name: str = "cpu"
+    """The named base it came from (`tiny`, `cpu`, `paper`) or a label of one's own."""
+    variant: str = "diffusion"
+    """The model variant: `diffusion` (the full model) or an ablation of VARIANTS."""
+    past_steps: int = 100
+    """Past states t-P+1 .. t the model is conditioned on (5 s at 20 Hz)."""
+    future_steps: int = 100
+    """Future states t+1 .. t+F it predicts."""
+    rate_hz: float = 20.0
+    state_dim: int = 9
+    """Position xyz (m) and ortho6d (SPEC §5)."""
+    latent_dim: int = 64
+    """Size of the VAE latent of a panorama."""
+    use_panorama: bool = True
+    """Condition on the current panorama's latent (false: trajectory only)."""
+    use_semantics: bool = True
+    """The VAE sees the class channel (false: the RGBD-only ablation)."""
+    predict_latents: bool = True
+    """Denoise the future latents with the states: target (F, state_dim + latent_dim); false:
+    (F, state_dim), the no-VM-prediction ablation."""
+    use_attention: bool = True
+    """Transformer encoder blocks between the UNet's down and up paths."""
+    vae: VAEConfig = field(default_factory=VAEConfig)
+    unet: UNetConfig = field(default_factory=UNetConfig)
+    diffusion: DiffusionConfig = field(default_factory=DiffusionConfig)
+    train: TrainConfig = field(default_factory=TrainConfig)
+
+    def __post_init__(self) -> None:
+        _check_fields(self)
+        for f, cls in (("vae", VAEConfig), ("unet", UNetConfig), ("diffusion", DiffusionConfig)):
+            if not isinstance(getattr(self, f), cls):
+                _fail(f, getattr(self, f), f"a {cls.__name__}")
+        if not isinstance(self.train, TrainConfig):
+            _fail("train", self.train, "a TrainConfig")
+        if not self.name or not self.name.replace("-", "_").replace(".", "_").isidentifier():
+            _fail("name", self.name, "a short name of letters, digits, '_', '-' or '.'")
+        _one_of(self, "", "variant", tuple(VARIANTS))
+        _positive(self, "", "past_steps", "future_steps", "rate_hz", "state_dim", "latent_dim")
+        factor = 2 ** (self.unet.levels - 1)
+        if self.future_steps % factor:
+            fits = [
+                lv for lv in range(1, self.unet.levels) if self.future_steps % 2 ** (lv - 1) == 0
+            ]
+            best = max(fits) if fits else 1
+            up = -(-self.future_steps // factor) * factor
+            raise ConfigError(
+                f"future_steps={self.future_steps} cannot be down-sampled by the UNet's "
+                f"{self.unet.levels} levels (it halves the horizon {self.unet.levels - 1} times, "
+                f"so it needs a multiple of {factor}); use unet.widths with at most {best} "
+                f"entries, or future_steps = {up}"
+            )
+        if self.predict_latents and not self.use_panorama:
+            raise ConfigError(
+                "predict_latents = true needs use_panorama = true (future latents come from the "
+                "panoramas); set predict_latents = false for a trajectory-only model"
+            )
+        for key, want in VARIANTS[self.variant].items():
+            if getattr(self, key) != want:
+                raise ConfigError(
+                    f"variant {self.variant!r} means {key} = {json.dumps(want)}, got "
+                    f"{json.dumps(getattr(self, key))}; drop the override or choose another variant"
+                )
+
+    # --- derived sizes ------------------------------------------------------------------------
+
+    @property
+    def target_channels(self) -> int:
+        """Channels of the denoised sequence: state_dim (+ latent_dim)."""
+        return self.state_dim + (self.latent_dim if self.predict_latents else 0)
+
+    @property
+    def panorama_channels(self) -> int:
+        """Channels the VAE sees: R, G, B, D and the one-hot classes unless RGBD-only."""
+        return 4 + (NUM_CLASSES if self.use_semantics else 0)
+
+    @property
+    def dt_s(self) -> float:
+        return 1.0 / self.rate_hz
+
+    # --- serialisation ------------------------------------------------------------------------
+
+    def to_dict(self) -> dict[str, Any]:
+        """A JSON-serialisable nested dict (tuples as lists)."""
+        return json.loads(json.dumps(dataclasses.asdict(self)))
+
+    def to_json(self) -> str:
+        return json.dumps(self.to_dict(), sort_keys=True, separators=(",", ":"))
+
+    def hash(self) -> str:
+        """A stable hash of every setting (16 hex digits)."""
+        return hashlib.sha256(self.to_json().encode()).hexdigest()[:16]
+
+    def diff(self, other: ModelConfig) -> list[str]:
+        """The fields that differ, as 'unet.widths: [64, 128] != [32, 64]'."""
+        return _diff(self.to_dict(), other.to_dict(), "")
+
+    def replace(self, **changes: Any) -> ModelConfig:
+        """A copy with top-level fields (or whole sections) replaced, validated again."""
+        return dataclasses.replace(self, **changes)
+
+    def override(self, data: Mapping[str, Any]) -> ModelConfig:
+        """A copy with the fields of a nested mapping (as a TOML file has them) replaced.
+
+        An unknown field or section is refused, naming it and the valid ones.
+        """
+        return _override(self, data, "")
+
+    @classmethod
+    def from_dict(cls, data: Mapping[str, Any]) -> ModelConfig:
+        """The config saved by `to_dict` (every field present, or defaults for the missing)."""
+        return _override(cls(), data, "")
+
+
+def _diff(a: Mapping[str, Any], b: Mapping[str, Any], prefix: str) -> list[str]:
+    out: list[str] = []
+    for key in sorted(set(a) | set(b)):
+        va, vb = a.get(key), b.get(key)
+        if isinstance(va, Mapping) and isinstance(vb, Mapping):
+            out += _diff(va, vb, f"{prefix}{key}.")
+        elif va != vb:
+            out.append(f"{prefix}{key}: {json.dumps(va)} != {json.dumps(vb)}")
+    return out
+
+
+def _override(obj: _T, data: Mapping[str, Any], prefix: str) -> _T:
+    if not isinstance(data, Mapping):
+        raise ConfigError(f"[{prefix.rstrip('.')}] must be a table, got {data!r}")
+    fields = {f.name: f for f in dataclasses.fields(obj)}  # type: ignore[arg-type]
+    unknown = sorted(set(data) - set(fields))
+    if unknown:
+        where = f" in [{prefix.rstrip('.')}]" if prefix else ""
+        raise ConfigError(
+            f"unknown config field(s) {', '.join(prefix + u for u in unknown)}{where}; "
+            f"valid fields are {', '.join(sorted(fields))}"
+        )
+    changes: dict[str, Any] = {}
+    for key, value in data.items():
+        current = getattr(obj, key)
+        if dataclasses.is_dataclass(current):
+            changes[key] = _override(current, value, f"{prefix}{key}.")
+        else:
+            changes[key] = value
+    try:
+        return dataclasses.replace(obj, **changes)  # type: ignore[type-var]
+    except TypeError as exc:  # pragma: no cover - fields are checked above
+        raise ConfigError(f"bad config: {exc}") from None
+
+
+# --- named configs and variants -------------------------------------------------------------
+
+VARIANTS: dict[str, dict[str, Any]] = {
+    "diffusion": {},
+    "no_attention": {"use_attention": False},
+    "rgbd_only": {"use_semantics": False},
+    "no_vm_prediction": {"predict_latents": False},
+    "markov_past": {"past_steps": 3},
+    "traj_only": {"use_panorama": False, "predict_latents": False},
+}
+"""The paper's model and its ablations (Table 2): the fields each one fixes."""
+
+
+def _tiny() -> ModelConfig:
+    return ModelConfig(
+        name="tiny",
+        vae=VAEConfig(widths=(8, 16, 16, 16), batch_size=4, max_steps=300, lr=3e-3),
+        unet=UNetConfig(
+            widths=(32, 64),
+            groups=8,
+            blocks_per_level=1,
+            attention_layers=1,
+            attention_heads=2,
+            cond_dim=64,
+        ),
+        train=TrainConfig(
+            lr=1e-3,
+            batch_size=8,
+            max_steps=500,
+            warmup_steps=0,
+            ema_decay=0.99,
+            val_every=100,
+            checkpoint_every=100,
+            num_workers=0,
+        ),
+    )
+
+
+def _cpu() -> ModelConfig:
+    return ModelConfig(
+        name="cpu",
+        vae=VAEConfig(widths=(16, 32, 64, 64), batch_size=16, max_steps=3000),
+        unet=UNetConfig(
+            widths=(48, 96),
+            kernel_size=3,
+            blocks_per_level=1,
+            attention_layers=1,
+            attention_heads=4,
+            cond_dim=128,
+        ),
+        train=TrainConfig(
+            lr=3e-4,
+            batch_size=64,
+            max_steps=20_000,
+            warmup_steps=200,
+            ema_decay=0.999,
+            val_every=500,
+            checkpoint_every=500,
+        ),
+    )
+
+
+def _paper() -> ModelConfig:
+    return ModelConfig(
+        name="paper",
+        vae=VAEConfig(widths=(64, 128, 256, 256), batch_size=64, max_steps=100_000),
+        unet=UNetConfig(
+            widths=(256, 512, 1024),
+            blocks_per_level=2,
+            attention_layers=4,
+            attention_heads=8,
+            cond_dim=256,
+        ),
+        train=TrainConfig(
+            lr=1e-4,
+            batch_size=256,
+            max_steps=300_000,
+            warmup_steps=1000,
+            ema_decay=0.9999,
+            val_every=2000,
+            checkpoint_every=2000,
+            num_workers=8,
+        ),
+    )
+
+
+_NAMED = {"tiny": _tiny, "cpu": _cpu, "paper": _paper}
+CONFIG_NAMES = tuple(_NAMED)
+
+
+def named_config(name: str) -> ModelConfig:
+    """One of the named sizes: `tiny`, `cpu` or `paper`."""
+    try:
+        return _NAMED[name]()
+    except KeyError:
+        raise ConfigError(
+            f"unknown config {name!r}; the named configs are {', '.join(CONFIG_NAMES)} "
+            "(or give a .toml file)"
+        ) from None
+
+
+def model_config(variant: str, base: ModelConfig | str = "cpu") -> ModelConfig:
+    """The model `variant` (`diffusion` or an ablation of VARIANTS) at the size of `base`."""
+    cfg = named_config(base) if isinstance(base, str) else base
+    if variant not in VARIANTS:
+        raise ConfigError(
+            f"unknown model variant {variant!r}; the variants are {', '.join(VARIANTS)}"
+        )
+    undo: dict[str, Any] = {}
+    if cfg.variant != "diffusion":  # undo the fixes of the variant it already is
+        defaults = _NAMED[cfg.name]() if cfg.name in _NAMED else ModelConfig()
+        undo = {key: getattr(defaults, key) for key in VARIANTS[cfg.variant]}
+    changes = {**undo, **VARIANTS[variant]}
+    return dataclasses.replace(cfg, variant=variant, **changes)
+
+
+def load_config(source: str | Path, base: str = "cpu", variant: str | None = None) -> ModelConfig:
+    """A named config (`tiny`, `cpu`, `paper`) or a TOML file overriding a named base.
+
+    The file's `base` key (default `base`) names the config it changes, its `variant` key (or
+    the `variant` argument, which wins) the model; every other key overrides a field.
+    """
+    text = str(source)
+    if not text.endswith(".toml") and text in _NAMED:
+        cfg = named_config(text)
+        return model_config(variant, cfg) if variant else cfg
+    path = Path(source)
+    if path.suffix != ".toml":
+        raise ConfigError(
+            f"unknown config {text!r}; give one of {', '.join(CONFIG_NAMES)} or a .toml file"
+        )
+    try:
+        data = tomllib.loads(path.read_text())
+    except FileNotFoundError:
+        raise ConfigError(f"config file {text!r} does not exist") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(f"config file {text!r} is not valid TOML: {exc}") from None
+    base_name = data.pop("base", base)
+    if not isinstance(base_name, str):
+        raise ConfigError(f"base in {text!r} must be a config name, got {base_name!r}")
+    file_variant = data.pop("variant", None)
+    chosen = variant or file_variant
+    cfg = named_config(base_name)
+    if chosen is not None:
+        if not isinstance(chosen, str):
+            raise ConfigError(f"variant in {text!r} must be a name, got {chosen!r}")
+        cfg = model_config(chosen, cfg)
+    return cfg.override(data)

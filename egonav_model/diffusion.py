@@ -1,0 +1,254 @@
+"""The scene-aware trajectory diffusion model (EgoNav, Sec. III-E): a 1-D UNet that denoises
+the (future_steps, state_dim [+ latent_dim]) sequence of future states [and future panorama
+latents], conditioned on the past states and the current latent, with classifier-free guidance.
+
+Everything here is in normalised units (see `normalize.py`): the caller normalises the past and
+the target before `loss` and de-normalises what `sample` returns.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import copy
+from collections.abc import Iterator
+
+import torch
+from torch import Tensor, nn
+
+from .config import ModelConfig
+from .errors import ShapeError
+from .schedulers import Sampler, make_noise_scheduler, make_sampler
+from .unet1d import ConditionalUnet1D
+
+__all__ = ["EMA", "TrajectoryDiffusion", "autocast", "randn"]
+
+
+def autocast(
+    device: torch.device | str, enabled: bool = True
+) -> contextlib.AbstractContextManager[None]:
+    """bf16 autocast on CUDA when `enabled`; a no-op on the CPU (float32 there)."""
+    dev = torch.device(device)
+    if enabled and dev.type == "cuda":
+        return torch.autocast("cuda", dtype=torch.bfloat16)
+    return contextlib.nullcontext()
+
+
+def randn(
+    shape: tuple[int, ...], generator: torch.Generator | None, device: torch.device
+) -> Tensor:
+    """Standard normal noise on `device`, drawn from `generator` wherever that lives (a CPU
+    generator gives the same numbers on any device)."""
+    gen_device = generator.device if generator is not None else device
+    return torch.randn(shape, generator=generator, device=gen_device).to(device)
+
+
+class TrajectoryDiffusion(nn.Module):
+    """eps-prediction diffusion over future trajectories (and latents), EgoNav's model and its
+    ablations, all decided by the `ModelConfig`."""
+
+    alphas_cumprod: Tensor
+
+    def __init__(self, config: ModelConfig) -> None:
+        super().__init__()
+        self.config = config
+        self.unet = ConditionalUnet1D(
+            in_channels=config.target_channels,
+            horizon=config.future_steps,
+            past_steps=config.past_steps,
+            state_dim=config.state_dim,
+            latent_dim=config.latent_dim if config.use_panorama else 0,
+            config=config.unet,
+            use_attention=config.use_attention,
+        )
+        scheduler = make_noise_scheduler(config.diffusion)
+        acp = scheduler.alphas_cumprod.clone().float()
+        self.register_buffer("alphas_cumprod", acp, persistent=False)
+        self._samplers: dict[tuple[str, int | None, int | None], Sampler] = {}
+
+    @property
+    def device(self) -> torch.device:
+        return self.unet.null_past.device
+
+    def forward(
+        self,
+        sample: Tensor,
+        timestep: Tensor | int,
+        past: Tensor,
+        latent: Tensor | None = None,
+        keep_cond: Tensor | None = None,
+    ) -> Tensor:
+        """sample: (B, F, C) noisy target, timestep: (B,) or int, past: (B, P, S), latent:
+        (B, L) or None, keep_cond: (B,) bool or None -> predicted noise (B, F, C)."""
+        return self.unet(sample, timestep, past, latent, keep_cond)
+
+    # --- training -----------------------------------------------------------------------------
+
+    def add_noise(self, target: Tensor, noise: Tensor, timestep: Tensor) -> Tensor:
+        """x_t = sqrt(abar_t) x_0 + sqrt(1 - abar_t) eps (DDPM eq. 4); target, noise (B, F, C),
+        timestep (B,) long."""
+        abar = self.alphas_cumprod[timestep].to(target.dtype)[:, None, None]
+        return abar.sqrt() * target + (1 - abar).sqrt() * noise
+
+    def loss(
+        self,
+        target: Tensor,
+        past: Tensor,
+        latent: Tensor | None = None,
+        generator: torch.Generator | None = None,
+    ) -> Tensor:
+        """Smooth L1 between the true and the predicted noise at a uniformly drawn timestep;
+        both conditions dropped together for `cfg_drop_prob` of the samples.
+
+        target: (B, F, C) normalised future [states | latents], past: (B, P, S), latent: (B, L).
+        """
+        self._check(past, latent)
+        if target.shape[1:] != (self.config.future_steps, self.config.target_channels):
+            raise ShapeError(
+                f"target has shape {tuple(target.shape)}, the model expects (B, "
+                f"{self.config.future_steps}, {self.config.target_channels})"
+            )
+        b, device = target.shape[0], target.device
+        gen_device = generator.device if generator is not None else device
+        t_max = self.config.diffusion.num_train_timesteps
+        timestep = torch.randint(0, t_max, (b,), generator=generator, device=gen_device)
+        timestep = timestep.to(device)
+        noise = randn(tuple(target.shape), generator, device)
+        drop = torch.rand(b, generator=generator, device=gen_device).to(device)
+        keep = drop >= self.config.diffusion.cfg_drop_prob
+        with autocast(device, self.config.train.mixed_precision):
+            pred = self.unet(self.add_noise(target, noise, timestep), timestep, past, latent, keep)
+        return nn.functional.smooth_l1_loss(pred.float(), noise)
+
+    # --- sampling -----------------------------------------------------------------------------
+
+    def guided_noise(
+        self,
+        sample: Tensor,
+        timestep: int,
+        past: Tensor,
+        latent: Tensor | None,
+        guidance_scale: float,
+    ) -> Tensor:
+        """Classifier-free guided noise eps_u + w (eps_c - eps_u), (N, F, C).
+
+        With w = 1 it is the conditional model alone, one pass; otherwise both branches go
+        through the UNet as one batch of 2N (the second half with the null condition).
+        """
+        if guidance_scale == 1.0:
+            return self.unet(sample, timestep, past, latent)
+        n = sample.shape[0]
+        keep = torch.arange(2 * n, device=sample.device) < n
+        both = self.unet(
+            torch.cat([sample, sample]),
+            timestep,
+            torch.cat([past, past]),
+            None if latent is None else torch.cat([latent, latent]),
+            keep,
+        )
+        cond, uncond = both.chunk(2)
+        return uncond + guidance_scale * (cond - uncond)
+
+    def sampler(
+        self, name: str, steps: int | None = None, ddpm_steps: int | None = None
+    ) -> Sampler:
+        """The named sampler on this model's schedule (cached)."""
+        key = (name, steps, ddpm_steps)
+        if key not in self._samplers:
+            kwargs = {"steps": steps} | ({"ddpm_steps": ddpm_steps} if name == "hybrid" else {})
+            self._samplers[key] = make_sampler(name, self.config.diffusion, **kwargs)
+        return self._samplers[key]
+
+    @torch.inference_mode()
+    def sample(
+        self,
+        past: Tensor,
+        latent: Tensor | None = None,
+        n_samples: int = 15,
+        sampler: str = "hybrid",
+        steps: int | None = None,
+        ddpm_steps: int | None = None,
+        guidance_scale: float | None = None,
+        generator: torch.Generator | None = None,
+    ) -> Tensor:
+        """Draw `n_samples` futures for each of B conditions, all in one batch a step.
+
+        past: (B, P, S) normalised, latent: (B, L) normalised or None (ignored by models
+        without the panorama) -> (B, n_samples, F, C) normalised.
+        `sampler`: `ddpm`, `ddim` or `hybrid`; `steps` its (DDIM) steps, `ddpm_steps` the
+        hybrid's k; `guidance_scale` default from the config.
+        """
+        self._check(past, latent)
+        scale = self.config.diffusion.guidance_scale if guidance_scale is None else guidance_scale
+        chosen = self.sampler(sampler, steps, ddpm_steps)
+        b, n, device = past.shape[0], n_samples, self.device
+        past_n = past.to(device).repeat_interleave(n, dim=0)
+        latent_n = None
+        if latent is not None and self.config.use_panorama:
+            latent_n = latent.to(device).repeat_interleave(n, dim=0)
+        shape = (b * n, self.config.future_steps, self.config.target_channels)
+        x = randn(shape, generator, device)
+        for t in chosen.timesteps:
+            with autocast(device, self.config.train.mixed_precision):
+                eps = self.guided_noise(x, t, past_n, latent_n, scale)
+            x = chosen.step(eps.float(), t, x, generator)
+        return x.view(b, n, *shape[1:])
+
+    def split_target(self, x: Tensor) -> tuple[Tensor, Tensor | None]:
+        """(..., F, C) -> states (..., F, S) and latents (..., F, L) (None without them)."""
+        s = self.config.state_dim
+        return x[..., :s], (x[..., s:] if self.config.predict_latents else None)
+
+    def _check(self, past: Tensor, latent: Tensor | None) -> None:
+        c = self.config
+        if past.ndim != 3 or past.shape[1:] != (c.past_steps, c.state_dim):
+            raise ShapeError(
+                f"past has shape {tuple(past.shape)}, the model expects (B, {c.past_steps}, "
+                f"{c.state_dim})"
+            )
+        if c.use_panorama:
+            if latent is None:
+                raise ShapeError(
+                    f"this model ({c.variant}) is conditioned on the panorama; pass latent "
+                    f"(B, {c.latent_dim})"
+                )
+            if latent.shape != (past.shape[0], c.latent_dim):
+                raise ShapeError(
+                    f"latent has shape {tuple(latent.shape)}, the model expects "
+                    f"({past.shape[0]}, {c.latent_dim})"
+                )
+
+
+class EMA:
+    """An exponential moving average of a model's weights, the copy used for sampling.
+
+    The effective decay warms up as min(decay, (1 + n) / (10 + n)) after n updates, so a short
+    run's EMA is not dominated by its random initialisation. Buffers are copied.
+    """
+
+    def __init__(self, model: nn.Module, decay: float) -> None:
+        self.module = copy.deepcopy(model).eval().requires_grad_(False)
+        self.decay = decay
+        self.updates = 0
+
+    def current_decay(self) -> float:
+        return min(self.decay, (1 + self.updates) / (10 + self.updates))
+
+    @torch.no_grad()
+    def update(self, model: nn.Module) -> None:
+        self.updates += 1
+        weight = 1.0 - self.current_decay()
+        ema_p: list[Tensor] = list(self.module.parameters())
+        new_p: list[Tensor] = [p.detach() for p in model.parameters()]
+        torch._foreach_lerp_(ema_p, new_p, weight)
+        for eb, b in zip(self.module.buffers(), model.buffers(), strict=True):
+            eb.copy_(b)
+
+    def parameters(self) -> Iterator[nn.Parameter]:
+        return self.module.parameters()
+
+    def state_dict(self) -> dict[str, Tensor]:
+        return self.module.state_dict()
+
+    def load_state_dict(self, state: dict[str, Tensor], updates: int) -> None:
+        self.module.load_state_dict(state)
+        self.updates = updates

@@ -1,0 +1,341 @@
+"""The predictor a robot calls (SPEC §9): past poses and the current panorama in, sampled
+futures out, in the world frame and in the ego frame of the last past pose.
+
+    p = Predictor.from_checkpoint("runs/walk")          # a run folder or a checkpoint file
+    out = p.predict(past_position_m, past_orientation_xyzw, panorama, n_samples=15)
+    out.position_m      # (15, 100, 3) in W
+
+`StreamingPredictor` keeps the last seconds of live poses (any rate) and panoramas and predicts
+on demand, resampling the poses onto the model's grid as ingest does (linear in position, slerp
+in rotation).
+"""
+
+from __future__ import annotations
+
+from collections import deque
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+from numpy.typing import NDArray
+from scipy.spatial.transform import Rotation, Slerp
+
+from egonav_data import ego_frame
+
+from .checkpoint import Checkpoint, load_checkpoint, load_into
+from .config import ModelConfig
+from .diffusion import TrajectoryDiffusion
+from .ego import ortho6d_to_rotation
+from .errors import CheckpointError, ShapeError
+from .normalize import Normalizer
+from .vae import PanoramaVAE
+from .windows import ego_states_batch
+
+__all__ = ["Prediction", "Predictor", "StreamingPredictor"]
+
+
+@dataclass(frozen=True)
+class Prediction:
+    """Sampled futures of one window. position_m (n, F, 3) and orientation_xyzw (n, F, 4) in
+    the world frame; ego_states (n, F, 9) in E of the last past state, whose pose T_W_E is
+    t_world_ego (4, 4); latents (n, F, L) of the predicted future panoramas (None for models
+    that predict none) and, when asked for, those panoramas decoded, (n, F, 5, 180, 360)."""
+
+    position_m: NDArray[np.float64]
+    orientation_xyzw: NDArray[np.float64]
+    ego_states: NDArray[np.float64]
+    t_world_ego: NDArray[np.float64]
+    latents: NDArray[np.float32] | None = None
+    panoramas: NDArray[np.uint8] | None = None
+
+
+def _find_vae(ck: Checkpoint, vae: str | Path | None) -> Checkpoint | None:
+    """The VAE a diffusion checkpoint was trained with: `vae` if given, else the run's."""
+    want = ck.extra.get("vae_sha256")
+    if not ck.config.use_panorama:
+        return None
+    places = [Path(vae)] if vae is not None else []
+    places += [ck.path.parent.parent / "vae" / "best.safetensors"]
+    if ck.extra.get("run"):
+        places.append(Path(ck.extra["run"]) / "vae" / "best.safetensors")
+    for p in places:
+        if p.is_dir():
+            p = p / "vae" / "best.safetensors"
+        if not p.exists():
+            continue
+        v = load_checkpoint(p, kind="vae")
+        if want is None or v.weights_sha256 == want:
+            return v
+        if vae is not None:
+            raise CheckpointError(
+                f"VAE {p} is not the one checkpoint {ck.path} was trained with (weights "
+                f"{v.weights_sha256[:12]}, wanted {str(want)[:12]}); pass that run's VAE"
+            )
+    raise CheckpointError(
+        f"checkpoint {ck.path} needs the VAE it was trained with (weights "
+        f"{str(want)[:12]}), found in none of {', '.join(map(str, places))}; pass vae=PATH"
+    )
+
+
+class Predictor:
+    """A trained trajectory model (EMA weights) with its VAE and normalisers."""
+
+    def __init__(
+        self,
+        model: TrajectoryDiffusion,
+        normalizers: dict[str, Normalizer],
+        vae: PanoramaVAE | None,
+        device: torch.device,
+    ) -> None:
+        self.model = model.eval()
+        self.config: ModelConfig = model.config
+        self.normalizers = normalizers
+        self.vae = vae.eval() if vae is not None else None
+        self.device = device
+
+    @classmethod
+    def from_checkpoint(
+        cls,
+        path: str | Path,
+        *,
+        device: str | torch.device = "cpu",
+        vae: str | Path | None = None,
+        ema: bool = True,
+    ) -> Predictor:
+        """A run folder (its model/best.safetensors) or a checkpoint file. The VAE comes from
+        the same run (or `vae`); weights load without running pickled code."""
+        p = Path(path)
+        if p.is_dir():
+            p = p / "model" / "best.safetensors"
+        ck = load_checkpoint(p, kind="diffusion")
+        dev = torch.device(device)
+        model = TrajectoryDiffusion(ck.config)
+        weights = ck.ema if (ema and ck.ema is not None) else ck.model
+        load_into(model, weights, "diffusion weights")
+        if "state" not in ck.normalizers or (
+            ck.config.use_panorama and "latent" not in ck.normalizers
+        ):
+            raise CheckpointError(
+                f"checkpoint {p} has no normalisers; it was not made by egonav-train"
+            )
+        vae_model = None
+        vae_ck = _find_vae(ck, vae)
+        if vae_ck is not None:
+            vae_model = PanoramaVAE(vae_ck.config)
+            load_into(vae_model, vae_ck.model, "VAE weights")
+            vae_model = vae_model.to(dev)
+        return cls(model.to(dev), dict(ck.normalizers), vae_model, dev)
+
+    # ----------------------------------------------------------------------- predicting
+    def _check(
+        self,
+        past_position_m: NDArray[np.float64],
+        past_orientation_xyzw: NDArray[np.float64],
+        panorama: NDArray[np.uint8] | None,
+    ) -> None:
+        p = self.config.past_steps
+        if past_position_m.shape[-2:] != (p, 3) or past_orientation_xyzw.shape[-2:] != (p, 4):
+            raise ShapeError(
+                f"past_position_m {past_position_m.shape} and past_orientation_xyzw "
+                f"{past_orientation_xyzw.shape} must be ({p}, 3) and ({p}, 4): the last "
+                f"{p / self.config.rate_hz:g} s at {self.config.rate_hz:g} Hz"
+            )
+        if not (np.isfinite(past_position_m).all() and np.isfinite(past_orientation_xyzw).all()):
+            raise ShapeError("the past poses hold NaN or inf; give finite poses")
+        if self.config.use_panorama:
+            if panorama is None:
+                raise ShapeError(
+                    f"this model ({self.config.variant}) needs the panorama at t: "
+                    "(5, 180, 360) uint8"
+                )
+            if panorama.shape[-3:] != (5, 180, 360) or panorama.dtype != np.uint8:
+                raise ShapeError(
+                    f"panorama has shape {panorama.shape} and dtype {panorama.dtype}; it must be "
+                    "(5, 180, 360) uint8 (R, G, B, D, S)"
+                )
+
+    def predict(
+        self,
+        past_position_m: NDArray[np.float64],
+        past_orientation_xyzw: NDArray[np.float64],
+        panorama: NDArray[np.uint8] | None = None,
+        n_samples: int = 15,
+        sampler: str = "hybrid",
+        *,
+        steps: int | None = None,
+        ddpm_steps: int | None = None,
+        guidance_scale: float | None = None,
+        decode_panoramas: bool = False,
+        seed: int | None = None,
+    ) -> Prediction:
+        """`n_samples` futures of one window: past poses (P, 3), (P, 4) xyzw in W, oldest
+        first, at the model's rate; the panorama at the last past pose."""
+        pos = np.asarray(past_position_m, np.float64)
+        quat = np.asarray(past_orientation_xyzw, np.float64)
+        pano = None if panorama is None else np.asarray(panorama)
+        self._check(pos, quat, pano)
+        return self.predict_batch(
+            pos[None], quat[None], None if pano is None else pano[None], n_samples, sampler,
+            steps=steps, ddpm_steps=ddpm_steps, guidance_scale=guidance_scale,
+            decode_panoramas=decode_panoramas, seed=seed,
+        )[0]  # fmt: skip
+
+    @torch.inference_mode()
+    def predict_batch(
+        self,
+        past_position_m: NDArray[np.float64],
+        past_orientation_xyzw: NDArray[np.float64],
+        panorama: NDArray[np.uint8] | None = None,
+        n_samples: int = 15,
+        sampler: str = "hybrid",
+        *,
+        steps: int | None = None,
+        ddpm_steps: int | None = None,
+        guidance_scale: float | None = None,
+        decode_panoramas: bool = False,
+        seed: int | None = None,
+    ) -> list[Prediction]:
+        """Several windows at once: (B, P, 3), (B, P, 4), panoramas (B, 5, 180, 360)."""
+        pos = np.asarray(past_position_m, np.float64)
+        quat = np.asarray(past_orientation_xyzw, np.float64)
+        self._check(pos, quat, panorama)
+        rot = Rotation.from_quat(quat.reshape(-1, 4)).as_matrix().reshape(*quat.shape[:-1], 3, 3)
+        past = ego_states_batch(pos, rot, pos[:, -1], rot[:, -1])
+        state = self.normalizers["state"]
+        past_t = torch.from_numpy(state.normalize(past).astype(np.float32)).to(self.device)
+        latent_t = None
+        if self.config.use_panorama:
+            assert self.vae is not None and panorama is not None
+            z = self.vae.encode(torch.from_numpy(np.array(panorama)).to(self.device)).float()
+            latent_t = self.normalizers["latent"].normalize_tensor(z)
+        gen = torch.Generator(device="cpu").manual_seed(seed) if seed is not None else None
+        x = self.model.sample(
+            past_t, latent_t, n_samples, sampler, steps=steps, ddpm_steps=ddpm_steps,
+            guidance_scale=guidance_scale, generator=gen,
+        ).float().cpu()  # fmt: skip
+        s_dim = self.config.state_dim
+        states = state.denormalize(x[..., :s_dim].numpy())  # (B, n, F, 9)
+        latents = None
+        if self.config.predict_latents:
+            latents = (
+                self.normalizers["latent"].denormalize(x[..., s_dim:].numpy()).astype(np.float32)
+            )
+        out = []
+        for b in range(len(pos)):
+            t_we = ego_frame(pos[b, -1], quat[b, -1])
+            out.append(self._to_world(states[b], t_we, None if latents is None else latents[b]))
+        if decode_panoramas and latents is not None and self.vae is not None:
+            out = [self._decode(p) for p in out]
+        return out
+
+    def _to_world(
+        self,
+        states: NDArray[np.float64],
+        t_we: NDArray[np.float64],
+        latents: NDArray[np.float32] | None,
+    ) -> Prediction:
+        n, f, _ = states.shape
+        r_we = t_we[:3, :3]
+        position = states[..., :3] @ r_we.T + t_we[:3, 3]
+        r_e = ortho6d_to_rotation(states[..., 3:9].reshape(-1, 6))
+        quat = Rotation.from_matrix(r_we @ r_e).as_quat().reshape(n, f, 4)
+        return Prediction(position, quat, states, t_we, latents)
+
+    @torch.inference_mode()
+    def _decode(self, p: Prediction) -> Prediction:
+        assert p.latents is not None and self.vae is not None
+        flat = torch.from_numpy(p.latents.reshape(-1, p.latents.shape[-1])).to(self.device)
+        panos = torch.cat([self.vae.decode(flat[i : i + 64]) for i in range(0, len(flat), 64)])
+        shaped = panos.cpu().numpy().reshape(*p.latents.shape[:2], 5, 180, 360)
+        return Prediction(
+            p.position_m, p.orientation_xyzw, p.ego_states, p.t_world_ego, p.latents, shaped
+        )
+
+
+class StreamingPredictor:
+    """Live poses (any rate, in time order) and panoramas in; a prediction on demand.
+
+    The buffer holds the last `past_steps / rate_hz` seconds (plus a little); `predict(t_ns)`
+    resamples the poses onto the model's grid ending at t (the latest pose by default) and
+    uses the latest panorama at or before t. A gap longer than `max_gap_s` in the poses
+    inside the window, or too short a history, is a ShapeError that says how long to wait.
+    """
+
+    def __init__(self, predictor: Predictor, max_gap_s: float = 0.25) -> None:
+        self.predictor = predictor
+        cfg = predictor.config
+        self.window_ns = round((cfg.past_steps - 1) / cfg.rate_hz * 1e9)
+        self.step_ns = 1e9 / cfg.rate_hz
+        self.max_gap_ns = round(max_gap_s * 1e9)
+        self._poses: deque[tuple[int, NDArray[np.float64], NDArray[np.float64]]] = deque()
+        self._panos: deque[tuple[int, NDArray[np.uint8]]] = deque()
+
+    def add_pose(
+        self, t_ns: int, position_m: NDArray[np.float64], orientation_xyzw: NDArray[np.float64]
+    ) -> None:
+        """A body pose T_W_B at t_ns; older than the newest one is refused."""
+        if self._poses and t_ns <= self._poses[-1][0]:
+            raise ShapeError(
+                f"pose at {t_ns} ns is not after the previous one ({self._poses[-1][0]} ns); "
+                "give poses in time order"
+            )
+        self._poses.append(
+            (int(t_ns), np.asarray(position_m, float), np.asarray(orientation_xyzw, float))
+        )
+        keep_from = t_ns - self.window_ns - self.max_gap_ns - round(self.step_ns)
+        while len(self._poses) > 2 and self._poses[1][0] <= keep_from:
+            self._poses.popleft()
+
+    def add_panorama(self, t_ns: int, panorama: NDArray[np.uint8]) -> None:
+        """The visual memory at t_ns, (5, 180, 360) uint8."""
+        self._panos.append((int(t_ns), np.asarray(panorama, np.uint8)))
+        while len(self._panos) > 2 and self._panos[1][0] <= t_ns - self.window_ns:
+            self._panos.popleft()
+
+    def ready(self, t_ns: int | None = None) -> bool:
+        try:
+            self._window(t_ns)
+        except ShapeError:
+            return False
+        return True
+
+    def _window(
+        self, t_ns: int | None
+    ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.uint8] | None]:
+        if len(self._poses) < 2:
+            raise ShapeError("fewer than 2 poses so far; add poses first")
+        t_end = self._poses[-1][0] if t_ns is None else int(t_ns)
+        t_start = t_end - self.window_ns
+        times = np.array([p[0] for p in self._poses])
+        if times[0] > t_start or t_end > times[-1]:
+            have = (times[-1] - times[0]) / 1e9
+            raise ShapeError(
+                f"the poses span {have:.2f} s up to {times[-1]} ns; a prediction at {t_end} ns "
+                f"needs {self.window_ns / 1e9:.2f} s before it"
+            )
+        inside = (times >= t_start - self.max_gap_ns) & (times <= t_end + self.max_gap_ns)
+        gaps = np.diff(times[inside])
+        if len(gaps) and gaps.max() > self.max_gap_ns:
+            raise ShapeError(
+                f"the poses have a {gaps.max() / 1e9:.2f} s gap in the last "
+                f"{self.window_ns / 1e9:.2f} s (more than {self.max_gap_ns / 1e9:.2f} s); wait "
+                "until the window has no gap"
+            )
+        grid = t_end - np.round(np.arange(self.predictor.config.past_steps)[::-1] * self.step_ns)
+        pos = np.stack([p[1] for p in self._poses])
+        quat = np.stack([p[2] for p in self._poses])
+        position = np.stack([np.interp(grid, times, pos[:, k]) for k in range(3)], axis=1)
+        orientation = Slerp(times, Rotation.from_quat(quat))(grid).as_quat()
+        pano = None
+        if self.predictor.config.use_panorama:
+            older = [p for p in self._panos if p[0] <= t_end]
+            if not older:
+                raise ShapeError(f"no panorama at or before {t_end} ns; add_panorama first")
+            pano = older[-1][1]
+        return position, orientation, pano
+
+    def predict(self, t_ns: int | None = None, **kwargs: object) -> Prediction:
+        """Predict at t_ns (default: the latest pose); keyword arguments as Predictor.predict."""
+        position, orientation, pano = self._window(t_ns)
+        return self.predictor.predict(position, orientation, pano, **kwargs)  # type: ignore[arg-type]

@@ -1,0 +1,819 @@
+"""Training: the panorama VAE, its latent cache, then the trajectory model, in one run folder.
+
+    RUN_DIR/
+      run.json                 config, model, datasets, seed, the recordings of each split
+      vae/last.safetensors     (and best.safetensors, log.csv): unless --vae gave one
+      latents/<vae>/...        the VM latent of every frame, per VAE (windows.LatentCache)
+      normalizers.json         state and latent statistics of the training split
+      model/last.safetensors   (+ its optimiser file), best.safetensors, log.csv
+      tb/                      TensorBoard logs
+      summary.json             the closing figures
+
+A run is deterministic on the CPU: the batch of step s and every random number it uses are
+drawn from (seed, stage, s) alone, so a run killed at any point (SIGKILL included) and started
+again from its last checkpoint continues the very same loss curve. The loop is one readable
+function (`_fit`) built from named helpers, shared by both stages.
+
+With several processes (`torchrun --nproc_per_node N egonav-train ...`), each rank takes its
+slice of every step's batch and gradients are averaged (DDP; gloo on the CPU, NCCL on GPUs);
+rank 0 alone writes. Nothing here assumes a GPU.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+import os
+import shutil
+import time
+from collections.abc import Callable, Sequence
+from concurrent.futures import Future, ThreadPoolExecutor
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from numpy.typing import NDArray
+from torch import Tensor, nn
+
+from egonav_data import DatasetError, DatasetReader
+
+from .checkpoint import (
+    Checkpoint,
+    load_checkpoint,
+    load_into,
+    load_optimizer_state,
+    save_checkpoint,
+)
+from .config import ModelConfig
+from .diffusion import EMA, TrajectoryDiffusion, autocast
+from .errors import ConfigError, EgonavModelError
+from .normalize import Normalizer
+from .vae import PanoramaVAE
+from .windows import LatentCache, RecordingKey, Windows, WindowSpec, assign_splits
+
+__all__ = ["TrainRequest", "TrainSummary", "resolve_device", "train"]
+
+RUN_FORMAT = "egonav-run"
+_VAE_VAL_FRAMES = 64
+_VAL_BATCHES = 4
+
+
+@dataclass(frozen=True)
+class TrainRequest:
+    """What `egonav-train` asks for. `max_steps` and `vae_steps` default to the config's."""
+
+    datasets: tuple[str, ...]
+    run_dir: str
+    config: ModelConfig
+    max_steps: int | None = None
+    vae_steps: int | None = None
+    seed: int = 0
+    device: str = "auto"
+    vae: str | None = None
+    force: bool = False
+    progress: bool = False
+
+
+@dataclass
+class StageSummary:
+    steps: int = 0
+    resumed_from: int = 0
+    last_loss: float = math.nan
+    best_val_loss: float = math.nan
+    items_per_s: float = 0.0
+    seconds: float = 0.0
+    checkpoint: str = ""
+
+
+@dataclass
+class TrainSummary:
+    run_dir: str
+    device: str
+    rank: int = 0
+    """This process's rank under torchrun (0 alone prints and writes)."""
+    windows: dict[str, int] = field(default_factory=dict)
+    vae: StageSummary | None = None
+    model: StageSummary = field(default_factory=StageSummary)
+
+    def text(self) -> str:
+        lines = [
+            f"run: {self.run_dir} on {self.device}",
+            "windows: " + ", ".join(f"{k} {v}" for k, v in self.windows.items()),
+        ]
+        for name, s in (("vae", self.vae), ("model", self.model)):
+            if s is None:
+                continue
+            resumed = f" (resumed at {s.resumed_from})" if s.resumed_from else ""
+            lines.append(
+                f"{name}: {s.steps} steps{resumed}, loss {s.last_loss:.4g}, best val "
+                f"{s.best_val_loss:.4g}, {s.items_per_s:.0f} items/s, {s.seconds:.0f} s -> "
+                f"{s.checkpoint}"
+            )
+        return "\n".join(lines)
+
+
+# --------------------------------------------------------------------------- devices, ranks
+def resolve_device(name: str) -> torch.device:
+    """`auto` (CUDA where present, else the CPU), `cpu`, `cuda`, `cuda:N`."""
+    if name == "auto":
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    try:
+        dev = torch.device(name)
+    except RuntimeError:
+        raise ConfigError(f"unknown device {name!r}; use auto, cpu, cuda or cuda:N") from None
+    if dev.type == "cuda" and not torch.cuda.is_available():
+        raise ConfigError(f"device {name!r} asked for, but this machine has no CUDA GPU; use cpu")
+    return dev
+
+
+@dataclass(frozen=True)
+class _Ranks:
+    rank: int = 0
+    world: int = 1
+
+    @property
+    def main(self) -> bool:
+        return self.rank == 0
+
+
+def _ranks(device: torch.device) -> _Ranks:
+    """This process's rank under torchrun (WORLD_SIZE > 1), with the process group made."""
+    world = int(os.environ.get("WORLD_SIZE", "1"))
+    if world <= 1:
+        return _Ranks()
+    import torch.distributed as dist
+
+    if not dist.is_initialized():
+        dist.init_process_group("nccl" if device.type == "cuda" else "gloo")
+    return _Ranks(dist.get_rank(), dist.get_world_size())
+
+
+def _step_seed(seed: int, stage: str, step: int) -> int:
+    """The seed of one step: a function of (seed, stage, step) alone."""
+    return int(np.random.SeedSequence([seed, sum(map(ord, stage)), step]).generate_state(1)[0])
+
+
+# --------------------------------------------------------------------------- the run folder
+def _read_json(path: Path) -> dict[str, Any] | None:
+    try:
+        return dict(json.loads(path.read_text()))
+    except FileNotFoundError:
+        return None
+    except (OSError, ValueError):
+        raise EgonavModelError(f"{path} is unreadable; remove the run folder or fix it") from None
+
+
+def _write_json(path: Path, data: Any) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".tmp-{path.name}")
+    tmp.write_text(json.dumps(data, indent=2, sort_keys=True) + "\n")
+    os.replace(tmp, path)
+
+
+def _run_record(req: TrainRequest, splits: dict[str, list[RecordingKey]]) -> dict[str, Any]:
+    return {
+        "format": RUN_FORMAT,
+        "config": req.config.to_dict(),
+        "config_hash": req.config.hash(),
+        "model": req.config.variant,
+        "datasets": [str(Path(d).resolve()) for d in req.datasets],
+        "seed": req.seed,
+        "vae": str(Path(req.vae).resolve()) if req.vae else None,
+        "splits": {s: [[k.dataset, k.recording_id] for k in keys] for s, keys in splits.items()},
+    }
+
+
+def _check_run_folder(run: Path, record: dict[str, Any], force: bool) -> bool:
+    """Whether the run folder holds this run (to resume); refuses another run or folder."""
+    old = _read_json(run / "run.json")
+    if old is None:
+        if run.exists() and any(run.iterdir()):
+            raise ConfigError(
+                f"{run} is not empty and holds no run (no run.json); give a new folder"
+            )
+        return False
+    if force:
+        shutil.rmtree(run)
+        return False
+    if old.get("format") != RUN_FORMAT:
+        raise ConfigError(f"{run}/run.json is not an egonav run; give a new folder")
+    for key in ("datasets", "seed", "model", "vae", "splits"):
+        if old.get(key) != record[key]:
+            raise ConfigError(
+                f"{run} holds a run with another {key} ({json.dumps(old.get(key))[:120]} != "
+                f"{json.dumps(record[key])[:120]}); use --force to start over, or another folder"
+            )
+    diff = ModelConfig.from_dict(old["config"]).diff(ModelConfig.from_dict(record["config"]))
+    if diff:
+        more = f" (and {len(diff) - 1} more)" if len(diff) > 1 else ""
+        raise ConfigError(
+            f"{run} holds a run with another config: {diff[0]} (run != asked){more}; use "
+            "--force to start over, or another folder"
+        )
+    return True
+
+
+# --------------------------------------------------------------------------- logs
+class _Log:
+    """A stage's CSV log (and TensorBoard), cut back to the checkpoint's step on resume."""
+
+    def __init__(self, folder: Path, stage: str, resume_step: int, enabled: bool) -> None:
+        self.path = folder / "log.csv"
+        self.enabled = enabled
+        self.stage = stage
+        self.tb: Any = None
+        if not enabled:
+            return
+        folder.mkdir(parents=True, exist_ok=True)
+        rows: list[dict[str, str]] = []
+        if self.path.exists():
+            with self.path.open() as f:
+                rows = [r for r in csv.DictReader(f) if int(r["step"]) <= resume_step]
+        self.fields = ["step", "loss", "lr", "items_per_s", "val_loss"]
+        with self.path.open("w", newline="") as f:
+            w = csv.DictWriter(f, self.fields)
+            w.writeheader()
+            w.writerows(rows)
+        try:
+            from torch.utils.tensorboard import SummaryWriter
+
+            self.tb = SummaryWriter(str(folder.parent / "tb" / stage), purge_step=resume_step + 1)
+        except ImportError:  # tensorboard is optional at run time
+            self.tb = None
+
+    def write(self, step: int, **values: float) -> None:
+        if not self.enabled:
+            return
+        with self.path.open("a", newline="") as f:
+            row = {"step": step} | {k: f"{v:.6g}" for k, v in values.items()}
+            csv.DictWriter(f, self.fields).writerow(row)
+        if self.tb is not None:
+            for k, v in values.items():
+                self.tb.add_scalar(f"{self.stage}/{k}", v, step)
+
+    def close(self) -> None:
+        if self.tb is not None:
+            self.tb.close()
+
+
+def read_log(path: str | Path) -> list[dict[str, float]]:
+    """A stage's log.csv as rows of floats (empty cells: NaN)."""
+    with Path(path).open() as f:
+        return [{k: float(v) if v else math.nan for k, v in r.items()} for r in csv.DictReader(f)]
+
+
+# --------------------------------------------------------------------------- one stage
+class _VaeLoss(nn.Module):
+    """The VAE's loss as a module's forward, so that DDP sees the forward it averages."""
+
+    def __init__(self, vae: PanoramaVAE) -> None:
+        super().__init__()
+        self.vae = vae
+
+    def forward(self, panoramas: Tensor) -> Tensor:
+        """panoramas: (B, 5, 180, 360) uint8 -> the loss ()."""
+        return self.vae.loss(panoramas).total
+
+
+class _DiffusionLoss(nn.Module):
+    """The diffusion loss of DDPM eq. 14 with Smooth L1, on the draws (timesteps, noise, which
+    samples keep their condition) of the whole batch, sliced to this rank's samples: with N
+    ranks the averaged gradient is the one-process gradient of the same batch."""
+
+    def __init__(self, model: TrajectoryDiffusion) -> None:
+        super().__init__()
+        self.model = model
+
+    def forward(
+        self, target: Tensor, past: Tensor, latent: Tensor | None, draws: tuple[Tensor, ...]
+    ) -> Tensor:
+        """target (b, F, C), past (b, P, 9), latent (b, L) or None; draws: timestep (b,),
+        noise (b, F, C), keep (b,) bool -> the loss ()."""
+        timestep, noise, keep = draws
+        m = self.model
+        with autocast(target.device, m.config.train.mixed_precision):
+            pred = m.unet(m.add_noise(target, noise, timestep), timestep, past, latent, keep)
+        return nn.functional.smooth_l1_loss(pred.float(), noise)
+
+
+def _draws(
+    cfg: ModelConfig, batch: int, gen: torch.Generator, ranks: _Ranks, device: torch.device
+) -> tuple[Tensor, ...]:
+    """Timesteps, noise and condition drops of a whole batch (from `gen`), this rank's part."""
+    timestep = torch.randint(0, cfg.diffusion.num_train_timesteps, (batch,), generator=gen)
+    noise = torch.randn((batch, cfg.future_steps, cfg.target_channels), generator=gen)
+    keep = torch.rand(batch, generator=gen) >= cfg.diffusion.cfg_drop_prob
+    part = slice(ranks.rank, None, ranks.world)
+    return tuple(x[part].to(device) for x in (timestep, noise, keep))
+
+
+@dataclass
+class _Stage:
+    """What `_fit` needs of a stage: its module, the loss of a step's batch, the validation
+    loss, how often to validate and save, and how to save."""
+
+    name: str
+    folder: Path
+    module: nn.Module
+    """The model that is saved (and averaged by the EMA)."""
+    loss_module: nn.Module
+    """A module holding `module` whose forward is a batch's loss (what DDP wraps)."""
+    lr: float
+    weight_decay: float
+    warmup_steps: int
+    max_steps: int
+    grad_clip_norm: float
+    ema_decay: float | None
+    batch_loss: Callable[[nn.Module, int, torch.Generator], Tensor]
+    val_loss: Callable[[nn.Module], float] | None
+    val_every: int
+    checkpoint_every: int
+    save: Callable[[Path, nn.Module, EMA | None, int, dict[str, Any] | None, dict[str, Any]], Path]
+    items_per_step: int
+
+
+def _lr_at(step: int, stage: _Stage) -> float:
+    """Linear warm-up, then a cosine decay to a tenth of the rate at max_steps."""
+    if step < stage.warmup_steps:
+        return stage.lr * (step + 1) / stage.warmup_steps
+    span = max(1, stage.max_steps - stage.warmup_steps)
+    frac = min(1.0, (step - stage.warmup_steps) / span)
+    return stage.lr * (0.1 + 0.9 * 0.5 * (1 + math.cos(math.pi * frac)))
+
+
+def _resume(stage: _Stage, ema: EMA | None, opt: torch.optim.Optimizer) -> tuple[int, float]:
+    """Load the stage's last checkpoint if there is one: (its step, its best val loss)."""
+    last = stage.folder / "last.safetensors"
+    if not last.exists():
+        return 0, math.inf
+    ck = load_checkpoint(last)
+    load_into(stage.module, ck.model)
+    if ema is not None and ck.ema is not None:
+        ema.load_state_dict(ck.ema, ck.ema_updates)
+    opt.load_state_dict(load_optimizer_state(ck))
+    return ck.step, float(ck.extra.get("best_val_loss", math.inf))
+
+
+def _fit(
+    stage: _Stage, ranks: _Ranks, device: torch.device, progress: bool, seed: int
+) -> StageSummary:
+    """The training loop of one stage: step, log, validate, save; resumable."""
+    from tqdm import tqdm
+
+    loss_module = stage.loss_module.to(device)
+    module = stage.module
+    ema = EMA(module, stage.ema_decay) if stage.ema_decay is not None else None
+    opt = torch.optim.AdamW(module.parameters(), lr=stage.lr, weight_decay=stage.weight_decay)
+    start, best = _resume(stage, ema, opt)
+    if ema is not None:
+        ema.module.to(device)
+    train_module: nn.Module = loss_module
+    if ranks.world > 1:
+        train_module = nn.parallel.DistributedDataParallel(
+            loss_module, device_ids=[device.index] if device.type == "cuda" else None
+        )
+    log = _Log(stage.folder, stage.name, start, ranks.main)
+    summary = StageSummary(resumed_from=start, best_val_loss=best)
+    t0 = time.perf_counter()
+    bar = tqdm(
+        total=stage.max_steps,
+        initial=start,
+        desc=stage.name,
+        unit="step",
+        disable=not (progress and ranks.main),
+    )
+    loss_v, rate = math.nan, 0.0
+    for step in range(start, stage.max_steps):
+        tick = time.perf_counter()
+        lr = _lr_at(step, stage)
+        for group in opt.param_groups:
+            group["lr"] = lr
+        torch.manual_seed(_step_seed(seed, stage.name, step))
+        gen = torch.Generator(device="cpu").manual_seed(_step_seed(seed, stage.name + "/g", step))
+        module.train()
+        loss = stage.batch_loss(train_module, step, gen)
+        if not torch.isfinite(loss):
+            raise EgonavModelError(
+                f"{stage.name}: the loss is {loss.item()} at step {step}; lower the learning "
+                f"rate ({stage.lr:g}) or check the data"
+            )
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        nn.utils.clip_grad_norm_(module.parameters(), stage.grad_clip_norm)
+        opt.step()
+        if ema is not None:
+            ema.update(module)
+        loss_v = _mean_over_ranks(loss.detach(), ranks)
+        rate = stage.items_per_step / max(time.perf_counter() - tick, 1e-9)
+        done = step + 1
+        val = math.nan
+        if stage.val_loss is not None and (done % stage.val_every == 0 or done == stage.max_steps):
+            val = stage.val_loss(ema.module if ema is not None else module)
+        log.write(done, loss=loss_v, lr=lr, items_per_s=rate, val_loss=val)
+        bar.set_postfix(loss=f"{loss_v:.4f}", per_s=f"{rate:.0f}", refresh=False)
+        bar.update(1)
+        if ranks.main:
+            if not math.isnan(val) and val < best:
+                best = val
+                stage.save(stage.folder / "best.safetensors", module, ema, done, None, {})
+            if done % stage.checkpoint_every == 0 or done == stage.max_steps:
+                extra = {"best_val_loss": best if math.isfinite(best) else None}
+                stage.save(
+                    stage.folder / "last.safetensors", module, ema, done, opt.state_dict(), extra
+                )
+    bar.close()
+    log.close()
+    last = stage.folder / "last.safetensors"
+    if ranks.main and stage.val_loss is None and last.exists():  # no validation: last is best
+        shutil.copyfile(last, stage.folder / "best.safetensors")
+    summary.steps = stage.max_steps
+    summary.last_loss = loss_v
+    summary.best_val_loss = best if math.isfinite(best) else math.nan
+    summary.items_per_s = rate
+    summary.seconds = time.perf_counter() - t0
+    summary.checkpoint = str(stage.folder / "best.safetensors")
+    return summary
+
+
+# --------------------------------------------------------------------------- the VAE stage
+def _vae_frames(windows: Windows) -> list[tuple[int, NDArray[np.int64]]]:
+    """Every frame with a panorama of each recording of a split: (recording, frames)."""
+    return [
+        (i, np.arange(len(r.position_m), dtype=np.int64)) for i, r in enumerate(windows.recordings)
+    ]
+
+
+class _PanoramaBatches:
+    """Panorama batches drawn from (seed, step) alone, prefetched on a thread (Parquet
+    decoding releases the GIL)."""
+
+    def __init__(self, windows: Windows, batch: int, seed: int, ranks: _Ranks) -> None:
+        self.windows = windows
+        self.frames = _vae_frames(windows)
+        self.sizes = np.array([len(f) for _, f in self.frames])
+        self.batch, self.seed, self.ranks = batch, seed, ranks
+        self.pool = ThreadPoolExecutor(1)
+        self.ahead: dict[int, Future[NDArray[np.uint8]]] = {}
+
+    def _make(self, step: int) -> NDArray[np.uint8]:
+        rng = np.random.default_rng(_step_seed(self.seed, "vae/data", step))
+        pick = rng.integers(0, int(self.sizes.sum()), self.batch)
+        pick = pick[self.ranks.rank :: self.ranks.world]
+        rec = np.searchsorted(np.cumsum(self.sizes), pick, side="right")
+        frame = pick - np.concatenate([[0], np.cumsum(self.sizes)])[rec]
+        out = np.empty((len(pick), 5, 180, 360), np.uint8)
+        for r in np.unique(rec):
+            sel = np.flatnonzero(rec == r)
+            w = self.windows.recordings[int(r)]
+            out[sel] = w.reader.panoramas(w.key.recording_id, frame[sel])
+        return out
+
+    def get(self, step: int) -> NDArray[np.uint8]:
+        fut = self.ahead.pop(step, None)
+        data = fut.result() if fut is not None else self._make(step)
+        self.ahead[step + 1] = self.pool.submit(self._make, step + 1)
+        return data
+
+    def close(self) -> None:
+        self.pool.shutdown(wait=True, cancel_futures=True)
+
+
+def _vae_val_panoramas(windows: Windows | None) -> NDArray[np.uint8] | None:
+    if windows is None or not windows.recordings:
+        return None
+    frames = _vae_frames(windows)
+    total = sum(len(f) for _, f in frames)
+    pick = np.unique(np.linspace(0, total - 1, min(total, _VAE_VAL_FRAMES)).round()).astype(int)
+    sizes = np.cumsum([0] + [len(f) for _, f in frames])
+    out = []
+    for p in pick:
+        r = int(np.searchsorted(sizes, p, side="right") - 1)
+        w = windows.recordings[r]
+        out.append(w.reader.panorama(w.key.recording_id, int(p - sizes[r])))
+    return np.stack(out)
+
+
+def _train_vae(
+    req: TrainRequest,
+    run: Path,
+    train_w: Windows,
+    val_w: Windows | None,
+    device: torch.device,
+    ranks: _Ranks,
+) -> tuple[Checkpoint, StageSummary | None]:
+    cfg = req.config
+    folder = run / "vae"
+    torch.manual_seed(_step_seed(req.seed, "vae/init", 0))
+    vae = PanoramaVAE(cfg)
+    steps = req.vae_steps if req.vae_steps is not None else cfg.vae.max_steps
+    batches = _PanoramaBatches(train_w, cfg.vae.batch_size, req.seed, ranks)
+    val_panos = _vae_val_panoramas(val_w)
+
+    def batch_loss(m: nn.Module, step: int, gen: torch.Generator) -> Tensor:
+        return m(torch.from_numpy(batches.get(step)).to(device))
+
+    @torch.no_grad()
+    def val_loss(m: nn.Module) -> float:
+        assert val_panos is not None
+        m.eval()
+        torch.manual_seed(req.seed)
+        losses = [
+            float(m.loss(torch.from_numpy(val_panos[i : i + 8]).to(device)).total)  # type: ignore[operator]
+            for i in range(0, len(val_panos), 8)
+            if len(val_panos[i : i + 8]) >= 2
+        ]
+        return float(np.mean(losses)) if losses else math.nan
+
+    def save(path: Path, m: nn.Module, ema: EMA | None, step: int, opt: Any, extra: Any) -> Path:
+        return save_checkpoint(
+            path,
+            kind="vae",
+            config=cfg,
+            model=m.state_dict(),
+            step=step,
+            optimizer=opt,
+            extra=extra,
+        )
+
+    stage = _Stage(
+        "vae",
+        folder,
+        vae,
+        _VaeLoss(vae),
+        cfg.vae.lr,
+        0.0,
+        0,
+        steps,
+        1.0,
+        None,
+        batch_loss,
+        val_loss if val_panos is not None and len(val_panos) >= 2 else None,
+        max(1, min(cfg.train.val_every, steps)),
+        max(1, min(cfg.train.checkpoint_every, steps)),
+        save,
+        cfg.vae.batch_size,
+    )
+    try:
+        summary = _fit(stage, ranks, device, req.progress, req.seed)
+    finally:
+        batches.close()
+    _barrier(ranks)
+    return load_checkpoint(folder / "best.safetensors", kind="vae"), summary
+
+
+def _given_vae(spec: str, cfg: ModelConfig) -> Checkpoint:
+    """The VAE of `--vae`: a checkpoint file, or a run folder (its vae/best.safetensors)."""
+    p = Path(spec)
+    if p.is_dir():
+        p = p / "vae" / "best.safetensors"
+    ck = load_checkpoint(p, kind="vae")
+    if ck.config.latent_dim != cfg.latent_dim:
+        raise ConfigError(
+            f"--vae {spec}: its latent has {ck.config.latent_dim} numbers, the config "
+            f"{cfg.latent_dim} (latent_dim); train with latent_dim = {ck.config.latent_dim} or "
+            "another VAE"
+        )
+    if ck.config.use_semantics != cfg.use_semantics:
+        raise ConfigError(
+            f"--vae {spec}: it was trained with use_semantics = "
+            f"{str(ck.config.use_semantics).lower()}, the config asks for "
+            f"{str(cfg.use_semantics).lower()}; use a VAE of the same inputs"
+        )
+    return ck
+
+
+def vae_from_checkpoint(ck: Checkpoint, device: torch.device) -> PanoramaVAE:
+    vae = PanoramaVAE(ck.config)
+    load_into(vae, ck.model, "VAE weights")
+    return vae.to(device).eval()
+
+
+def _encoder(vae: PanoramaVAE, device: torch.device) -> Callable[[NDArray[np.uint8]], Any]:
+    @torch.inference_mode()
+    def encode(panos: NDArray[np.uint8]) -> NDArray[np.float32]:
+        out = [
+            vae.encode(torch.from_numpy(np.array(panos[i : i + 32])).to(device))
+            for i in range(0, len(panos), 32)
+        ]
+        return torch.cat(out).float().cpu().numpy()
+
+    return encode
+
+
+# --------------------------------------------------------------------------- the model stage
+def fit_normalizers(windows: Windows, cfg: ModelConfig) -> dict[str, Normalizer]:
+    """State (and latent) statistics over the training windows, past and future together."""
+    s = windows.state_sample()
+    # samples are clipped to [-1, 1] (diffusion.clip_sample): the training range must map there
+    mode = "minmax" if cfg.diffusion.clip_sample else "standard"
+    out = {"state": Normalizer.fit(np.concatenate([s["past"], s["future"]], axis=1), mode)}
+    if "latent" in s:
+        lat = np.concatenate([s["latent"][:, None], s["future_latents"]], 1)
+        out["latent"] = Normalizer.fit(lat, mode)
+    return out
+
+
+def model_inputs(
+    batch: dict[str, NDArray[Any]],
+    cfg: ModelConfig,
+    norms: dict[str, Normalizer],
+    device: torch.device,
+) -> tuple[Tensor, Tensor, Tensor | None]:
+    """(target (B, F, C), past (B, P, 9), latent (B, L) or None), normalised, on `device`."""
+    state, lat = norms["state"], norms.get("latent")
+
+    def t(x: NDArray[Any]) -> Tensor:
+        return torch.from_numpy(np.ascontiguousarray(x, np.float32)).to(device)
+
+    past = t(state.normalize(batch["past"]))
+    target = t(state.normalize(batch["future"]))
+    latent = None
+    if cfg.use_panorama:
+        assert lat is not None
+        latent = t(lat.normalize(batch["latent"]))
+        if cfg.predict_latents:
+            target = torch.cat([target, t(lat.normalize(batch["future_latents"]))], dim=-1)
+    return target, past, latent
+
+
+def _train_model(
+    req: TrainRequest,
+    run: Path,
+    train_w: Windows,
+    val_w: Windows | None,
+    norms: dict[str, Normalizer],
+    vae_sha: str | None,
+    device: torch.device,
+    ranks: _Ranks,
+) -> StageSummary:
+    cfg = req.config
+    torch.manual_seed(_step_seed(req.seed, "model/init", 0))
+    model = TrajectoryDiffusion(cfg)
+    steps = req.max_steps if req.max_steps is not None else cfg.train.max_steps
+    b = cfg.train.batch_size
+
+    def batch_loss(m: nn.Module, step: int, gen: torch.Generator) -> Tensor:
+        rng = np.random.default_rng(_step_seed(req.seed, "model/data", step))
+        idx = rng.integers(0, len(train_w), b)[ranks.rank :: ranks.world]
+        target, past, latent = model_inputs(train_w.batch(idx), cfg, norms, device)
+        return m(target, past, latent, _draws(cfg, b, gen, ranks, device))
+
+    val_batches = None
+    if val_w is not None and len(val_w):
+        rng = np.random.default_rng(req.seed)
+        picks = rng.choice(len(val_w), min(len(val_w), _VAL_BATCHES * b), replace=False)
+        val_batches = [val_w.batch(np.sort(picks[i : i + b])) for i in range(0, len(picks), b)]
+
+    @torch.no_grad()
+    def val_loss(m: nn.Module) -> float:
+        assert val_batches is not None and isinstance(m, TrajectoryDiffusion)
+        m.eval()
+        gen = torch.Generator().manual_seed(req.seed)
+        return float(
+            np.mean(
+                [
+                    m.loss(*model_inputs(vb, cfg, norms, device), generator=gen).item()
+                    for vb in val_batches
+                ]
+            )
+        )
+
+    def save(path: Path, m: nn.Module, ema: EMA | None, step: int, opt: Any, extra: Any) -> Path:
+        return save_checkpoint(
+            path,
+            kind="diffusion",
+            config=cfg,
+            model=m.state_dict(),
+            ema=ema.state_dict() if ema is not None else None,
+            ema_updates=ema.updates if ema is not None else 0,
+            normalizers=norms,
+            step=step,
+            optimizer=opt,
+            extra=dict(extra) | {"vae_sha256": vae_sha, "run": str(run.resolve())},
+        )
+
+    stage = _Stage(
+        "model",
+        run / "model",
+        model,
+        _DiffusionLoss(model),
+        cfg.train.lr,
+        cfg.train.weight_decay,
+        cfg.train.warmup_steps,
+        steps,
+        cfg.train.grad_clip_norm,
+        cfg.train.ema_decay,
+        batch_loss,
+        val_loss if val_batches else None,
+        max(1, min(cfg.train.val_every, steps)),
+        max(1, min(cfg.train.checkpoint_every, steps)),
+        save,
+        b,
+    )
+    return _fit(stage, ranks, device, req.progress, req.seed)
+
+
+def _mean_over_ranks(x: Tensor, ranks: _Ranks) -> float:
+    if ranks.world > 1:
+        import torch.distributed as dist
+
+        x = x.clone()
+        dist.all_reduce(x)
+        x /= ranks.world
+    return float(x.item())
+
+
+def _barrier(ranks: _Ranks) -> None:
+    if ranks.world > 1:
+        import torch.distributed as dist
+
+        dist.barrier()
+
+
+# --------------------------------------------------------------------------- the whole run
+def _splits(readers: Sequence[DatasetReader], seed: int) -> dict[str, list[RecordingKey]]:
+    by = assign_splits(readers, seed)
+    return {s: sorted(k for k, v in by.items() if v == s) for s in ("train", "val", "test")}
+
+
+def train(req: TrainRequest) -> TrainSummary:
+    """Train a run: check the data and the run folder (nothing is written before both pass),
+    then the VAE (unless given), the latent cache, the normalisers and the trajectory model."""
+    cfg = req.config
+    if not req.datasets:
+        raise ConfigError("no dataset given; pass one or more dataset folders")
+    for steps, name in ((req.max_steps, "--max-steps"), (req.vae_steps, "--vae-steps")):
+        if steps is not None and steps < 1:
+            raise ConfigError(f"{name} must be at least 1, got {steps}")
+    device = resolve_device(req.device)
+    ranks = _ranks(device)
+    try:
+        readers = [DatasetReader(d) for d in req.datasets]
+    except DatasetError as exc:
+        raise ConfigError(str(exc)) from None
+    splits = _splits(readers, req.seed)
+    if not splits["train"]:
+        raise ConfigError(
+            f"no training recordings in {', '.join(req.datasets)} (their markers name other "
+            "splits); ingest some with --split train, or leave their split unset"
+        )
+    spec = WindowSpec.from_config(cfg)
+    wants_vm = cfg.use_panorama
+    train_w = Windows(readers, spec, recordings=splits["train"], panoramas=False)
+    for key in splits["train"] + splits["val"]:
+        reader = next(r for r in readers if str(r.dataset.root) == key.dataset)
+        if wants_vm and not reader.has_panoramas(key.recording_id):
+            raise ConfigError(
+                f"recording {key} has no visual memory (vm/); run egonav-build-vm "
+                f"{key.dataset} first, or train --model traj_only"
+            )
+    vae_ck = _given_vae(req.vae, cfg) if (req.vae and wants_vm) else None
+    run = Path(req.run_dir)
+    record = _run_record(req, splits)
+    resuming = _check_run_folder(run, record, req.force)
+    if ranks.main:
+        run.mkdir(parents=True, exist_ok=True)
+        _write_json(run / "run.json", record)
+    _barrier(ranks)
+    summary = TrainSummary(str(run), str(device), ranks.rank)
+    val_w = Windows(readers, spec, recordings=splits["val"]) if splits["val"] else None
+    cache = None
+    vae_sha = None
+    if wants_vm:
+        if vae_ck is None:
+            vae_ck, summary.vae = _train_vae(req, run, train_w, val_w, device, ranks)
+        vae_sha = vae_ck.weights_sha256
+        encoder = _encoder(vae_from_checkpoint(vae_ck, device), device)
+        cache = LatentCache(run / "latents", vae_sha, encoder, cfg.latent_dim)
+        train_w = Windows(readers, spec, recordings=splits["train"], latents=cache)
+        if splits["val"]:
+            val_w = Windows(readers, spec, recordings=splits["val"], latents=cache)
+    summary.windows = {"train": len(train_w), "val": len(val_w) if val_w is not None else 0}
+    norms = _normalizers(run, train_w, cfg, resuming, ranks)
+    summary.model = _train_model(req, run, train_w, val_w, norms, vae_sha, device, ranks)
+    if ranks.main:
+        _write_json(run / "summary.json", _summary_dict(summary))
+    return summary
+
+
+def _normalizers(
+    run: Path, windows: Windows, cfg: ModelConfig, resuming: bool, ranks: _Ranks
+) -> dict[str, Normalizer]:
+    """The run's normalisers: fitted once on the training windows, then read back."""
+    path = run / "normalizers.json"
+    if resuming and path.exists():
+        data = _read_json(path) or {}
+        return {k: Normalizer.from_dict(v) for k, v in data.items()}
+    norms = fit_normalizers(windows, cfg)
+    if ranks.main:
+        _write_json(path, {k: v.to_dict() for k, v in norms.items()})
+    return norms
+
+
+def _summary_dict(s: TrainSummary) -> dict[str, Any]:
+    from dataclasses import asdict
+
+    return asdict(s)

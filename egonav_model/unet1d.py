@@ -1,0 +1,293 @@
+"""The denoiser: a 1-D conditional UNet over the future steps, with transformer encoder blocks
+(multi-head self-attention) between its down and up paths (EgoNav, Sec. III-E and Fig. 4).
+
+The layout is Diffusion Policy's `ConditionalUnet1D`: residual blocks of two 1-D convolutions
+(GroupNorm, Mish), a strided convolution down and a transposed one up, skip connections by
+concatenation. As the paper, the conditions (the past states, the current panorama latent and
+the diffusion timestep) are embedded, and every down, up and attention block adds a linear map
+of them to its output activation (`conditioning = "add"`; `"film"` scales and shifts instead).
+Classifier-free guidance replaces the past and latent embeddings of a sample with learned null
+embeddings where `keep_cond` is false.
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+from torch import Tensor, nn
+
+from .config import UNetConfig
+from .errors import ShapeError
+
+__all__ = ["ConditionalUnet1D", "sinusoidal_embedding"]
+
+
+def sinusoidal_embedding(x: Tensor, dim: int, max_period: float = 10_000.0) -> Tensor:
+    """(N,) positions or timesteps -> (N, dim) sines and cosines (Vaswani et al. 2017)."""
+    half = dim // 2
+    freqs = torch.exp(-math.log(max_period) * torch.arange(half, device=x.device) / half)
+    args = x.float()[:, None] * freqs[None, :]
+    emb = torch.cat([args.sin(), args.cos()], dim=1)
+    return nn.functional.pad(emb, (0, dim % 2))
+
+
+class _ConvBlock(nn.Sequential):
+    """Conv1d -> GroupNorm -> Mish; (B, C_in, T) -> (B, C_out, T)."""
+
+    def __init__(self, c_in: int, c_out: int, kernel: int, groups: int) -> None:
+        super().__init__(
+            nn.Conv1d(c_in, c_out, kernel, padding=kernel // 2),
+            nn.GroupNorm(groups, c_out),
+            nn.Mish(),
+        )
+
+
+class _CondResBlock(nn.Module):
+    """Two conv blocks; the condition is mapped by a linear layer and added to (or, FiLM,
+    scales and shifts) the first one's output activation; a residual connection around."""
+
+    def __init__(
+        self, c_in: int, c_out: int, cond_dim: int, kernel: int, groups: int, mode: str
+    ) -> None:
+        super().__init__()
+        self.film = mode == "film"
+        self.block1 = _ConvBlock(c_in, c_out, kernel, groups)
+        self.block2 = _ConvBlock(c_out, c_out, kernel, groups)
+        self.cond = nn.Sequential(nn.Mish(), nn.Linear(cond_dim, c_out * (2 if self.film else 1)))
+        self.residual = nn.Conv1d(c_in, c_out, 1) if c_in != c_out else nn.Identity()
+
+    def forward(self, x: Tensor, cond: Tensor) -> Tensor:
+        """x: (B, C_in, T), cond: (B, D) -> (B, C_out, T)."""
+        h = self.block1(x)
+        c = self.cond(cond)[:, :, None]
+        if self.film:
+            scale, shift = c.chunk(2, dim=1)
+            h = h * (1 + scale) + shift
+        else:
+            h = h + c
+        return self.block2(h) + self.residual(x)
+
+
+class _Stage(nn.ModuleList):
+    """Residual blocks applied in turn, each with the condition."""
+
+    def forward(self, x: Tensor, cond: Tensor) -> Tensor:
+        """x: (B, C_in, T), cond: (B, D) -> (B, C_out, T)."""
+        for block in self:
+            x = block(x, cond)
+        return x
+
+
+class _SelfAttention(nn.Module):
+    """Multi-head self-attention over the time steps (PyTorch's fused SDPA kernel)."""
+
+    def __init__(self, width: int, heads: int) -> None:
+        super().__init__()
+        self.heads = heads
+        self.qkv = nn.Linear(width, 3 * width)
+        self.out = nn.Linear(width, width)
+
+    def forward(self, x: Tensor) -> Tensor:
+        """x: (B, T, C) -> (B, T, C)."""
+        b, t, c = x.shape
+        q, k, v = self.qkv(x).view(b, t, 3, self.heads, c // self.heads).permute(2, 0, 3, 1, 4)
+        y = nn.functional.scaled_dot_product_attention(q, k, v)
+        return self.out(y.transpose(1, 2).reshape(b, t, c))
+
+
+class _CondAttentionBlock(nn.Module):
+    """A pre-norm transformer encoder block (self-attention, feed-forward) over the time steps;
+    the condition, through a linear layer, is added to its output activation."""
+
+    def __init__(self, width: int, heads: int, ff_mult: int, cond_dim: int) -> None:
+        super().__init__()
+        self.norm1 = nn.LayerNorm(width)
+        self.attn = _SelfAttention(width, heads)
+        self.norm2 = nn.LayerNorm(width)
+        self.ff = nn.Sequential(
+            nn.Linear(width, ff_mult * width), nn.GELU(), nn.Linear(ff_mult * width, width)
+        )
+        self.cond = nn.Sequential(nn.Mish(), nn.Linear(cond_dim, width))
+
+    def forward(self, tokens: Tensor, cond: Tensor) -> Tensor:
+        """tokens: (B, T, C), cond: (B, D) -> (B, T, C)."""
+        x = tokens + self.attn(self.norm1(tokens))
+        x = x + self.ff(self.norm2(x))
+        return x + self.cond(cond)[:, None, :]
+
+
+class ConditionalUnet1D(nn.Module):
+    """Noise prediction eps(x_t, t | past, latent) over a (B, T, C) sequence.
+
+    `in_channels` is the target's channels (state_dim, or state_dim + latent_dim);
+    `past_steps * state_dim` numbers of past states and `latent_dim` numbers of the current
+    latent (0: no panorama condition) are the conditions.
+    """
+
+    def __init__(
+        self,
+        in_channels: int,
+        horizon: int,
+        past_steps: int,
+        state_dim: int,
+        latent_dim: int,
+        config: UNetConfig,
+        use_attention: bool = True,
+    ) -> None:
+        super().__init__()
+        factor = 2 ** (config.levels - 1)
+        if horizon % factor:
+            raise ShapeError(
+                f"horizon {horizon} is not a multiple of {factor}, which the UNet's "
+                f"{config.levels} levels need; change unet.widths or the horizon"
+            )
+        self.in_channels = in_channels
+        self.horizon = horizon
+        self.past_steps = past_steps
+        self.state_dim = state_dim
+        self.latent_dim = latent_dim
+        d = config.cond_dim
+        k, g, mode = config.kernel_size, config.groups, config.conditioning
+
+        self.time_embed = nn.Sequential(nn.Linear(d, 2 * d), nn.Mish(), nn.Linear(2 * d, d))
+        self.past_embed = nn.Sequential(
+            nn.Linear(past_steps * state_dim, 2 * d), nn.Mish(), nn.Linear(2 * d, d)
+        )
+        self.null_past = nn.Parameter(torch.zeros(d))
+        if latent_dim:
+            self.latent_embed: nn.Module | None = nn.Sequential(
+                nn.Linear(latent_dim, 2 * d), nn.Mish(), nn.Linear(2 * d, d)
+            )
+            self.null_latent: nn.Parameter | None = nn.Parameter(torch.zeros(d))
+        else:
+            self.latent_embed, self.null_latent = None, None
+        cond_dim = d * (3 if latent_dim else 2)
+        # unit-scale condition: each block's linear map then starts at the activations' scale
+        # instead of the ~0.1 that stacked default-initialised layers leave (slow to learn)
+        self.cond_norm = nn.LayerNorm(cond_dim)
+
+        widths = config.widths
+        chans = [in_channels, *widths]
+        self.down = nn.ModuleList()
+        self.downsample = nn.ModuleList()
+        for level in range(config.levels):
+            blocks = _Stage(
+                _CondResBlock(
+                    chans[level] if b == 0 else chans[level + 1],
+                    chans[level + 1],
+                    cond_dim,
+                    k,
+                    g,
+                    mode,
+                )
+                for b in range(config.blocks_per_level)
+            )
+            self.down.append(blocks)
+            last = level == config.levels - 1
+            self.downsample.append(
+                nn.Identity() if last else nn.Conv1d(widths[level], widths[level], 3, 2, 1)
+            )
+        self.mid = _CondResBlock(widths[-1], widths[-1], cond_dim, k, g, mode)
+        n_attn = config.attention_layers if use_attention else 0
+        self.attention = nn.ModuleList(
+            _CondAttentionBlock(
+                widths[-1], config.attention_heads, config.attention_ff_mult, cond_dim
+            )
+            for _ in range(n_attn)
+        )
+        tokens = horizon // factor
+        pos = sinusoidal_embedding(torch.arange(tokens), widths[-1])
+        self.register_buffer("positions", pos.T[None], persistent=False)  # (1, C, T')
+
+        self.up = nn.ModuleList()
+        self.upsample = nn.ModuleList()
+        for level in reversed(range(config.levels - 1)):
+            c_deep, c_out = widths[level + 1], widths[level]
+            self.upsample.append(nn.ConvTranspose1d(c_deep, c_deep, 4, 2, 1))
+            blocks = _Stage(
+                _CondResBlock(c_deep + c_out if b == 0 else c_out, c_out, cond_dim, k, g, mode)
+                for b in range(config.blocks_per_level)
+            )
+            self.up.append(blocks)
+        # x_t itself joins the last features: eps is mostly x_t at high noise, and a first
+        # level narrower than the target's channels could not carry it through the UNet
+        self.head = nn.Sequential(
+            _ConvBlock(widths[0], widths[0], k, g),
+        )
+        self.out = nn.Conv1d(widths[0] + in_channels, in_channels, 1)
+        with torch.no_grad():  # start as eps = x_t, right at the noisy end; learn the rest
+            self.out.weight.zero_()
+            self.out.weight[:, widths[0] :, 0].copy_(torch.eye(in_channels))
+            if self.out.bias is not None:
+                self.out.bias.zero_()
+
+    def embed_condition(
+        self,
+        timestep: Tensor,
+        past: Tensor,
+        latent: Tensor | None,
+        keep_cond: Tensor | None = None,
+    ) -> Tensor:
+        """The global condition (B, D): timestep (B,), past (B, P, S), latent (B, L) or None,
+        keep_cond (B,) bool (false: that sample's past and latent become the null embedding)."""
+        b = past.shape[0]
+        parts = [self.time_embed(sinusoidal_embedding(timestep, self.null_past.shape[0]))]
+        past_e = self.past_embed(past.reshape(b, -1))
+        if keep_cond is not None:
+            past_e = torch.where(keep_cond[:, None], past_e, self.null_past.to(past_e.dtype))
+        parts.append(past_e)
+        if self.latent_embed is not None and self.null_latent is not None:
+            if latent is None:
+                raise ShapeError(
+                    "this model is conditioned on the panorama latent; pass latent (B, "
+                    f"{self.latent_dim})"
+                )
+            lat_e = self.latent_embed(latent)
+            if keep_cond is not None:
+                lat_e = torch.where(keep_cond[:, None], lat_e, self.null_latent.to(lat_e.dtype))
+            parts.append(lat_e)
+        return self.cond_norm(torch.cat(parts, dim=1))
+
+    def forward(
+        self,
+        sample: Tensor,
+        timestep: Tensor | int,
+        past: Tensor,
+        latent: Tensor | None = None,
+        keep_cond: Tensor | None = None,
+    ) -> Tensor:
+        """sample: (B, T, C) noisy target, timestep: (B,) or int, past: (B, P, S),
+        latent: (B, L) or None, keep_cond: (B,) bool or None -> predicted noise (B, T, C)."""
+        b, t, c = sample.shape
+        if (t, c) != (self.horizon, self.in_channels):
+            raise ShapeError(
+                f"sample has shape {tuple(sample.shape)}, the UNet expects (B, {self.horizon}, "
+                f"{self.in_channels})"
+            )
+        if past.shape[1:] != (self.past_steps, self.state_dim) or past.shape[0] != b:
+            raise ShapeError(
+                f"past has shape {tuple(past.shape)}, the UNet expects ({b}, {self.past_steps}, "
+                f"{self.state_dim})"
+            )
+        if not isinstance(timestep, Tensor) or timestep.ndim == 0:
+            timestep = torch.full((b,), int(timestep), device=sample.device, dtype=torch.long)
+        cond = self.embed_condition(timestep, past, latent, keep_cond)
+
+        x = sample.transpose(1, 2)
+        skips = []
+        for stage, down in zip(self.down, self.downsample, strict=True):
+            x = stage(x, cond)
+            skips.append(x)
+            x = down(x)
+        x = self.mid(x, cond)
+        if len(self.attention):
+            tokens = (x + self.positions.to(x.dtype)).transpose(1, 2)
+            for attn in self.attention:
+                tokens = attn(tokens, cond)
+            x = tokens.transpose(1, 2)
+        skips.pop()  # the deepest level's skip is the mid block's own input
+        for stage, up in zip(self.up, self.upsample, strict=True):
+            x = stage(torch.cat([up(x), skips.pop()], dim=1), cond)
+        h = torch.cat([self.head(x), sample.transpose(1, 2)], dim=1)
+        return self.out(h).transpose(1, 2)

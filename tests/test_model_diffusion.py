@@ -1,0 +1,149 @@
+"""The UNet and the diffusion model: shapes for every variant, the null condition, batched
+classifier-free guidance, one batched forward a step, the EMA, and the training loss."""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+
+import pytest
+import torch
+
+from egonav_model.config import VARIANTS, model_config, named_config
+from egonav_model.diffusion import EMA, TrajectoryDiffusion
+from egonav_model.errors import ShapeError
+from egonav_model.unet1d import ConditionalUnet1D
+
+
+@pytest.fixture(autouse=True)
+def _one_thread() -> Iterator[None]:
+    """Small models run faster (and reproducibly) on one thread, on a busy machine too."""
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(before)
+
+
+def inputs(cfg, b: int = 3, seed: int = 0):
+    g = torch.Generator().manual_seed(seed)
+    x = torch.randn(b, cfg.future_steps, cfg.target_channels, generator=g)
+    past = torch.randn(b, cfg.past_steps, cfg.state_dim, generator=g)
+    latent = torch.randn(b, cfg.latent_dim, generator=g) if cfg.use_panorama else None
+    return x, past, latent
+
+
+@pytest.mark.parametrize("variant", list(VARIANTS))
+def test_every_variant_maps_its_shapes(variant: str) -> None:
+    cfg = model_config(variant, "tiny")
+    model = TrajectoryDiffusion(cfg).eval()
+    x, past, latent = inputs(cfg)
+    out = model(x, torch.tensor([0, 500, 999]), past, latent)
+    assert out.shape == (3, 100, 9 if variant in ("no_vm_prediction", "traj_only") else 73)
+    assert past.shape[1] == (3 if variant == "markov_past" else 100)
+    assert (len(model.unet.attention) == 0) == (variant == "no_attention")
+    assert (model.unet.latent_embed is None) == (variant == "traj_only")
+    states, latents = model.split_target(out)
+    assert states.shape == (3, 100, 9) and (latents is None) == (out.shape[-1] == 9)
+
+
+def test_a_trained_unet_depends_on_its_conditions_and_the_null_ignores_them() -> None:
+    cfg = named_config("tiny")
+    unet = TrajectoryDiffusion(cfg).unet
+    torch.nn.init.normal_(unet.out.weight, std=0.1)  # the head starts at zero (eps = x_t)
+    x, past, latent = inputs(cfg)
+    assert latent is not None
+    with torch.no_grad():
+        base = unet(x, 500, past, latent)
+        assert not torch.allclose(base, unet(x, 500, past + 1, latent), atol=1e-4)
+        assert not torch.allclose(base, unet(x, 500, past, latent + 1), atol=1e-4)
+        assert not torch.allclose(base, unet(x, 10, past, latent), atol=1e-4)
+        drop = torch.zeros(3, dtype=torch.bool)
+        torch.testing.assert_close(
+            unet(x, 500, past, latent, drop), unet(x, 500, past + 1, latent - 2, drop)
+        )
+
+
+def test_shapes_are_checked() -> None:
+    cfg = named_config("tiny")
+    model = TrajectoryDiffusion(cfg)
+    x, past, latent = inputs(cfg)
+    with pytest.raises(ShapeError, match=r"past has shape \(3, 50, 9\), the model expects"):
+        model.sample(past[:, :50], latent)
+    with pytest.raises(ShapeError, match="conditioned on the panorama; pass latent"):
+        model.sample(past, None)
+    with pytest.raises(ShapeError, match=r"sample has shape \(3, 100, 9\)"):
+        model(x[..., :9], 5, past, latent)
+    with pytest.raises(ShapeError, match="horizon 30 is not a multiple of 4"):
+        ConditionalUnet1D(9, 30, 10, 9, 0, cfg.override({"unet": {"widths": [8, 16, 32]}}).unet)
+
+
+def count_forwards(model: TrajectoryDiffusion) -> list[int]:
+    batches: list[int] = []
+    model.unet.register_forward_hook(lambda _m, args, _out: batches.append(args[0].shape[0]))
+    return batches
+
+
+def test_guidance_is_one_batched_pass_equal_to_two_separate_ones() -> None:
+    cfg = named_config("tiny")
+    model = TrajectoryDiffusion(cfg).eval()
+    torch.nn.init.normal_(model.unet.out.weight, std=0.1)
+    torch.nn.init.normal_(model.unet.null_past, std=1.0)
+    x, past, latent = inputs(cfg)
+    batches = count_forwards(model)
+    with torch.no_grad():
+        guided = model.guided_noise(x, 300, past, latent, 2.5)
+        assert batches == [6]
+        cond = model.unet(x, 300, past, latent)
+        uncond = model.unet(x, 300, past, latent, torch.zeros(3, dtype=torch.bool))
+        torch.testing.assert_close(guided, uncond + 2.5 * (cond - uncond), rtol=1e-4, atol=1e-5)
+        assert not torch.allclose(guided, cond, atol=1e-3)
+        batches.clear()
+        torch.testing.assert_close(model.guided_noise(x, 300, past, latent, 1.0), cond)
+        assert batches == [3]  # scale 1: the conditional pass alone
+
+
+def test_sample_batches_every_sample_into_one_forward_a_step() -> None:
+    cfg = named_config("tiny")
+    model = TrajectoryDiffusion(cfg).eval()
+    _, past, latent = inputs(cfg, b=2)
+    batches = count_forwards(model)
+    g = torch.Generator().manual_seed(0)
+    out = model.sample(past, latent, n_samples=15, sampler="hybrid", generator=g)
+    assert out.shape == (2, 15, 100, 73)
+    assert batches == [30] * 25  # 20 DDIM + 5 DDPM steps, 2 x 15 samples each
+    again = model.sample(past, latent, 15, "hybrid", generator=torch.Generator().manual_seed(0))
+    torch.testing.assert_close(out, again)
+    assert not torch.allclose(out[:, 0], out[:, 1])  # the samples differ
+    batches.clear()
+    model.sample(past, latent, 4, "hybrid", guidance_scale=2.0)
+    assert batches == [16] * 25  # both guidance branches in the same forward
+    batches.clear()
+    model.sample(past, latent, 4, "ddim", steps=10)
+    assert batches == [8] * 10
+
+
+def test_training_drops_both_conditions_for_a_tenth_of_the_samples() -> None:
+    cfg = named_config("tiny")
+    model = TrajectoryDiffusion(cfg)
+    kept: list[torch.Tensor] = []
+    model.unet.register_forward_hook(lambda _m, args, _o: kept.append(args[4]))
+    x, past, latent = inputs(cfg, b=500)
+    loss = model.loss(x, past, latent, generator=torch.Generator().manual_seed(0))
+    assert loss.ndim == 0 and torch.isfinite(loss) and loss.requires_grad
+    share = 1 - float(kept[0].float().mean())
+    assert 0.07 < share < 0.13
+
+
+def test_ema_follows_the_warmed_up_decay() -> None:
+    model = torch.nn.Linear(2, 1)
+    ema = EMA(model, decay=0.999)
+    w0 = model.weight.detach().clone()
+    with torch.no_grad():
+        model.weight.add_(1.0)
+    ema.update(model)  # decay min(0.999, 2 / 11)
+    torch.testing.assert_close(ema.module.weight, w0 + (1 - 2 / 11))
+    with torch.no_grad():
+        model.weight.add_(1.0)
+    ema.update(model)  # decay 3 / 12 on the new weights w0 + 2
+    want = (w0 + 1 - 2 / 11) * 3 / 12 + (w0 + 2) * 9 / 12
+    torch.testing.assert_close(ema.module.weight, want)
+    assert not ema.module.weight.requires_grad

@@ -1,0 +1,128 @@
+"""The panorama VAE: shapes, circular padding along the azimuth, the MMD, and a short
+learning check on panoramas the test builds."""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+
+import numpy as np
+import pytest
+import torch
+
+from egonav_model.config import model_config, named_config
+from egonav_model.errors import ShapeError
+from egonav_model.vae import PanoramaVAE, _CircularConv, mmd, panorama_to_input
+
+
+@pytest.fixture(autouse=True)
+def _one_thread() -> Iterator[None]:
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(before)
+
+
+def scenes(n: int = 4) -> torch.Tensor:
+    """(n, 5, 180, 360) uint8: sky (`other`, empty depth) above, floor below the horizon
+    with depth growing towards it, a wall band ahead at one azimuth, an obstacle elsewhere."""
+    out = np.zeros((n, 5, 180, 360), np.uint8)
+    rows = np.arange(180)[:, None].repeat(360, 1)
+    for i in range(n):
+        p = out[i]
+        p[3], p[4] = 255, 7
+        floor = rows >= 95 + 5 * i
+        p[4][floor], p[1][floor] = 0, 120
+        p[3][floor] = np.clip(255 * (180 - rows[floor]) / 90, 0, 255).astype(np.uint8)
+        c0 = 60 + 70 * i
+        p[4, 40:95, c0 : c0 + 60], p[3, 40:95, c0 : c0 + 60], p[0, 40:95, c0 : c0 + 60] = 3, 80, 200
+        c1 = (c0 + 170) % 300
+        p[4, 70:110, c1 : c1 + 25], p[3, 70:110, c1 : c1 + 25] = 4, 40
+    return torch.from_numpy(out)
+
+
+def test_shapes_and_dtypes() -> None:
+    vae = PanoramaVAE(named_config("tiny")).eval()
+    x = scenes(2)
+    z = vae.encode(x)
+    assert z.shape == (2, 64) and z.dtype == torch.float32
+    torch.testing.assert_close(vae.encode(x), z)  # the mean: deterministic
+    out = vae.decode(z)
+    assert out.shape == (2, 5, 180, 360) and out.dtype == torch.uint8 and int(out[:, 4].max()) <= 7
+    assert panorama_to_input(x).shape == (2, 12, 180, 360)
+    rgbd = PanoramaVAE(model_config("rgbd_only", "tiny")).eval()
+    assert rgbd.encoder[0].conv.in_channels == 4
+    assert bool((rgbd.decode(rgbd.encode(x))[:, 4] == 7).all())
+    with pytest.raises(ShapeError, match="must be uint8"):
+        vae.encode(x.float())
+    with pytest.raises(ShapeError, match=r"expected \(B, 5, 180, 360\)"):
+        vae.encode(x[:, :, :90])
+
+
+def test_one_hot_input_and_continuous_rgbd() -> None:
+    x = scenes(1)
+    inp = panorama_to_input(x)
+    torch.testing.assert_close(inp[0, 3], x[0, 3].float() / 255)
+    assert bool((inp[0, 4:].sum(0) == 1).all())
+    assert bool((inp[0, 4 + 3, 50, 70] == 1) & (inp[0, 4 + 7, 0, 0] == 1))
+
+
+def test_padding_wraps_the_azimuth_but_not_the_elevation() -> None:
+    conv = _CircularConv(1, 1, 3, 1, groups=None)
+    with torch.no_grad():
+        conv.conv.weight.fill_(1.0)
+        conv.conv.bias.zero_()
+    x = torch.zeros(1, 1, 180, 360)
+    x[0, 0, 90, 0] = 1.0  # behind the wearer, on the seam
+    x[0, 0, 0, 200] = 1.0  # straight up
+    with torch.no_grad():
+        y = conv(x)[0, 0]
+    assert y.shape == (180, 360)
+    assert y[90, 359] == 1 and y[89, 359] == 1 and y[90, 1] == 1  # wraps to column 359
+    assert y[179, 200] == 0 and y[1, 200] == 1  # the zenith does not wrap to the nadir
+    assert float(y.sum()) == 9 + 6
+
+
+def test_the_whole_encoder_is_equivariant_to_azimuth_rotation() -> None:
+    """Rolling the panorama by the encoder's total stride (36 columns) rolls its feature map
+    by exactly one column: only circular padding everywhere gives that."""
+    vae = PanoramaVAE(named_config("tiny")).eval()
+    x = panorama_to_input(scenes(1))
+    with torch.no_grad():
+        f = vae.encoder(x)
+        g = vae.encoder(torch.roll(x, 36, dims=-1))
+    torch.testing.assert_close(g, torch.roll(f, 1, dims=-1), rtol=1e-4, atol=1e-5)
+    wrapped = {id(m.conv) for m in vae.modules() if isinstance(m, _CircularConv)}
+    convs = [m for m in vae.modules() if isinstance(m, torch.nn.Conv2d)]
+    assert convs and all(id(c) in wrapped for c in convs)  # no plain convolution anywhere
+
+
+@pytest.mark.parametrize("kernel", ["imq", "rbf"])
+def test_mmd_is_small_for_the_prior_and_large_for_a_shifted_cloud(kernel: str) -> None:
+    g = torch.Generator().manual_seed(0)
+    prior = torch.randn(256, 64, generator=g)
+    same = torch.randn(256, 64, generator=g)
+    shifted = same + 1.0
+    assert 0 <= float(mmd(same, prior, kernel)) < 0.2 * float(mmd(shifted, prior, kernel))
+    with pytest.raises(ShapeError, match="at least 2 samples"):
+        mmd(same[:1], prior, kernel)
+
+
+def test_the_tiny_vae_learns_to_reconstruct_its_scenes() -> None:
+    torch.manual_seed(0)
+    cfg = named_config("tiny")
+    vae = PanoramaVAE(cfg)
+    x = scenes(4)
+    majority = float(torch.bincount(x[:, 4].flatten()).max()) / x[:, 4].numel()
+    opt = torch.optim.Adam(vae.parameters(), lr=cfg.vae.lr)
+    first = vae.loss(x)
+    for _ in range(40):
+        loss = vae.loss(x)
+        opt.zero_grad()
+        loss.total.backward()
+        opt.step()
+    vae.eval()
+    out = vae.decode(vae.encode(x))
+    accuracy = float((out[:, 4] == x[:, 4]).float().mean())
+    assert majority < 0.55 and accuracy > majority + 0.3
+    depth_mae = float((out[:, 3].float() - x[:, 3].float()).abs().mean())
+    assert loss.ce < 0.3 * first.ce and loss.l1 < 0.5 * first.l1 and depth_mae < 40

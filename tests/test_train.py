@@ -1,0 +1,200 @@
+"""egonav-train: a run folder that resumes the same loss curve after SIGKILL, refuses another
+config, keeps its best checkpoint, and refuses bad input with one line, writing nothing."""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pyarrow as pa
+import pyarrow.parquet as pq
+import pytest
+from click.testing import CliRunner
+from egonav_cli.train import main as train_main
+
+from egonav_model.checkpoint import load_checkpoint
+from egonav_model.train import read_log
+
+from .conftest import SHORT_TOML, copy_dataset
+
+
+@pytest.fixture()
+def short_toml(tmp_path: Path) -> Path:
+    p = tmp_path / "short.toml"
+    p.write_text(SHORT_TOML)
+    return p
+
+
+def _train(*args: str) -> tuple[int, str]:
+    r = CliRunner().invoke(train_main, ["-q", *args])
+    return r.exit_code, r.output
+
+
+def _cmd(ds: Path, run: Path, toml: Path, steps: int) -> list[str]:
+    return [
+        sys.executable, "-m", "egonav_cli.train", str(ds), "-o", str(run), "--config", str(toml),
+        "--model", "traj_only", "--max-steps", str(steps), "--device", "cpu", "-q",
+    ]  # fmt: skip
+
+
+def test_a_killed_run_continues_the_same_loss_curve(
+    split_dataset: Path, short_toml: Path, tmp_path: Path
+) -> None:
+    steps = 30
+    env = os.environ | {"OMP_NUM_THREADS": "1"}
+    whole = tmp_path / "whole"
+    subprocess.run(_cmd(split_dataset, whole, short_toml, steps), check=True, env=env)
+    killed = tmp_path / "killed"
+    proc = subprocess.Popen(_cmd(split_dataset, killed, short_toml, steps), env=env)
+    log = killed / "model" / "log.csv"
+    deadline = time.monotonic() + 120
+    while time.monotonic() < deadline:  # past the second checkpoint, before the end
+        if log.exists() and len(log.read_text().splitlines()) > 13:
+            break
+        time.sleep(0.02)
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    assert proc.returncode == -signal.SIGKILL
+    partial = read_log(log)
+    assert 12 <= len(partial) < steps, len(partial)
+    subprocess.run(_cmd(split_dataset, killed, short_toml, steps), check=True, env=env)
+    a, b = read_log(whole / "model" / "log.csv"), read_log(log)
+    assert [r["step"] for r in b] == list(range(1, steps + 1))
+    np.testing.assert_allclose([r["loss"] for r in b], [r["loss"] for r in a], rtol=1e-5)
+    va = [r["val_loss"] for r in a if not np.isnan(r["val_loss"])]
+    vb = [r["val_loss"] for r in b if not np.isnan(r["val_loss"])]
+    np.testing.assert_allclose(vb, va, rtol=1e-5)
+    assert load_checkpoint(killed / "model" / "last.safetensors").step == steps
+
+
+def test_resume_refuses_another_config_and_force_starts_over(
+    split_dataset: Path, short_toml: Path, tmp_path: Path
+) -> None:
+    run = tmp_path / "run"
+    code, out = _train(str(split_dataset), "-o", str(run), "--config", str(short_toml),
+                       "--model", "traj_only", "--max-steps", "6")  # fmt: skip
+    assert code == 0, out
+    ck = load_checkpoint(run / "model" / "last.safetensors")
+    assert ck.step == 6 and set(ck.normalizers) == {"state"}
+    record = json.loads((run / "run.json").read_text())
+    assert [k[1] for k in record["splits"]["val"]] == ["val"]
+    assert [k[1] for k in record["splits"]["train"]] == ["train"]
+    other = tmp_path / "other.toml"
+    other.write_text(SHORT_TOML.replace("batch_size = 8", "batch_size = 4"))
+    code, out = _train(str(split_dataset), "-o", str(run), "--config", str(other),
+                       "--model", "traj_only", "--max-steps", "6")  # fmt: skip
+    assert code == 2 and "train.batch_size: 8 != 4" in out and len(out.strip().splitlines()) == 1
+    code, out = _train(str(split_dataset), "-o", str(run), "--config", str(other),
+                       "--model", "traj_only", "--max-steps", "3", "--force")  # fmt: skip
+    assert code == 0, out
+    assert load_checkpoint(run / "model" / "last.safetensors").config.train.batch_size == 4
+    # a longer run resumes at the checkpoint's step
+    code, out = _train(str(split_dataset), "-o", str(run), "--config", str(other),
+                       "--model", "traj_only", "--max-steps", "5")  # fmt: skip
+    assert code == 0 and "resumed at 3" in out, out
+
+
+def test_the_best_checkpoint_is_the_lowest_validation_loss(
+    split_dataset: Path, short_toml: Path, tmp_path: Path
+) -> None:
+    run = tmp_path / "run"
+    code, out = _train(str(split_dataset), "-o", str(run), "--config", str(short_toml),
+                       "--model", "traj_only", "--max-steps", "20")  # fmt: skip
+    assert code == 0, out
+    rows = [r for r in read_log(run / "model" / "log.csv") if not np.isnan(r["val_loss"])]
+    assert [r["step"] for r in rows] == [5, 10, 15, 20]
+    best = min(rows, key=lambda r: r["val_loss"])
+    assert load_checkpoint(run / "model" / "best.safetensors").step == best["step"]
+    assert (run / "tb").is_dir() and (run / "summary.json").exists()
+
+
+def test_vae_then_latents_then_diffusion(
+    split_dataset: Path, short_toml: Path, tmp_path: Path
+) -> None:
+    run = tmp_path / "run"
+    code, out = _train(str(split_dataset), "-o", str(run), "--config", str(short_toml),
+                       "--vae-steps", "4", "--max-steps", "3")  # fmt: skip
+    assert code == 0, out
+    vae = load_checkpoint(run / "vae" / "best.safetensors", kind="vae")
+    model = load_checkpoint(run / "model" / "best.safetensors", kind="diffusion")
+    assert model.extra["vae_sha256"] == vae.weights_sha256
+    assert set(model.normalizers) == {"state", "latent"}
+    cached = list((run / "latents" / vae.weights_sha256[:16]).glob("*.npy"))
+    assert len(cached) == 2  # train and val recordings
+    # another run may take this VAE; one of another latent size is refused
+    code, out = _train(str(split_dataset), "-o", str(tmp_path / "again"), "--config",
+                       str(short_toml), "--vae", str(run), "--max-steps", "2")  # fmt: skip
+    assert code == 0 and "vae:" not in out, out
+    bigger = tmp_path / "bigger.toml"
+    bigger.write_text(SHORT_TOML.replace("future_steps = 20", "future_steps = 20\nlatent_dim = 32"))
+    code, out = _train(str(split_dataset), "-o", str(tmp_path / "no"), "--config", str(bigger),
+                       "--vae", str(run), "--max-steps", "2")  # fmt: skip
+    assert code == 2 and "latent has 64 numbers, the config 32" in out
+    assert not (tmp_path / "no").exists()
+
+
+def _refused(args: list[str], run: Path, needle: str) -> None:
+    code, out = _train(*args, "-o", str(run))
+    assert code == 2, out
+    lines = out.strip().splitlines()
+    assert len(lines) == 1 and needle in lines[0], out
+    assert not run.exists()
+
+
+def test_bad_input_is_one_line_and_writes_nothing(
+    split_dataset: Path, short_toml: Path, tmp_path: Path
+) -> None:
+    run = tmp_path / "run"
+    cfg = ["--config", str(short_toml)]
+    # a dataset without vm/
+    bare = copy_dataset(split_dataset, tmp_path / "bare")
+    shutil.rmtree(bare / "vm")
+    _refused([str(bare), *cfg], run, "run egonav-build-vm")
+    # recordings too short for one window
+    _refused([str(split_dataset), "--config", "tiny"], run, "one needs 10 s of continuous")
+    # an unknown config name or field
+    _refused([str(split_dataset), "--config", "huge"], run, "unknown config 'huge'")
+    bad = tmp_path / "bad.toml"
+    bad.write_text('base = "tiny"\n[train]\nlearning_rate = 1\n')
+    _refused([str(split_dataset), "--config", str(bad)], run, "train.learning_rate")
+    _refused([str(split_dataset), *cfg, "--model", "lstmx"], run, "unknown model variant")
+    # NaN in the data names the recording and the frame
+    nan = copy_dataset(split_dataset, tmp_path / "nan")
+    part = nan / "frames/recording_id=train/part-0.parquet"
+    t = pq.read_table(part)
+    pos = t.column("position_m").combine_chunks().flatten().to_numpy().copy()
+    pos[3 * 42 + 1] = np.nan
+    i = t.schema.get_field_index("position_m")
+    t = t.set_column(i, "position_m", pa.FixedSizeListArray.from_arrays(pa.array(pos), 3))
+    pq.write_table(t, part)
+    _refused([str(nan), *cfg, "--model", "traj_only"], run, "frame 42 has a non-finite pose")
+    _refused([str(tmp_path / "nowhere"), *cfg], run, "is not an EgoNav dataset")
+
+
+@pytest.mark.slow
+def test_ddp_on_two_cpu_processes_matches_one(
+    split_dataset: Path, short_toml: Path, tmp_path: Path
+) -> None:
+    """torchrun with 2 gloo ranks, each half of every batch: the averaged gradient is the
+    whole batch's, so the loss curve matches the one-process run's."""
+    steps = 6
+    env = os.environ | {"OMP_NUM_THREADS": "1"}
+    one, two = tmp_path / "one", tmp_path / "two"
+    subprocess.run(_cmd(split_dataset, one, short_toml, steps), check=True, env=env)
+    torchrun = [sys.executable, "-m", "torch.distributed.run", "--nproc_per_node", "2",
+                "--master_port", "29533", "-m", "egonav_cli.train"]  # fmt: skip
+    subprocess.run(torchrun + _cmd(split_dataset, two, short_toml, steps)[3:], check=True, env=env)
+    a, b = read_log(one / "model" / "log.csv"), read_log(two / "model" / "log.csv")
+    assert [r["step"] for r in b] == list(range(1, steps + 1))
+    np.testing.assert_allclose([r["loss"] for r in b], [r["loss"] for r in a], rtol=1e-4)
+    ck1 = load_checkpoint(one / "model" / "last.safetensors")
+    ck2 = load_checkpoint(two / "model" / "last.safetensors")
+    for k in ck1.model:
+        np.testing.assert_allclose(ck2.model[k].numpy(), ck1.model[k].numpy(), atol=1e-4)
