@@ -1,7 +1,8 @@
 """EgoNav model: the ego frame and states, the panorama VAE, the trajectory diffusion model.
 
-The ego-frame helpers (`egonav_model.ego`) lean on `egonav_data`; they are imported on first
-use, so that the model core (config, VAE, UNet, samplers, checkpoints) imports without it.
+What reads data (the ego frame, windows, training, the predictor) leans on `egonav_data` and is
+imported on first use, so that the model core (config, VAE, UNet, samplers, checkpoints)
+imports without it.
 """
 
 from __future__ import annotations
@@ -56,13 +57,20 @@ __all__ = [
     "ModelConfig",
     "Normalizer",
     "PanoramaVAE",
+    "Prediction",
+    "Predictor",
     "Sampler",
     "ShapeError",
+    "StreamingPredictor",
     "TrainConfig",
+    "TrainRequest",
+    "TrainSummary",
     "TrajectoryDiffusion",
     "UNetConfig",
     "VAEConfig",
     "VAELoss",
+    "WindowSpec",
+    "Windows",
     "ego_frame",
     "load_checkpoint",
     "load_config",
@@ -78,12 +86,24 @@ __all__ = [
     "to_ego_states",
 ]
 
-_EGO = ("ego_frame", "ortho6d_to_rotation", "to_ego_states")
+_LAZY = {
+    "ego_frame": "ego",
+    "ortho6d_to_rotation": "ego",
+    "to_ego_states": "ego",
+    "Prediction": "predictor",
+    "Predictor": "predictor",
+    "StreamingPredictor": "predictor",
+    "TrainRequest": "train",
+    "TrainSummary": "train",
+    "WindowSpec": "windows",
+    "Windows": "windows",
+}
 
 
 def __getattr__(name: str) -> Any:
-    if name in _EGO:
-        from . import ego
+    if name in _LAZY:
+        import importlib
 
-        return getattr(ego, name)
+        module = importlib.import_module(f".{_LAZY[name]}", __name__)
+        return getattr(module, name)
     raise AttributeError(f"module 'egonav_model' has no attribute {name!r}")
