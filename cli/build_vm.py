@@ -45,7 +45,21 @@ from .common import EXIT_FAILED, handle_errors
     default=0.05,
     show_default=True,
     type=float,
-    help="Voxel size (m) the keyframe clouds are down-sampled to (0: none).",
+    help="The largest thinning cell (m), reached far from the body (0: keep every point).",
+)
+@click.option(
+    "--cell-deg",
+    "cell_deg",
+    default=0.7,
+    show_default=True,
+    type=float,
+    help="Thinning cells as this many degrees of arc at their distance band's nearest "
+    "distance to the body (0: keep every point). See docs/vm.md.",
+)
+@click.option(
+    "--no-fill-holes",
+    is_flag=True,
+    help="Leave a panorama's under-sampling holes inside a surface empty.",
 )
 @click.option("--force", is_flag=True, help="Redo recordings whose panoramas exist.")
 @click.option(
@@ -73,6 +87,8 @@ def main(
     label_map: str,
     device: str,
     voxel_m: float,
+    cell_deg: float,
+    no_fill_holes: bool,
     force: bool,
     workers: int,
     preview: int,
@@ -88,6 +104,8 @@ def main(
             label_map=label_map,
             device=device,
             voxel_m=voxel_m,
+            cell_deg=cell_deg,
+            fill_holes=not no_fill_holes,
         ),
         force=force,
         progress=not quiet and sys.stderr.isatty(),

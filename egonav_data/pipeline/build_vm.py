@@ -1,9 +1,11 @@
 """Visual memory: segment the keyframes and render a panorama for every 20 Hz frame (SPEC §3.4).
 
-Per recording, in time order: each keyframe is decoded, labelled by the segmenter, lifted to a
-point cloud in the world frame and voxel down-sampled once; each frame takes the clouds of the
-keyframes of the last `window_s` (at most `max_keyframes`), keeps the points within
-`max_range_m` of the body, and renders them in its ego frame E(t). Only the clouds of one
+Per recording, in time order: each keyframe is decoded, labelled by the segmenter, every valid
+depth pixel lifted to a point cloud in the world frame and thinned once, with cells that grow
+with the point's least distance to the body over the frames that will show it (cell_deg of arc,
+at most voxel_m); each frame takes the clouds of the keyframes of the last `window_s` (at most
+`max_keyframes`) of its own track and segment, keeps the points within `max_range_m` of the
+body, and renders them in its ego frame E(t) (see docs/vm.md). Only the clouds of one
 window are held at a time. `vm/` is written a few rows at a time; the keyframes' table is
 rewritten with `semantic_png` and `segmenter` filled; the recording's json records it last.
 """
