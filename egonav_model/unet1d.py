@@ -216,8 +216,11 @@ class ConditionalUnet1D(nn.Module):
             _ConvBlock(widths[0], widths[0], k, g),
         )
         self.out = nn.Conv1d(widths[0] + in_channels, in_channels, 1)
-        with torch.no_grad():  # start as eps = x_t, right at the noisy end; learn the rest
-            self.out.weight.zero_()
+        with torch.no_grad():  # eps = x_t (right at the noisy end) plus the features' part
+            # The features keep PyTorch's default initialisation: zeroing them (as before)
+            # made the output exactly x_t at init, blind to the condition, and gave the whole
+            # UNet a zero gradient on the first step (measured: no faster, no better).
+            self.out.weight[:, widths[0] :].zero_()
             self.out.weight[:, widths[0] :, 0].copy_(torch.eye(in_channels))
             if self.out.bias is not None:
                 self.out.bias.zero_()
