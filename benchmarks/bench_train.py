@@ -123,7 +123,7 @@ def main() -> None:
             train_w.batch(rng.integers(0, len(train_w), b)), cfg, norms, torch.device("cpu")
         )
         t1 = time.perf_counter()
-        loss = loss_m(target, past, latent, _draws(cfg, b, gen, _Ranks(), torch.device("cpu")))
+        loss = loss_m(target, past, latent, _draws(model, b, gen, _Ranks(), torch.device("cpu")))
         opt.zero_grad()
         loss.backward()
         opt.step()

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from ._version import __version__
+from .atomic import atomic_path, write_json_atomic
 from .config import IngestConfig
 from .errors import (
     ConfigError,
@@ -15,6 +16,7 @@ from .errors import (
 from .geometry import ego_frame
 from .pipeline.ingest import ingest, ingest_recording
 from .recording import open_recording
+from .stages.sync import span_ids
 from .store.layout import Dataset, load_frames, load_keyframes
 from .store.reads import SPLITS, DatasetReader, KeyframeImages, load_panoramas
 from .types import IngestReport, RecordingReport
@@ -34,6 +36,7 @@ __all__ = [
     "RecordingReport",
     "RoleError",
     "__version__",
+    "atomic_path",
     "ego_frame",
     "ingest",
     "ingest_recording",
@@ -41,4 +44,6 @@ __all__ = [
     "load_keyframes",
     "load_panoramas",
     "open_recording",
+    "span_ids",
+    "write_json_atomic",
 ]

@@ -89,17 +89,34 @@ class TrajectoryDiffusion(nn.Module):
         abar = self.alphas_cumprod[timestep].to(target.dtype)[:, None, None]
         return abar.sqrt() * target + (1 - abar).sqrt() * noise
 
+    def draw(
+        self, batch: int, generator: torch.Generator | None, device: torch.device
+    ) -> tuple[Tensor, Tensor, Tensor]:
+        """The random numbers of a training batch: timesteps (B,) uniform over the schedule,
+        noise (B, F, C), and which samples keep their conditions (B,) bool (the rest are
+        dropped, `cfg_drop_prob` of them, for classifier-free guidance)."""
+        gen_device = generator.device if generator is not None else device
+        t_max = self.config.diffusion.num_train_timesteps
+        timestep = torch.randint(0, t_max, (batch,), generator=generator, device=gen_device)
+        shape = (batch, self.config.future_steps, self.config.target_channels)
+        noise = randn(shape, generator, device)
+        drop = torch.rand(batch, generator=generator, device=gen_device).to(device)
+        return timestep.to(device), noise, drop >= self.config.diffusion.cfg_drop_prob
+
     def loss(
         self,
         target: Tensor,
         past: Tensor,
         latent: Tensor | None = None,
         generator: torch.Generator | None = None,
+        draws: tuple[Tensor, Tensor, Tensor] | None = None,
     ) -> Tensor:
         """Smooth L1 between the true and the predicted noise at a uniformly drawn timestep;
         both conditions dropped together for `cfg_drop_prob` of the samples.
 
-        target: (B, F, C) normalised future [states | latents], past: (B, P, S), latent: (B, L).
+        target: (B, F, C) normalised future [states | latents], past: (B, P, S), latent: (B, L);
+        draws: the batch's (timestep, noise, keep) as `draw` makes them (drawn here from
+        `generator` when None).
         """
         self._check(past, latent)
         if target.shape[1:] != (self.config.future_steps, self.config.target_channels):
@@ -107,15 +124,8 @@ class TrajectoryDiffusion(nn.Module):
                 f"target has shape {tuple(target.shape)}, the model expects (B, "
                 f"{self.config.future_steps}, {self.config.target_channels})"
             )
-        b, device = target.shape[0], target.device
-        gen_device = generator.device if generator is not None else device
-        t_max = self.config.diffusion.num_train_timesteps
-        timestep = torch.randint(0, t_max, (b,), generator=generator, device=gen_device)
-        timestep = timestep.to(device)
-        noise = randn(tuple(target.shape), generator, device)
-        drop = torch.rand(b, generator=generator, device=gen_device).to(device)
-        keep = drop >= self.config.diffusion.cfg_drop_prob
-        with autocast(device, self.config.train.mixed_precision):
+        timestep, noise, keep = draws or self.draw(target.shape[0], generator, target.device)
+        with autocast(target.device, self.config.train.mixed_precision):
             pred = self.unet(self.add_noise(target, noise, timestep), timestep, past, latent, keep)
         return nn.functional.smooth_l1_loss(pred.float(), noise)
 

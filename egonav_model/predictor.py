@@ -174,7 +174,7 @@ class Predictor:
         pos = np.asarray(past_position_m, np.float64)
         quat = np.asarray(past_orientation_xyzw, np.float64)
         pano = None if panorama is None else np.asarray(panorama)
-        self._check(pos, quat, pano)
+        self._check(pos, quat, pano)  # with the shapes of one window in the message
         return self.predict_batch(
             pos[None], quat[None], None if pano is None else pano[None], n_samples, sampler,
             steps=steps, ddpm_steps=ddpm_steps, guidance_scale=guidance_scale,

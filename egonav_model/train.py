@@ -38,7 +38,7 @@ import torch
 from numpy.typing import NDArray
 from torch import Tensor, nn
 
-from egonav_data import DatasetError, DatasetReader
+from egonav_data import DatasetError, DatasetReader, write_json_atomic
 
 from .checkpoint import (
     Checkpoint,
@@ -48,7 +48,7 @@ from .checkpoint import (
     save_checkpoint,
 )
 from .config import ModelConfig
-from .diffusion import EMA, TrajectoryDiffusion, autocast
+from .diffusion import EMA, TrajectoryDiffusion
 from .errors import ConfigError, EgonavModelError
 from .normalize import Normalizer
 from .vae import PanoramaVAE
@@ -166,13 +166,6 @@ def _read_json(path: Path) -> dict[str, Any] | None:
         raise EgonavModelError(f"{path} is unreadable; remove the run folder or fix it") from None
 
 
-def _write_json(path: Path, data: Any) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".tmp-{path.name}")
-    tmp.write_text(json.dumps(data, indent=2, sort_keys=True) + "\n")
-    os.replace(tmp, path)
-
-
 def _run_record(req: TrainRequest, splits: dict[str, list[RecordingKey]]) -> dict[str, Any]:
     return {
         "format": RUN_FORMAT,
@@ -279,35 +272,37 @@ class _VaeLoss(nn.Module):
 
 
 class _DiffusionLoss(nn.Module):
-    """The diffusion loss of DDPM eq. 14 with Smooth L1, on the draws (timesteps, noise, which
-    samples keep their condition) of the whole batch, sliced to this rank's samples: with N
-    ranks the averaged gradient is the one-process gradient of the same batch."""
+    """The diffusion model's loss as a module's forward, on this rank's slice of the whole
+    batch's draws: with N ranks the averaged gradient is the one-process gradient of the same
+    batch."""
 
     def __init__(self, model: TrajectoryDiffusion) -> None:
         super().__init__()
         self.model = model
 
     def forward(
-        self, target: Tensor, past: Tensor, latent: Tensor | None, draws: tuple[Tensor, ...]
+        self,
+        target: Tensor,
+        past: Tensor,
+        latent: Tensor | None,
+        draws: tuple[Tensor, Tensor, Tensor],
     ) -> Tensor:
         """target (b, F, C), past (b, P, 9), latent (b, L) or None; draws: timestep (b,),
         noise (b, F, C), keep (b,) bool -> the loss ()."""
-        timestep, noise, keep = draws
-        m = self.model
-        with autocast(target.device, m.config.train.mixed_precision):
-            pred = m.unet(m.add_noise(target, noise, timestep), timestep, past, latent, keep)
-        return nn.functional.smooth_l1_loss(pred.float(), noise)
+        return self.model.loss(target, past, latent, draws=draws)
 
 
 def _draws(
-    cfg: ModelConfig, batch: int, gen: torch.Generator, ranks: _Ranks, device: torch.device
-) -> tuple[Tensor, ...]:
-    """Timesteps, noise and condition drops of a whole batch (from `gen`), this rank's part."""
-    timestep = torch.randint(0, cfg.diffusion.num_train_timesteps, (batch,), generator=gen)
-    noise = torch.randn((batch, cfg.future_steps, cfg.target_channels), generator=gen)
-    keep = torch.rand(batch, generator=gen) >= cfg.diffusion.cfg_drop_prob
+    model: TrajectoryDiffusion,
+    batch: int,
+    gen: torch.Generator,
+    ranks: _Ranks,
+    device: torch.device,
+) -> tuple[Tensor, Tensor, Tensor]:
+    """The draws of a whole batch (from `gen`, on the CPU), this rank's part on `device`."""
     part = slice(ranks.rank, None, ranks.world)
-    return tuple(x[part].to(device) for x in (timestep, noise, keep))
+    t, noise, keep = model.draw(batch, gen, torch.device("cpu"))
+    return t[part].to(device), noise[part].to(device), keep[part].to(device)
 
 
 @dataclass
@@ -659,7 +654,7 @@ def _train_model(
         rng = np.random.default_rng(_step_seed(req.seed, "model/data", step))
         idx = rng.integers(0, len(train_w), b)[ranks.rank :: ranks.world]
         target, past, latent = model_inputs(train_w.batch(idx), cfg, norms, device)
-        return m(target, past, latent, _draws(cfg, b, gen, ranks, device))
+        return m(target, past, latent, _draws(model, b, gen, ranks, device))
 
     val_batches = None
     if val_w is not None and len(val_w):
@@ -776,7 +771,7 @@ def train(req: TrainRequest) -> TrainSummary:
     resuming = _check_run_folder(run, record, req.force)
     if ranks.main:
         run.mkdir(parents=True, exist_ok=True)
-        _write_json(run / "run.json", record)
+        write_json_atomic(run / "run.json", record)
     _barrier(ranks)
     summary = TrainSummary(str(run), str(device), ranks.rank)
     val_w = Windows(readers, spec, recordings=splits["val"]) if splits["val"] else None
@@ -795,7 +790,7 @@ def train(req: TrainRequest) -> TrainSummary:
     norms = _normalizers(run, train_w, cfg, resuming, ranks)
     summary.model = _train_model(req, run, train_w, val_w, norms, vae_sha, device, ranks)
     if ranks.main:
-        _write_json(run / "summary.json", _summary_dict(summary))
+        write_json_atomic(run / "summary.json", _summary_dict(summary))
     return summary
 
 
@@ -809,7 +804,7 @@ def _normalizers(
         return {k: Normalizer.from_dict(v) for k, v in data.items()}
     norms = fit_normalizers(windows, cfg)
     if ranks.main:
-        _write_json(path, {k: v.to_dict() for k, v in norms.items()})
+        write_json_atomic(path, {k: v.to_dict() for k, v in norms.items()})
     return norms
 
 

@@ -28,7 +28,7 @@ import torch
 from numpy.typing import NDArray
 from scipy.spatial.transform import Rotation
 
-from egonav_data import SPLITS, DatasetReader
+from egonav_data import SPLITS, DatasetReader, atomic_path, span_ids, write_json_atomic
 
 from .config import ModelConfig
 from .errors import ConfigError
@@ -187,14 +187,9 @@ class LatentCache:
         arr = np.empty((stamp["frames"], self.latent_dim), np.float32)
         for _, fi, panos in reader.iter_panoramas([key.recording_id]):
             arr[fi] = self.encode(panos)
-        self.folder.mkdir(parents=True, exist_ok=True)
-        tmp = npy.with_name(f".tmp-{npy.name}")
-        with tmp.open("wb") as f:
+        with atomic_path(npy) as tmp, tmp.open("wb") as f:
             np.save(f, arr, allow_pickle=False)
-        tmp.replace(npy)
-        tmp_meta = meta.with_name(f".tmp-{meta.name}")
-        tmp_meta.write_text(json.dumps(stamp, sort_keys=True) + "\n")
-        tmp_meta.replace(meta)
+        write_json_atomic(meta, stamp)
         self._loaded[key] = arr
         return arr
 
@@ -230,13 +225,10 @@ class Windows(torch.utils.data.Dataset[dict[str, Any]]):
     ) -> None:
         self.spec = spec
         self.readers: list[DatasetReader] = [_reader(d) for d in datasets]
-        self.splits = assign_splits(self.readers, seed)
         by_root = {str(r.dataset.root): r for r in self.readers}
-        if recordings is None:
-            recordings = sorted(
-                (k for k, s in self.splits.items() if split is None or s == split),
-                key=lambda k: (k.dataset, k.recording_id),
-            )
+        if recordings is None:  # the split's recordings (given: the caller chose them)
+            splits = assign_splits(self.readers, seed)
+            recordings = sorted(k for k, s in splits.items() if split is None or s == split)
         self.latent_cache = latents
         self.with_panoramas = panoramas
         self.recordings: list[_Recording] = []
@@ -350,14 +342,13 @@ def _check_finite(key: RecordingKey, pos: NDArray[np.float64], quat: NDArray[np.
 
 
 def _runs(f: dict[str, NDArray[Any]]) -> list[tuple[int, int]]:
-    """[start, end) of each run of frames with equal (track_id, segment_id) and rising t_ns."""
-    seg = np.asarray(f["segment_id"], np.int64)
-    track = np.asarray(f.get("track_id", np.zeros_like(seg)), np.int64)
+    """[start, end) of each span of frames (one track, one segment) with rising t_ns."""
     t = np.asarray(f["t_ns"], np.int64)
-    if len(seg) == 0:
+    if len(t) == 0:
         return []
-    cut = np.flatnonzero((seg[1:] != seg[:-1]) | (track[1:] != track[:-1]) | (t[1:] <= t[:-1]))
-    edges = np.concatenate([[0], cut + 1, [len(seg)]])
+    span = span_ids(f["segment_id"], f.get("track_id"))
+    cut = np.flatnonzero((span[1:] != span[:-1]) | (t[1:] <= t[:-1]))
+    edges = np.concatenate([[0], cut + 1, [len(t)]])
     return [(int(a), int(b)) for a, b in itertools.pairwise(edges)]
 
 

@@ -44,6 +44,7 @@ from ..stages.semantics import (
     make_segmenter,
 )
 from ..stages.semantics.geometric import OTHER
+from ..stages.sync import span_ids
 from ..store import (
     INFO_PATH,
     PANORAMA_BYTES,
@@ -217,16 +218,6 @@ def _lift_range(
     return max_range_m + float(reach), body.min(axis=0), body.max(axis=0)
 
 
-def _spans(frames: pa.Table) -> NDArray[np.int64]:
-    """Each frame's span: runs of frames of one (track, segment), numbered from 0. A new
-    span starts the keyframe window afresh (a tracking gap can move the world)."""
-    seg = column_array(frames, "segment_id").astype(np.int64)
-    names = frames.schema.names
-    track = column_array(frames, "track_id").astype(np.int64) if "track_id" in names else 0 * seg
-    new = np.r_[True, (seg[1:] != seg[:-1]) | (track[1:] != track[:-1])] if len(seg) else seg
-    return np.cumsum(new) - 1
-
-
 def _with_column(table: pa.Table, name: str, values: pa.Array) -> pa.Table:
     if name in table.schema.names:
         return table.set_column(table.schema.names.index(name), name, values)
@@ -326,7 +317,8 @@ def build_recording(
             f"recording {rid!r}: {int(bad.sum())} frames have non-finite poses (first: frame "
             f"{int(np.argmax(bad))}); re-ingest the recording"
         )
-    f_span = _spans(frames)
+    f_track = column_array(frames, "track_id") if "track_id" in columns else None
+    f_span = span_ids(column_array(frames, "segment_id"), f_track)
     span_start = np.searchsorted(f_span, np.arange(f_span[-1] + 2 if len(f_span) else 1))
     kf_frame = column_array(kf, "frame_index")
     origin = np.asarray(kf.column("T_world_camera")[0].as_py(), np.float64)[[3, 7, 11]]

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import itertools
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -172,3 +173,18 @@ def interpolate_pose(
     pos = (1 - w) * track.position_m[a] + w * track.position_m[b]
     rot = Slerp([0.0, 1.0], Rotation.from_quat(track.orientation_xyzw[[a, b]]))([w])
     return pos, rot.as_quat()[0]
+
+
+def span_ids(
+    segment_id: NDArray[np.integer[Any]], track_id: NDArray[np.integer[Any]] | None = None
+) -> NDArray[np.int64]:
+    """Each frame's span, numbered from 0: a run of consecutive frames of one track and one
+    segment (frames lie by track, then time). Nothing that looks back or ahead in time (the
+    visual memory's keyframe window, the model's windows) may reach across a span: a tracking
+    gap can move the world, and another track is another person."""
+    seg = np.asarray(segment_id, np.int64)
+    if len(seg) == 0:
+        return np.zeros(0, np.int64)
+    track = np.zeros_like(seg) if track_id is None else np.asarray(track_id, np.int64)
+    new = np.r_[True, (seg[1:] != seg[:-1]) | (track[1:] != track[:-1])]
+    return np.cumsum(new) - 1
