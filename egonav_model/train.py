@@ -434,11 +434,22 @@ def _fit(
 
 
 # --------------------------------------------------------------------------- the VAE stage
-def _vae_frames(windows: Windows) -> list[tuple[int, NDArray[np.int64]]]:
-    """Every frame with a panorama of each recording of a split: (recording, frames)."""
-    return [
-        (i, np.arange(len(r.position_m), dtype=np.int64)) for i, r in enumerate(windows.recordings)
-    ]
+def _panoramas_at(windows: Windows, flat: NDArray[np.int64]) -> NDArray[np.uint8]:
+    """(K, 5, 180, 360) panoramas of frames numbered across the windows' recordings in turn
+    (every frame of each, windows or not), read a recording at a time."""
+    ends = np.cumsum([len(r.position_m) for r in windows.recordings])
+    rec = np.searchsorted(ends, flat, side="right")
+    frame = flat - np.concatenate([[0], ends])[rec]
+    out = np.empty((len(flat), 5, 180, 360), np.uint8)
+    for r in np.unique(rec):
+        sel = np.flatnonzero(rec == r)
+        w = windows.recordings[int(r)]
+        out[sel] = w.reader.panoramas(w.key.recording_id, frame[sel])
+    return out
+
+
+def _frame_count(windows: Windows) -> int:
+    return sum(len(r.position_m) for r in windows.recordings)
 
 
 class _PanoramaBatches:
@@ -447,24 +458,15 @@ class _PanoramaBatches:
 
     def __init__(self, windows: Windows, batch: int, seed: int, ranks: _Ranks) -> None:
         self.windows = windows
-        self.frames = _vae_frames(windows)
-        self.sizes = np.array([len(f) for _, f in self.frames])
+        self.total = _frame_count(windows)
         self.batch, self.seed, self.ranks = batch, seed, ranks
         self.pool = ThreadPoolExecutor(1)
         self.ahead: dict[int, Future[NDArray[np.uint8]]] = {}
 
     def _make(self, step: int) -> NDArray[np.uint8]:
         rng = np.random.default_rng(_step_seed(self.seed, "vae/data", step))
-        pick = rng.integers(0, int(self.sizes.sum()), self.batch)
-        pick = pick[self.ranks.rank :: self.ranks.world]
-        rec = np.searchsorted(np.cumsum(self.sizes), pick, side="right")
-        frame = pick - np.concatenate([[0], np.cumsum(self.sizes)])[rec]
-        out = np.empty((len(pick), 5, 180, 360), np.uint8)
-        for r in np.unique(rec):
-            sel = np.flatnonzero(rec == r)
-            w = self.windows.recordings[int(r)]
-            out[sel] = w.reader.panoramas(w.key.recording_id, frame[sel])
-        return out
+        pick = rng.integers(0, self.total, self.batch)
+        return _panoramas_at(self.windows, pick[self.ranks.rank :: self.ranks.world])
 
     def get(self, step: int) -> NDArray[np.uint8]:
         fut = self.ahead.pop(step, None)
@@ -477,18 +479,12 @@ class _PanoramaBatches:
 
 
 def _vae_val_panoramas(windows: Windows | None) -> NDArray[np.uint8] | None:
+    """Up to _VAE_VAL_FRAMES panoramas spread evenly over the validation recordings."""
     if windows is None or not windows.recordings:
         return None
-    frames = _vae_frames(windows)
-    total = sum(len(f) for _, f in frames)
+    total = _frame_count(windows)
     pick = np.unique(np.linspace(0, total - 1, min(total, _VAE_VAL_FRAMES)).round()).astype(int)
-    sizes = np.cumsum([0] + [len(f) for _, f in frames])
-    out = []
-    for p in pick:
-        r = int(np.searchsorted(sizes, p, side="right") - 1)
-        w = windows.recordings[r]
-        out.append(w.reader.panorama(w.key.recording_id, int(p - sizes[r])))
-    return np.stack(out)
+    return _panoramas_at(windows, pick)
 
 
 def _train_vae(

@@ -154,18 +154,17 @@ class _VmFile:
         md = self.file.metadata
         sizes = [md.row_group(g).num_rows for g in range(md.num_row_groups)]
         self.group_start = np.concatenate([[0], np.cumsum(sizes)]).astype(np.int64)
+        self._order = np.argsort(self.frame_index, kind="stable")  # rows by frame, once
 
     def rows(self, frame_indices: NDArray[np.int64]) -> NDArray[np.int64]:
         """The row of each frame; KeyError naming the first frame without a panorama."""
-        order = np.argsort(self.frame_index, kind="stable")
-        at = np.searchsorted(self.frame_index, frame_indices, sorter=order)
-        at = np.minimum(at, len(order) - 1) if len(order) else at
-        rows = order[at] if len(order) else np.zeros(len(frame_indices), np.int64)
-        bad = (
-            np.ones(len(frame_indices), bool)
-            if not len(order)
-            else self.frame_index[rows] != frame_indices
-        )
+        if not len(self._order):
+            if len(frame_indices):
+                raise KeyError(f"{self.where}: frame {int(frame_indices[0])} has no panorama")
+            return np.zeros(0, np.int64)
+        at = np.searchsorted(self.frame_index, frame_indices, sorter=self._order)
+        rows = self._order[np.minimum(at, len(self._order) - 1)]
+        bad = self.frame_index[rows] != frame_indices
         if bad.any():
             raise KeyError(
                 f"{self.where}: frame {int(frame_indices[np.argmax(bad)])} has no panorama"
