@@ -25,6 +25,7 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 from numpy.typing import NDArray
 
+from ..config import SPLITS
 from ..errors import DatasetError
 from ..stages.depth import decode_depth_png
 from ..types import CameraIntrinsics
@@ -38,7 +39,6 @@ from .layout import (
     read_part,
 )
 
-SPLITS = ("train", "val", "test")
 ANY_SPLIT = "any"
 _IMAGE_COLUMNS = ("color_jpeg", "depth_png_mm", "semantic_png", "semantic_groundtruth_png")
 

@@ -14,13 +14,13 @@ from scipy.spatial.transform import Rotation
 
 from .._version import __version__
 from ..atomic import write_json_atomic
+from ..config import SPLITS
 from ..errors import ConfigError
 from ..recording.writers import FORMATS, RecordingWriter
 from .sensors import Camera, DepthNoise, Renderer, SensorNoise
 from .walker import Walk, plan_walk
 from .world import World, build_mesh, plan_world
 
-SPLITS = ("train", "val", "test")
 ODOM_TOPIC = "/t265/odom/sample"
 COLOR_TOPIC = "/camera/camera/color/image_raw"
 COLOR_INFO_TOPIC = "/camera/camera/color/camera_info"
