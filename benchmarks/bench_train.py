@@ -110,9 +110,9 @@ def main() -> None:
     norms = fit_normalizers(train_w, cfg)
     model = TrajectoryDiffusion(cfg)
     opt = torch.optim.AdamW(model.parameters(), lr=cfg.train.lr)
-    from egonav_model.train import _DiffusionLoss
+    from egonav_model.train import _ModelLoss
 
-    loss_m = _DiffusionLoss(model)
+    loss_m = _ModelLoss(model)
     rng = np.random.default_rng(0)
     gen = torch.Generator().manual_seed(0)
     step_s, data_s = [], []
@@ -123,7 +123,8 @@ def main() -> None:
             train_w.batch(rng.integers(0, len(train_w), b)), cfg, norms, torch.device("cpu")
         )
         t1 = time.perf_counter()
-        loss = loss_m(target, past, latent, _draws(model, b, gen, _Ranks(), torch.device("cpu")))
+        draws = _draws(model, b, gen, _Ranks(), torch.device("cpu"), 0.0)
+        loss = loss_m(target, past, latent, draws)
         opt.zero_grad()
         loss.backward()
         opt.step()

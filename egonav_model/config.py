@@ -35,11 +35,15 @@ from typing import Any, TypeVar
 from .errors import ConfigError
 
 __all__ = [
+    "BASELINES",
     "CONFIG_NAMES",
+    "DIFFUSION_VARIANTS",
     "NUM_CLASSES",
     "PANORAMA_SHAPE",
     "VARIANTS",
+    "CXAConfig",
     "DiffusionConfig",
+    "LSTMConfig",
     "ModelConfig",
     "TrainConfig",
     "UNetConfig",
@@ -310,6 +314,55 @@ class DiffusionConfig:
 
 
 @dataclass(frozen=True)
+class LSTMConfig:
+    """The LSTM-VAE baseline (BASELINES.md): an LSTM encoder over the past states, an LSTM cell
+    decoding the future auto-regressively, each step fed the previous predicted state, the past
+    encoding and the VM latent."""
+
+    hidden: int = 128
+    layers: int = 1
+    """Layers of the past encoder (the decoder is one LSTM cell of the same width)."""
+    teacher_forcing: float = 0.5
+    """Start of the share of decoder steps fed the true previous state in training; it decays
+    linearly to 0 over the run (scheduled sampling)."""
+    latent_samples: bool = True
+    """Several futures come from latents drawn from the VAE posterior of the panorama (the
+    model's only randomness); false: one deterministic future, repeated."""
+
+    def __post_init__(self) -> None:
+        p = "lstm."
+        _check_fields(self, p)
+        _positive(self, p, "hidden", "layers")
+        _unit_interval(self, p, "teacher_forcing", closed=True)
+
+
+@dataclass(frozen=True)
+class CXAConfig:
+    """The cascaded cross-attention transformer baseline of Qiu et al. 2022 (BASELINES.md):
+    one encoder a modality (pose tokens, scene tokens), cascaded cross-attention, an
+    auto-regressive decoder with greedy decoding in training as well."""
+
+    d_model: int = 512
+    heads: int = 4
+    encoder_layers: int = 3
+    decoder_layers: int = 3
+    ff: int = 2048
+    dropout: float = 0.1
+    token_stride: int = 10
+    """Steps a token: the 100 past and 100 future steps become 10 + 10 tokens, the decoded
+    tokens are interpolated back to every step (linear in position and in ortho6d)."""
+
+    def __post_init__(self) -> None:
+        p = "cxa."
+        _check_fields(self, p)
+        _positive(self, p, "d_model", "heads", "encoder_layers", "decoder_layers", "ff")
+        _positive(self, p, "token_stride")
+        _unit_interval(self, p, "dropout")
+        if self.d_model % self.heads:
+            _fail(p + "heads", self.heads, f"a divisor of cxa.d_model={self.d_model}")
+
+
+@dataclass(frozen=True)
 class TrainConfig:
     """Optimisation of the diffusion model (the VAE's are in VAEConfig)."""
 
@@ -371,20 +424,37 @@ class ModelConfig:
     unet: UNetConfig = field(default_factory=UNetConfig)
     diffusion: DiffusionConfig = field(default_factory=DiffusionConfig)
     train: TrainConfig = field(default_factory=TrainConfig)
+    lstm: LSTMConfig = field(default_factory=LSTMConfig)
+    cxa: CXAConfig = field(default_factory=CXAConfig)
 
     def __post_init__(self) -> None:
         _check_fields(self)
-        for f, cls in (("vae", VAEConfig), ("unet", UNetConfig), ("diffusion", DiffusionConfig)):
+        sections: tuple[tuple[str, type], ...] = (
+            ("vae", VAEConfig),
+            ("unet", UNetConfig),
+            ("diffusion", DiffusionConfig),
+            ("train", TrainConfig),
+            ("lstm", LSTMConfig),
+            ("cxa", CXAConfig),
+        )
+        for f, cls in sections:
             if not isinstance(getattr(self, f), cls):
                 _fail(f, getattr(self, f), f"a {cls.__name__}")
-        if not isinstance(self.train, TrainConfig):
-            _fail("train", self.train, "a TrainConfig")
         if not self.name or not self.name.replace("-", "_").replace(".", "_").isidentifier():
             _fail("name", self.name, "a short name of letters, digits, '_', '-' or '.'")
         _one_of(self, "", "variant", tuple(VARIANTS))
         _positive(self, "", "past_steps", "future_steps", "rate_hz", "state_dim", "latent_dim")
         factor = 2 ** (self.unet.levels - 1)
-        if self.future_steps % factor:
+        if self.family == "cxa":
+            stride = self.cxa.token_stride
+            for name in ("past_steps", "future_steps"):
+                if getattr(self, name) % stride:
+                    raise ConfigError(
+                        f"{name}={getattr(self, name)} is not a multiple of cxa.token_stride="
+                        f"{stride} (steps a token); choose a token_stride that divides both "
+                        f"past_steps={self.past_steps} and future_steps={self.future_steps}"
+                    )
+        if self.family == "diffusion" and self.future_steps % factor:
             fits = [
                 lv for lv in range(1, self.unet.levels) if self.future_steps % 2 ** (lv - 1) == 0
             ]
@@ -409,6 +479,12 @@ class ModelConfig:
                 )
 
     # --- derived sizes ------------------------------------------------------------------------
+
+    @property
+    def family(self) -> str:
+        """The kind of model: `diffusion` (the full model and its ablations) or a baseline of
+        BASELINES (`cv`, `lstm`, `cxa`); it is the checkpoint's kind too."""
+        return self.variant if self.variant in BASELINES else "diffusion"
 
     @property
     def target_channels(self) -> int:
@@ -502,8 +578,18 @@ VARIANTS: dict[str, dict[str, Any]] = {
     "no_vm_prediction": {"predict_latents": False},
     "markov_past": {"past_steps": 3},
     "traj_only": {"use_panorama": False, "predict_latents": False},
+    "cv": {"use_panorama": False, "predict_latents": False},
+    "lstm": {"predict_latents": False},
+    "cxa": {"predict_latents": False},
 }
-"""The paper's model and its ablations (Table 2): the fields each one fixes."""
+"""The paper's model and its ablations (Table 2), and the baselines (Table 1): the fields each
+one fixes."""
+
+BASELINES = ("cv", "lstm", "cxa")
+"""Variants that are not the diffusion model: constant velocity (no training), the LSTM-VAE and
+the CXA transformer, each in its own module of `egonav_model.baselines`."""
+DIFFUSION_VARIANTS = tuple(v for v in VARIANTS if v not in BASELINES)
+"""The diffusion model and its ablations."""
 
 
 def _tiny() -> ModelConfig:
@@ -528,6 +614,8 @@ def _tiny() -> ModelConfig:
             checkpoint_every=100,
             num_workers=0,
         ),
+        lstm=LSTMConfig(hidden=32),
+        cxa=CXAConfig(d_model=32, heads=2, encoder_layers=1, decoder_layers=1, ff=64),
     )
 
 
@@ -552,6 +640,8 @@ def _cpu() -> ModelConfig:
             val_every=500,
             checkpoint_every=500,
         ),
+        lstm=LSTMConfig(hidden=128),
+        cxa=CXAConfig(d_model=128, heads=4, encoder_layers=2, decoder_layers=2, ff=256),
     )
 
 

@@ -47,6 +47,9 @@ class TrajectoryDiffusion(nn.Module):
     ablations, all decided by the `ModelConfig`."""
 
     alphas_cumprod: Tensor
+    samplers = ("hybrid", "ddpm", "ddim")
+    trainable = True
+    stochastic = True
 
     def __init__(self, config: ModelConfig) -> None:
         super().__init__()
@@ -90,11 +93,16 @@ class TrajectoryDiffusion(nn.Module):
         return abar.sqrt() * target + (1 - abar).sqrt() * noise
 
     def draw(
-        self, batch: int, generator: torch.Generator | None, device: torch.device
+        self,
+        batch: int,
+        generator: torch.Generator | None,
+        device: torch.device,
+        progress: float = 1.0,
     ) -> tuple[Tensor, Tensor, Tensor]:
         """The random numbers of a training batch: timesteps (B,) uniform over the schedule,
         noise (B, F, C), and which samples keep their conditions (B,) bool (the rest are
-        dropped, `cfg_drop_prob` of them, for classifier-free guidance)."""
+        dropped, `cfg_drop_prob` of them, for classifier-free guidance). `progress` (the
+        share of training done) is not used: the draws are the same at every step."""
         gen_device = generator.device if generator is not None else device
         t_max = self.config.diffusion.num_train_timesteps
         timestep = torch.randint(0, t_max, (batch,), generator=generator, device=gen_device)
@@ -174,20 +182,24 @@ class TrajectoryDiffusion(nn.Module):
         past: Tensor,
         latent: Tensor | None = None,
         n_samples: int = 15,
-        sampler: str = "hybrid",
+        sampler: str = "",
+        *,
         steps: int | None = None,
         ddpm_steps: int | None = None,
         guidance_scale: float | None = None,
         generator: torch.Generator | None = None,
+        latent_std: Tensor | None = None,
     ) -> Tensor:
         """Draw `n_samples` futures for each of B conditions, all in one batch a step.
 
         past: (B, P, S) normalised, latent: (B, L) normalised or None (ignored by models
         without the panorama) -> (B, n_samples, F, C) normalised.
-        `sampler`: `ddpm`, `ddim` or `hybrid`; `steps` its (DDIM) steps, `ddpm_steps` the
-        hybrid's k; `guidance_scale` default from the config.
+        `sampler`: `ddpm`, `ddim` or `hybrid` ('' is `hybrid`); `steps` its (DDIM) steps,
+        `ddpm_steps` the hybrid's k; `guidance_scale` default from the config. `latent_std` is
+        not used: the diffusion model conditions on the latent's mean.
         """
         self._check(past, latent)
+        sampler = sampler or self.samplers[0]
         scale = self.config.diffusion.guidance_scale if guidance_scale is None else guidance_scale
         chosen = self.sampler(sampler, steps, ddpm_steps)
         b, n, device = past.shape[0], n_samples, self.device

@@ -15,6 +15,7 @@ from __future__ import annotations
 from collections import deque
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import torch
@@ -25,9 +26,9 @@ from egonav_data import ego_frame
 
 from .checkpoint import Checkpoint, load_checkpoint, load_into
 from .config import ModelConfig
-from .diffusion import TrajectoryDiffusion
 from .ego import ortho6d_to_rotation
 from .errors import CheckpointError, ShapeError
+from .models import FAMILIES, build_model
 from .normalize import Normalizer
 from .vae import PanoramaVAE
 from .windows import ego_states_batch
@@ -79,17 +80,20 @@ def _find_vae(ck: Checkpoint, vae: str | Path | None) -> Checkpoint | None:
 
 
 class Predictor:
-    """A trained trajectory model (EMA weights) with its VAE and normalisers."""
+    """A trained trajectory model (EMA weights) with its VAE and normalisers: the diffusion
+    model, an ablation or a baseline (`cv`, `lstm`, `cxa`), all behind one `predict`."""
 
     def __init__(
         self,
-        model: TrajectoryDiffusion,
+        model: Any,
         normalizers: dict[str, Normalizer],
         vae: PanoramaVAE | None,
         device: torch.device,
     ) -> None:
         self.model = model.eval()
         self.config: ModelConfig = model.config
+        self.samplers: tuple[str, ...] = tuple(model.samplers)
+        """The sampler names `predict` accepts, the default first."""
         self.normalizers = normalizers
         self.vae = vae.eval() if vae is not None else None
         self.device = device
@@ -108,11 +112,16 @@ class Predictor:
         p = Path(path)
         if p.is_dir():
             p = p / "model" / "best.safetensors"
-        ck = load_checkpoint(p, kind="diffusion")
+        ck = load_checkpoint(p)
+        if ck.kind not in FAMILIES or ck.kind != ck.config.family:
+            raise CheckpointError(
+                f"checkpoint {p} holds a {ck.kind!r} model, not a trajectory model (one of "
+                f"{', '.join(FAMILIES)}); pass a run folder or its model/*.safetensors"
+            )
         dev = torch.device(device)
-        model = TrajectoryDiffusion(ck.config)
+        model = build_model(ck.config)
         weights = ck.ema if (ema and ck.ema is not None) else ck.model
-        load_into(model, weights, "diffusion weights")
+        load_into(model, weights, f"{ck.kind} weights")
         if "state" not in ck.normalizers or (
             ck.config.use_panorama and "latent" not in ck.normalizers
         ):
@@ -161,7 +170,7 @@ class Predictor:
         past_orientation_xyzw: NDArray[np.float64],
         panorama: NDArray[np.uint8] | None = None,
         n_samples: int = 15,
-        sampler: str = "hybrid",
+        sampler: str | None = None,
         *,
         steps: int | None = None,
         ddpm_steps: int | None = None,
@@ -188,7 +197,7 @@ class Predictor:
         past_orientation_xyzw: NDArray[np.float64],
         panorama: NDArray[np.uint8] | None = None,
         n_samples: int = 15,
-        sampler: str = "hybrid",
+        sampler: str | None = None,
         *,
         steps: int | None = None,
         ddpm_steps: int | None = None,
@@ -202,17 +211,63 @@ class Predictor:
         self._check(pos, quat, panorama)
         rot = Rotation.from_quat(quat.reshape(-1, 4)).as_matrix().reshape(*quat.shape[:-1], 3, 3)
         past = ego_states_batch(pos, rot, pos[:, -1], rot[:, -1])
+        states, latents = self.sample_ego(
+            past, panorama, n_samples, sampler, seed=seed, steps=steps, ddpm_steps=ddpm_steps,
+            guidance_scale=guidance_scale,
+        )  # fmt: skip
+        out = []
+        for b in range(len(pos)):
+            t_we = ego_frame(pos[b, -1], quat[b, -1])
+            out.append(self._to_world(states[b], t_we, None if latents is None else latents[b]))
+        if decode_panoramas and latents is not None and self.vae is not None:
+            out = [self._decode(p) for p in out]
+        return out
+
+    @torch.inference_mode()
+    def sample_ego(
+        self,
+        past_states: NDArray[np.floating],
+        panorama: NDArray[np.uint8] | None = None,
+        n_samples: int = 15,
+        sampler: str | None = None,
+        *,
+        seed: int | None = None,
+        generator: torch.Generator | None = None,
+        steps: int | None = None,
+        ddpm_steps: int | None = None,
+        guidance_scale: float | None = None,
+    ) -> tuple[NDArray[np.float64], NDArray[np.float32] | None]:
+        """Futures in the ego frame from past ego states, as the evaluation draws them.
+
+        past_states (B, P, 9) in E of their last state (`Windows` items' `past`), panoramas
+        (B, 5, 180, 360) at t -> states (B, n, F, 9) in the same E and the predicted future
+        latents (B, n, F, L) (None for models that predict none).
+        """
+        if past_states.ndim != 3 or past_states.shape[1:] != (self.config.past_steps, 9):
+            raise ShapeError(
+                f"past_states has shape {past_states.shape}, the model expects (B, "
+                f"{self.config.past_steps}, 9)"
+            )
         state = self.normalizers["state"]
-        past_t = torch.from_numpy(state.normalize(past).astype(np.float32)).to(self.device)
-        latent_t = None
+        past_t = torch.from_numpy(state.normalize(past_states).astype(np.float32)).to(self.device)
+        latent_t = std_t = None
         if self.config.use_panorama:
-            assert self.vae is not None and panorama is not None
-            z = self.vae.encode(torch.from_numpy(np.array(panorama)).to(self.device)).float()
-            latent_t = self.normalizers["latent"].normalize_tensor(z)
-        gen = torch.Generator(device="cpu").manual_seed(seed) if seed is not None else None
+            if self.vae is None or panorama is None:
+                raise ShapeError(
+                    f"this model ({self.config.variant}) needs the panoramas at t: (B, 5, 180, "
+                    "360) uint8"
+                )
+            mu, logvar = self.vae.posterior(torch.from_numpy(np.array(panorama)).to(self.device))
+            latent_t = self.normalizers["latent"].normalize_tensor(mu.float())
+            _, scale = self.normalizers["latent"].tensors(self.device)
+            std_t = (0.5 * logvar.float()).exp() / scale
+        if generator is None and seed is not None:
+            generator = torch.Generator(device="cpu").manual_seed(seed)
+        given = (("steps", steps), ("ddpm_steps", ddpm_steps), ("guidance_scale", guidance_scale))
+        options = {k: v for k, v in given if v is not None}
         x = self.model.sample(
-            past_t, latent_t, n_samples, sampler, steps=steps, ddpm_steps=ddpm_steps,
-            guidance_scale=guidance_scale, generator=gen,
+            past_t, latent_t, n_samples, sampler or self.samplers[0], generator=generator,
+            latent_std=std_t, **options,
         ).float().cpu()  # fmt: skip
         s_dim = self.config.state_dim
         states = state.denormalize(x[..., :s_dim].numpy())  # (B, n, F, 9)
@@ -221,13 +276,7 @@ class Predictor:
             latents = (
                 self.normalizers["latent"].denormalize(x[..., s_dim:].numpy()).astype(np.float32)
             )
-        out = []
-        for b in range(len(pos)):
-            t_we = ego_frame(pos[b, -1], quat[b, -1])
-            out.append(self._to_world(states[b], t_we, None if latents is None else latents[b]))
-        if decode_panoramas and latents is not None and self.vae is not None:
-            out = [self._decode(p) for p in out]
-        return out
+        return states, latents
 
     def _to_world(
         self,

@@ -48,8 +48,9 @@ from .checkpoint import (
     save_checkpoint,
 )
 from .config import ModelConfig
-from .diffusion import EMA, TrajectoryDiffusion
+from .diffusion import EMA
 from .errors import ConfigError, EgonavModelError
+from .models import build_model
 from .normalize import Normalizer
 from .vae import PanoramaVAE
 from .windows import LatentCache, RecordingKey, Windows, WindowSpec, assign_splits
@@ -271,12 +272,12 @@ class _VaeLoss(nn.Module):
         return self.vae.loss(panoramas).total
 
 
-class _DiffusionLoss(nn.Module):
-    """The diffusion model's loss as a module's forward, on this rank's slice of the whole
+class _ModelLoss(nn.Module):
+    """A trajectory model's loss as a module's forward, on this rank's slice of the whole
     batch's draws: with N ranks the averaged gradient is the one-process gradient of the same
     batch."""
 
-    def __init__(self, model: TrajectoryDiffusion) -> None:
+    def __init__(self, model: Any) -> None:
         super().__init__()
         self.model = model
 
@@ -285,24 +286,26 @@ class _DiffusionLoss(nn.Module):
         target: Tensor,
         past: Tensor,
         latent: Tensor | None,
-        draws: tuple[Tensor, Tensor, Tensor],
+        draws: tuple[Tensor, ...],
     ) -> Tensor:
-        """target (b, F, C), past (b, P, 9), latent (b, L) or None; draws: timestep (b,),
-        noise (b, F, C), keep (b,) bool -> the loss ()."""
-        return self.model.loss(target, past, latent, draws=draws)
+        """target (b, F, C), past (b, P, 9), latent (b, L) or None; draws: the model's random
+        numbers of these b windows (TrajectoryModel.draw) -> the loss ()."""
+        loss: Tensor = self.model.loss(target, past, latent, draws=draws)
+        return loss
 
 
 def _draws(
-    model: TrajectoryDiffusion,
+    model: Any,
     batch: int,
     gen: torch.Generator,
     ranks: _Ranks,
     device: torch.device,
-) -> tuple[Tensor, Tensor, Tensor]:
+    progress: float,
+) -> tuple[Tensor, ...]:
     """The draws of a whole batch (from `gen`, on the CPU), this rank's part on `device`."""
     part = slice(ranks.rank, None, ranks.world)
-    t, noise, keep = model.draw(batch, gen, torch.device("cpu"))
-    return t[part].to(device), noise[part].to(device), keep[part].to(device)
+    drawn = model.draw(batch, gen, torch.device("cpu"), progress)
+    return tuple(d[part].to(device) for d in drawn)
 
 
 @dataclass
@@ -583,13 +586,16 @@ def vae_from_checkpoint(ck: Checkpoint, device: torch.device) -> PanoramaVAE:
 
 
 def _encoder(vae: PanoramaVAE, device: torch.device) -> Callable[[NDArray[np.uint8]], Any]:
+    """Panoramas -> their posterior means and standard deviations (the latent cache's)."""
+
     @torch.inference_mode()
-    def encode(panos: NDArray[np.uint8]) -> NDArray[np.float32]:
-        out = [
-            vae.encode(torch.from_numpy(np.array(panos[i : i + 32])).to(device))
-            for i in range(0, len(panos), 32)
-        ]
-        return torch.cat(out).float().cpu().numpy()
+    def encode(panos: NDArray[np.uint8]) -> tuple[NDArray[np.float32], NDArray[np.float32]]:
+        mus, stds = [], []
+        for i in range(0, len(panos), 32):
+            mu, logvar = vae.posterior(torch.from_numpy(np.array(panos[i : i + 32])).to(device))
+            mus.append(mu.float().cpu())
+            stds.append((0.5 * logvar.float()).exp().cpu())
+        return torch.cat(mus).numpy(), torch.cat(stds).numpy()
 
     return encode
 
@@ -642,15 +648,17 @@ def _train_model(
 ) -> StageSummary:
     cfg = req.config
     torch.manual_seed(_step_seed(req.seed, "model/init", 0))
-    model = TrajectoryDiffusion(cfg)
+    model = build_model(cfg)
     steps = req.max_steps if req.max_steps is not None else cfg.train.max_steps
+    if not model.trainable:  # nothing to fit (constant velocity): one checkpoint at step 0
+        steps = 0
     b = cfg.train.batch_size
 
     def batch_loss(m: nn.Module, step: int, gen: torch.Generator) -> Tensor:
         rng = np.random.default_rng(_step_seed(req.seed, "model/data", step))
         idx = rng.integers(0, len(train_w), b)[ranks.rank :: ranks.world]
         target, past, latent = model_inputs(train_w.batch(idx), cfg, norms, device)
-        return m(target, past, latent, _draws(model, b, gen, ranks, device))
+        return m(target, past, latent, _draws(model, b, gen, ranks, device, step / max(1, steps)))
 
     val_batches = None
     if val_w is not None and len(val_w):
@@ -659,8 +667,8 @@ def _train_model(
         val_batches = [val_w.batch(np.sort(picks[i : i + b])) for i in range(0, len(picks), b)]
 
     @torch.no_grad()
-    def val_loss(m: nn.Module) -> float:
-        assert val_batches is not None and isinstance(m, TrajectoryDiffusion)
+    def val_loss(m: Any) -> float:
+        assert val_batches is not None
         m.eval()
         gen = torch.Generator().manual_seed(req.seed)
         return float(
@@ -675,7 +683,7 @@ def _train_model(
     def save(path: Path, m: nn.Module, ema: EMA | None, step: int, opt: Any, extra: Any) -> Path:
         return save_checkpoint(
             path,
-            kind="diffusion",
+            kind=cfg.family,
             config=cfg,
             model=m.state_dict(),
             ema=ema.state_dict() if ema is not None else None,
@@ -690,7 +698,7 @@ def _train_model(
         "model",
         run / "model",
         model,
-        _DiffusionLoss(model),
+        _ModelLoss(model),
         cfg.train.lr,
         cfg.train.weight_decay,
         cfg.train.warmup_steps,
@@ -704,7 +712,19 @@ def _train_model(
         save,
         b,
     )
+    if not model.trainable:
+        return _save_untrained(stage, model, ranks)
     return _fit(stage, ranks, device, req.progress, req.seed)
+
+
+def _save_untrained(stage: _Stage, model: nn.Module, ranks: _Ranks) -> StageSummary:
+    """A model without weights to fit (constant velocity): its checkpoint at step 0, as last
+    and best, so that the predictor and the evaluation load it as any other run."""
+    if ranks.main:
+        stage.folder.mkdir(parents=True, exist_ok=True)
+        for name in ("last", "best"):
+            stage.save(stage.folder / f"{name}.safetensors", model, None, 0, None, {})
+    return StageSummary(checkpoint=str(stage.folder / "best.safetensors"))
 
 
 def _mean_over_ranks(x: Tensor, ranks: _Ranks) -> float:

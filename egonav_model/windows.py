@@ -142,15 +142,22 @@ def ego_states_batch(
 
 class LatentCache:
     """VM latents of every frame, per recording, made once per VAE: files
-    `<folder>/<vae_sha256[:16]>/<recording>.npy` (N, L) float32, with a json beside each that
-    names the VAE and the frames they were made from, so that neither a new VAE nor a
-    re-ingested recording ever reads stale latents."""
+    `<folder>/<vae_sha256[:16]>/<recording>.npy` (N, L) float32 (the posterior means), and
+    `<recording>.std.npy` (the posterior standard deviations) where the encoder gives them, with
+    a json beside each that names the VAE and the frames they were made from, so that neither a
+    new VAE nor a re-ingested recording ever reads stale latents.
+
+    `encode` maps (K, 5, 180, 360) uint8 panoramas to their (K, L) means, or to a pair
+    (means, standard deviations)."""
 
     def __init__(
         self,
         folder: str | Path,
         vae_sha256: str,
-        encode: Callable[[NDArray[np.uint8]], NDArray[np.float32]],
+        encode: Callable[
+            [NDArray[np.uint8]],
+            NDArray[np.float32] | tuple[NDArray[np.float32], NDArray[np.float32]],
+        ],
         latent_dim: int,
     ) -> None:
         self.folder = Path(folder) / vae_sha256[:16]
@@ -158,11 +165,18 @@ class LatentCache:
         self.encode = encode
         self.latent_dim = latent_dim
         self._loaded: dict[RecordingKey, NDArray[np.float32]] = {}
+        self._stds: dict[RecordingKey, NDArray[np.float32] | None] = {}
 
     def _paths(self, key: RecordingKey) -> tuple[Path, Path]:
         tag = hashlib.sha256(key.dataset.encode()).hexdigest()[:8]
         stem = f"{key.recording_id}-{tag}"
         return self.folder / f"{stem}.npy", self.folder / f"{stem}.json"
+
+    def stds(self, reader: DatasetReader, key: RecordingKey) -> NDArray[np.float32] | None:
+        """(N, L) posterior standard deviations of the recording's frames (None where the
+        encoder gives only means)."""
+        self.latents(reader, key)
+        return self._stds[key]
 
     def latents(self, reader: DatasetReader, key: RecordingKey) -> NDArray[np.float32]:
         """(N, L) latents of the recording's frames, from the cache or encoded now."""
@@ -175,22 +189,38 @@ class LatentCache:
             "frames": len(reader.frames(key.recording_id)["t_ns"]),
         }
         npy, meta = self._paths(key)
+        std_npy = npy.with_suffix(".std.npy")
         if npy.exists() and meta.exists():
             try:
                 if json.loads(meta.read_text()) == stamp:
+                    shape = (stamp["frames"], self.latent_dim)
                     arr = np.load(npy, allow_pickle=False)
-                    if arr.shape == (stamp["frames"], self.latent_dim):
-                        self._loaded[key] = arr
+                    std = np.load(std_npy, allow_pickle=False) if std_npy.exists() else None
+                    if arr.shape == shape and (std is None or std.shape == shape):
+                        self._loaded[key], self._stds[key] = arr, std
                         return arr
             except (OSError, ValueError):
                 pass  # unreadable: made again below
         arr = np.empty((stamp["frames"], self.latent_dim), np.float32)
+        std_arr: NDArray[np.float32] | None = None
         for _, fi, panos in reader.iter_panoramas([key.recording_id]):
-            arr[fi] = self.encode(panos)
+            got = self.encode(panos)
+            if isinstance(got, tuple):
+                if std_arr is None:
+                    std_arr = np.zeros_like(arr)
+                arr[fi], std_arr[fi] = got
+            else:
+                arr[fi] = got
+        meta.unlink(missing_ok=True)  # the stamp goes last: no stamp, no trust in the rest
+        if std_arr is not None:
+            with atomic_path(std_npy) as tmp, tmp.open("wb") as f:
+                np.save(f, std_arr, allow_pickle=False)
+        else:
+            std_npy.unlink(missing_ok=True)
         with atomic_path(npy) as tmp, tmp.open("wb") as f:
             np.save(f, arr, allow_pickle=False)
         write_json_atomic(meta, stamp)
-        self._loaded[key] = arr
+        self._loaded[key], self._stds[key] = arr, std_arr
         return arr
 
 
@@ -201,13 +231,15 @@ class _Recording:
     position_m: NDArray[np.float64]
     rotation: NDArray[np.float64]
     latents: NDArray[np.float32] | None = None
+    latent_std: NDArray[np.float32] | None = None
 
 
 class Windows(torch.utils.data.Dataset[dict[str, Any]]):
     """The windows of some recordings (one split of a run's datasets).
 
     Items are dicts of numpy arrays: `past` (P, 9) and `future` (F, 9) float32 states in E(t);
-    with latents, `latent` (L,) at t and `future_latents` (F, L); with panoramas, `panorama`
+    with latents, `latent` (L,) at t and `future_latents` (F, L) (and `latent_std` (L,), the
+    posterior's standard deviation at t, where the cache holds it); with panoramas, `panorama`
     (5, 180, 360) uint8 at t; and `recording` (index into `recordings`), `frame_index` (t).
     `batch(indices)` builds a whole batch at once, vectorised.
     """
@@ -254,6 +286,7 @@ class Windows(torch.utils.data.Dataset[dict[str, Any]]):
             rec = _Recording(key, reader, pos, Rotation.from_quat(quat).as_matrix())
             if latents is not None:
                 rec.latents = latents.latents(reader, key)
+                rec.latent_std = latents.stds(reader, key)
             self.recordings.append(rec)
             self.steps.append(k)
             index.append(np.stack([np.full(len(starts), len(self.recordings) - 1), starts], 1))
@@ -288,6 +321,8 @@ class Windows(torch.utils.data.Dataset[dict[str, Any]]):
             dim = self.latent_cache.latent_dim
             out["latent"] = np.empty((len(idx), dim), np.float32)
             out["future_latents"] = np.empty((len(idx), f, dim), np.float32)
+            if all(r.latent_std is not None for r in self.recordings):
+                out["latent_std"] = np.empty((len(idx), dim), np.float32)
         if self.with_panoramas:
             out["panorama"] = np.empty((len(idx), 5, 180, 360), np.uint8)
         for r in np.unique(out["recording"]):
@@ -303,6 +338,8 @@ class Windows(torch.utils.data.Dataset[dict[str, Any]]):
             if rec.latents is not None:
                 out["latent"][sel] = rec.latents[t]
                 out["future_latents"][sel] = rec.latents[frames[:, p:]]
+                if rec.latent_std is not None and "latent_std" in out:
+                    out["latent_std"][sel] = rec.latent_std[t]
             if self.with_panoramas:
                 out["panorama"][sel] = rec.reader.panoramas(rec.key.recording_id, t)
         return out

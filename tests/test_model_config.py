@@ -60,9 +60,20 @@ def test_rgbd_only_drops_the_class_channels() -> None:
     assert model_config("rgbd_only", "cpu").panorama_channels == 4
 
 
+def test_baselines_are_variants_of_their_own_family() -> None:
+    assert model_config("lstm", "tiny").family == "lstm"
+    assert model_config("no_attention", "tiny").family == "diffusion"
+    cv = model_config("cv", "tiny")
+    assert not cv.use_panorama and cv.target_channels == 9
+    # the baselines never hit the UNet's horizon rule; the CXA's token stride has its own
+    assert model_config("lstm", "tiny").replace(future_steps=30).future_steps == 30
+    with pytest.raises(ConfigError, match=r"future_steps=25 is not a multiple of cxa.token_str"):
+        model_config("cxa", "tiny").replace(future_steps=25)
+
+
 def test_unknown_names_are_refused() -> None:
-    with pytest.raises(ConfigError, match=r"unknown model variant 'lstm'.*no_attention"):
-        model_config("lstm")
+    with pytest.raises(ConfigError, match=r"unknown model variant 'gru'.*no_attention.*cxa"):
+        model_config("gru")
     with pytest.raises(ConfigError, match=r"unknown config 'huge'.*tiny, cpu, paper"):
         named_config("huge")
 

@@ -8,7 +8,7 @@ from collections.abc import Iterator
 import pytest
 import torch
 
-from egonav_model.config import VARIANTS, model_config, named_config
+from egonav_model.config import DIFFUSION_VARIANTS, model_config, named_config
 from egonav_model.diffusion import EMA, TrajectoryDiffusion
 from egonav_model.errors import ShapeError
 from egonav_model.unet1d import ConditionalUnet1D
@@ -31,7 +31,7 @@ def inputs(cfg, b: int = 3, seed: int = 0):
     return x, past, latent
 
 
-@pytest.mark.parametrize("variant", list(VARIANTS))
+@pytest.mark.parametrize("variant", DIFFUSION_VARIANTS)
 def test_every_variant_maps_its_shapes(variant: str) -> None:
     cfg = model_config(variant, "tiny")
     model = TrajectoryDiffusion(cfg).eval()

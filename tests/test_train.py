@@ -126,8 +126,11 @@ def test_vae_then_latents_then_diffusion(
     model = load_checkpoint(run / "model" / "best.safetensors", kind="diffusion")
     assert model.extra["vae_sha256"] == vae.weights_sha256
     assert set(model.normalizers) == {"state", "latent"}
-    cached = list((run / "latents" / vae.weights_sha256[:16]).glob("*.npy"))
-    assert len(cached) == 2  # train and val recordings
+    cached = sorted((run / "latents" / vae.weights_sha256[:16]).glob("*.npy"))
+    # train and val recordings: posterior means and standard deviations
+    assert len(cached) == 4 and sum(p.name.endswith(".std.npy") for p in cached) == 2
+    std = np.load(next(p for p in cached if p.name.endswith(".std.npy")))
+    assert (std > 0).all() and np.isfinite(std).all()
     # another run may take this VAE; one of another latent size is refused
     code, out = _train(str(split_dataset), "-o", str(tmp_path / "again"), "--config",
                        str(short_toml), "--vae", str(run), "--max-steps", "2")  # fmt: skip
