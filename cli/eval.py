@@ -1,0 +1,91 @@
+"""egonav-eval: every model on the test split's windows, the paper's metrics, tables and plots."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import click
+
+from .common import handle_errors
+
+
+@click.command(context_settings={"help_option_names": ["-h", "--help"]})
+@click.argument("paths", nargs=-1, required=True, type=click.Path(path_type=Path))
+@click.option(
+    "-o",
+    "--output",
+    "out_dir",
+    required=True,
+    type=click.Path(path_type=Path),
+    help="Folder for metrics.md, metrics.json, metrics.csv and the plots.",
+)
+@click.option(
+    "--stride",
+    type=int,
+    default=20,
+    show_default=True,
+    help="Model steps between the evaluated windows (20 = one a second at 20 Hz).",
+)
+@click.option(
+    "--samplers",
+    default=None,
+    help="Comma-separated samplers to evaluate for the models that have them (e.g. "
+    "hybrid,ddpm,ddim); default: each model's own default.",
+)
+@click.option("--n-samples", type=int, default=15, show_default=True, help="Samples a window.")
+@click.option("--max-windows", type=int, default=None, help="At most this many windows.")
+@click.option("--split", default="test", show_default=True, help="The split evaluated.")
+@click.option("--seed", type=int, default=0, show_default=True)
+@click.option("--device", default="cpu", show_default=True, help="cpu, cuda, cuda:N.")
+@click.option("--no-plots", is_flag=True, help="Tables only.")
+@click.option("-q", "--quiet", is_flag=True, help="No progress bar.")
+@handle_errors
+def main(
+    paths: tuple[Path, ...],
+    out_dir: Path,
+    stride: int,
+    samplers: str | None,
+    n_samples: int,
+    max_windows: int | None,
+    split: str,
+    seed: int,
+    device: str,
+    no_plots: bool,
+    quiet: bool,
+) -> None:
+    """Evaluate RUN_DIR|CHECKPOINT... on DATASET (the last path).
+
+    Every model (the diffusion model, its ablations, the baselines) is scored on the same
+    windows of the dataset's test recordings: collision-free score, smoothness, best of 1,
+    best of N and minFDE, each with a 95% interval over windows, the sampler's speed, and the
+    ground truth's own collision-free score.
+    """
+    import sys
+
+    from egonav_model.evaluate import EvalRequest, evaluate
+
+    if len(paths) < 2:
+        raise click.UsageError(
+            "give one or more models (run folders or checkpoints), then a DATASET"
+        )
+    *models, dataset = paths
+    req = EvalRequest(
+        tuple(str(m) for m in models),
+        (str(dataset),),
+        str(out_dir),
+        stride=stride,
+        samplers=tuple(s.strip() for s in samplers.split(",") if s.strip()) if samplers else None,
+        n_samples=n_samples,
+        max_windows=max_windows,
+        split=split,
+        seed=seed,
+        device=device,
+        plots=not no_plots,
+        progress=not quiet and sys.stderr.isatty(),
+    )
+    result = evaluate(req)
+    click.echo(result.text())
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,468 @@
+"""The evaluation: every model on the same test windows, the metrics of SPEC §6, tables, plots.
+
+    OUT_DIR/
+      metrics.md     the table (the paper's Tables 1 and 2): each metric with its 95% interval
+      metrics.json   SPEC §9's schema, with the intervals, the curves and the settings
+      metrics.csv    one row a model (and the ground truth's own collision-free score)
+      samples.png, future_panoramas.png, curves.png   (unless plots are off)
+
+Every model sees the very same windows: those of the test split's recordings where the model
+with the longest past has its whole past, and every model has its own (shorter or equal) past
+at the same t. A model is a run folder or a checkpoint (any family: the diffusion model, an
+ablation, a baseline), with each of the samplers asked for that it has.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+import math
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from numpy.typing import NDArray
+
+from egonav_data import DatasetError, DatasetReader, atomic_path, write_json_atomic
+
+from . import metrics as M
+from .errors import CheckpointError, ConfigError
+from .predictor import Predictor
+from .windows import RecordingKey, Windows, WindowSpec, assign_splits
+
+__all__ = ["EvalEntry", "EvalRequest", "EvalResult", "evaluate"]
+
+METRIC_KEYS = ("collision_free", "smoothness", "best_of_1", "best_of_k", "min_fde_k")
+"""The per-window metrics averaged over windows; `_k` names take the samples' count."""
+
+
+@dataclass(frozen=True)
+class EvalRequest:
+    """What `egonav-eval` asks for. `stride` is in model steps between window starts;
+    `samplers` None takes each model's default sampler."""
+
+    models: tuple[str, ...]
+    datasets: tuple[str, ...]
+    out_dir: str
+    stride: int = 20
+    samplers: tuple[str, ...] | None = None
+    n_samples: int = 15
+    max_windows: int | None = None
+    split: str = "test"
+    seed: int = 0
+    device: str = "cpu"
+    batch_size: int = 16
+    plots: bool = True
+    progress: bool = False
+
+
+@dataclass
+class EvalEntry:
+    """One model with one sampler, and what it scored."""
+
+    name: str
+    source: str
+    predictor: Predictor
+    sampler: str
+    values: dict[str, list[float]] = field(default_factory=lambda: {k: [] for k in METRIC_KEYS})
+    cfs_curve: NDArray[np.float64] | None = None
+    error_curve: NDArray[np.float64] | None = None
+    sample_s: float = 0.0
+    trajectories: int = 0
+
+    @property
+    def trajectories_per_s(self) -> float:
+        return self.trajectories / self.sample_s if self.sample_s > 0 else math.nan
+
+
+@dataclass
+class EvalResult:
+    out_dir: str
+    windows: int
+    entries: list[EvalEntry]
+    truth_cfs: list[float]
+    files: list[str]
+    summary: dict[str, Any]
+
+    def text(self) -> str:
+        return "\n".join([_markdown_table(self.summary), "", "wrote " + ", ".join(self.files)])
+
+
+# --------------------------------------------------------------------------- loading
+def _load_models(req: EvalRequest) -> list[tuple[str, Predictor]]:
+    if not req.models:
+        raise ConfigError("no model given; pass one or more run folders or checkpoints")
+    out = []
+    for src in req.models:
+        p = Path(src)
+        if not p.exists():
+            raise CheckpointError(f"model {src!r} does not exist; pass a run folder or checkpoint")
+        out.append((src, Predictor.from_checkpoint(p, device=req.device)))
+    return out
+
+
+def _names(loaded: list[tuple[str, Predictor]]) -> list[str]:
+    """The variant's name where it is unique, else the run folder's (then numbered)."""
+    variants = [p.config.variant for _, p in loaded]
+    names = []
+    for (src, _), v in zip(loaded, variants, strict=True):
+        if variants.count(v) == 1:
+            names.append(v)
+            continue
+        path = Path(src)
+        run = path if path.is_dir() else path.parent.parent
+        names.append(f"{v}:{run.name}")
+    seen: dict[str, int] = {}
+    for i, n in enumerate(names):
+        seen[n] = seen.get(n, 0) + 1
+        if names.count(n) > 1:
+            names[i] = f"{n}#{seen[n]}"
+    return names
+
+
+def _entries(req: EvalRequest, loaded: list[tuple[str, Predictor]]) -> list[EvalEntry]:
+    known = sorted({s for _, p in loaded for s in p.samplers})
+    if req.samplers is not None:
+        unknown = [s for s in req.samplers if s not in known]
+        if unknown:
+            raise ConfigError(
+                f"unknown sampler(s) {', '.join(unknown)}; these models have {', '.join(known)}"
+            )
+    entries = []
+    for (src, pred), name in zip(loaded, _names(loaded), strict=True):
+        mine = [s for s in (req.samplers or ()) if s in pred.samplers] or [pred.samplers[0]]
+        for s in mine:
+            label = name if len(mine) == 1 and s == pred.samplers[0] else f"{name}/{s}"
+            entries.append(EvalEntry(label, src, pred, s))
+    return entries
+
+
+def _check_fit(loaded: list[tuple[str, Predictor]]) -> tuple[int, float]:
+    """The shared future horizon and rate: metrics over different futures do not compare."""
+    first_src, first = loaded[0]
+    f, rate = first.config.future_steps, first.config.rate_hz
+    for src, p in loaded[1:]:
+        if (p.config.future_steps, p.config.rate_hz) != (f, rate):
+            raise ConfigError(
+                f"models predict different futures: {first_src} {f} steps at {rate:g} Hz, "
+                f"{src} {p.config.future_steps} at {p.config.rate_hz:g} Hz; evaluate them "
+                "separately"
+            )
+    return f, rate
+
+
+def _test_recordings(req: EvalRequest) -> tuple[list[DatasetReader], list[RecordingKey]]:
+    try:
+        readers = [DatasetReader(d) for d in req.datasets]
+    except DatasetError as exc:
+        raise ConfigError(str(exc)) from None
+    splits = assign_splits(readers, req.seed)
+    keys = sorted(k for k, s in splits.items() if s == req.split)
+    if not keys:
+        have = sorted(set(splits.values()))
+        raise ConfigError(
+            f"no {req.split} recordings in {', '.join(req.datasets)} (their splits: "
+            f"{', '.join(have) or 'none'}); ingest some with --split {req.split} "
+            "(egonav-ingest, egonav-synth --split)"
+        )
+    for key in keys:
+        reader = next(r for r in readers if str(r.dataset.root) == key.dataset)
+        if not reader.has_panoramas(key.recording_id):
+            raise ConfigError(
+                f"recording {key} has no visual memory (vm/), which the collision-free score "
+                f"is measured on; run egonav-build-vm {key.dataset} first"
+            )
+    return readers, keys
+
+
+# --------------------------------------------------------------------------- the windows
+def _windows(
+    req: EvalRequest,
+    readers: list[DatasetReader],
+    keys: list[RecordingKey],
+    loaded: list[tuple[str, Predictor]],
+) -> tuple[Windows, NDArray[np.int64]]:
+    """The reference windows (the longest past of the models) and the rows evaluated. A model
+    with a shorter past takes the last steps of the same past: states are in E(t) whatever the
+    past's length, so it sees exactly the past its own windows would give it."""
+    if req.stride < 1:
+        raise ConfigError(f"--stride must be at least 1 (model steps), got {req.stride}")
+    cfg = max((p.config for _, p in loaded), key=lambda c: c.past_steps)
+    spec = WindowSpec(cfg.past_steps, cfg.future_steps, cfg.rate_hz, req.stride)
+    ref = Windows(readers, spec, recordings=keys, panoramas=True)
+    rows = np.arange(len(ref))
+    if req.max_windows is not None and len(rows) > req.max_windows:
+        rows = np.unique(np.linspace(0, len(rows) - 1, req.max_windows).round().astype(np.int64))
+    return ref, rows
+
+
+# --------------------------------------------------------------------------- scoring
+def _score_batch(
+    entry: EvalEntry,
+    past: NDArray[np.float32],
+    panoramas: NDArray[np.uint8],
+    truth: NDArray[np.float32],
+    trees: list[Any],
+    dt_s: float,
+    n_samples: int,
+    gen: torch.Generator,
+) -> NDArray[np.float64]:
+    """Sample a batch of windows with one entry, score every window; returns the positions
+    (B, K, F, 3) in E(t)."""
+    pred = entry.predictor
+    pano = panoramas if pred.config.use_panorama else None
+    t0 = time.perf_counter()
+    states, _ = pred.sample_ego(past, pano, n_samples, entry.sampler, generator=gen)
+    entry.sample_s += time.perf_counter() - t0
+    entry.trajectories += states.shape[0] * states.shape[1]
+    pos = states[..., :3]
+    for b in range(len(pos)):
+        q, p = pos[b], truth[b].astype(np.float64)
+        first = M.first_collisions(q, trees[b])
+        err = np.linalg.norm(q - p[None], axis=-1)
+        ades = err.mean(axis=1)
+        v = entry.values
+        v["collision_free"].append(float(first.mean()))
+        v["smoothness"].append(M.smoothness_of_samples(q, p, dt_s))
+        v["best_of_1"].append(float(ades[0]))
+        v["best_of_k"].append(float(ades.min()))
+        v["min_fde_k"].append(float(err[:, -1].min()))
+        curve = M.collision_free_curve(q, trees[b])
+        errs = err[int(ades.argmin())]
+        entry.cfs_curve = curve if entry.cfs_curve is None else entry.cfs_curve + curve
+        entry.error_curve = errs if entry.error_curve is None else entry.error_curve + errs
+    return pos
+
+
+def evaluate(req: EvalRequest) -> EvalResult:
+    """Score every model of `req` on the test windows and write the tables (and plots)."""
+    from tqdm import tqdm
+
+    if req.n_samples < 1:
+        raise ConfigError(f"--n-samples must be at least 1, got {req.n_samples}")
+    if req.batch_size < 1:
+        raise ConfigError(f"batch size must be at least 1, got {req.batch_size}")
+    loaded = _load_models(req)
+    f_steps, rate = _check_fit(loaded)
+    entries = _entries(req, loaded)
+    readers, keys = _test_recordings(req)
+    ref_w, eval_rows = _windows(req, readers, keys, loaded)
+    if not len(eval_rows):
+        raise ConfigError("no test window to evaluate")
+    dt_s = 1.0 / rate
+    truth_cfs: list[float] = []
+    keep: dict[str, Any] = {"truth": [], "past": [], "pos": [], "frame": [], "rec": [], "row": []}
+    show = entries[0]  # what the pictures show: the first model given
+    bar = tqdm(total=len(eval_rows), desc="eval", unit="window", disable=not req.progress)
+    for s in range(0, len(eval_rows), req.batch_size):
+        rows = eval_rows[s : s + req.batch_size]
+        ref = ref_w.batch(rows)
+        truth = ref["future"][..., :3]
+        trees = [M.collision_tree(p) for p in ref["panorama"]]
+        truth_cfs += [
+            float(M.first_collisions(t[None].astype(np.float64), tree)[0])
+            for t, tree in zip(truth, trees, strict=True)
+        ]
+        for i, entry in enumerate(entries):
+            past = ref["past"][:, -entry.predictor.config.past_steps :]
+            gen = torch.Generator().manual_seed(req.seed * 1_000_003 + s * 101 + i)
+            pos = _score_batch(entry, past, ref["panorama"], truth, trees, dt_s, req.n_samples, gen)
+            if entry is show:
+                keep["pos"].append(pos.astype(np.float32))
+        keep["truth"].append(truth)
+        keep["past"].append(ref["past"][..., :3])
+        keep["frame"].append(ref["frame_index"])
+        keep["rec"].append(ref["recording"])
+        keep["row"].append(rows)
+        bar.update(len(rows))
+    bar.close()
+    n = len(eval_rows)
+    summary = _summary(req, entries, truth_cfs, n, f_steps, dt_s)
+    out = Path(req.out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    files = _write_tables(out, summary)
+    if req.plots:
+        from .plots import write_eval_plots
+
+        files += write_eval_plots(
+            out,
+            ref_w,
+            {k: np.concatenate(v) for k, v in keep.items()},
+            show,
+            entries,
+            dt_s,
+            req.seed,
+        )
+    return EvalResult(str(out), n, entries, truth_cfs, files, summary)
+
+
+# --------------------------------------------------------------------------- tables
+def _k_name(key: str, k: int) -> str:
+    return key.replace("_k", f"_{k}")
+
+
+def _summary(
+    req: EvalRequest,
+    entries: list[EvalEntry],
+    truth_cfs: list[float],
+    windows: int,
+    future_steps: int,
+    dt_s: float,
+) -> dict[str, Any]:
+    k = req.n_samples
+    models: dict[str, Any] = {}
+    for e in entries:
+        row: dict[str, Any] = {}
+        ci: dict[str, list[float | None]] = {}
+        for key in METRIC_KEYS:
+            iv = M.mean_interval(e.values[key])
+            row[_k_name(key, k)] = _num(iv.mean)
+            ci[_k_name(key, k)] = [_num(iv.low), _num(iv.high)]
+            if key == "smoothness" and iv.n_left_out:
+                row["smoothness_left_out"] = iv.n_left_out
+        cfg = e.predictor.config
+        row |= {
+            "trajectories_per_s": _num(e.trajectories_per_s),
+            "windows": windows,
+            "ci95": ci,
+            "sampler": e.sampler,
+            "family": cfg.family,
+            "variant": cfg.variant,
+            "stochastic": bool(e.predictor.model.stochastic),
+            "source": e.source,
+            "curves": {
+                "collision_free_share": _list(e.cfs_curve, windows),
+                "best_error_m": _list(e.error_curve, windows),
+            },
+        }
+        models[e.name] = row
+    iv = M.mean_interval(truth_cfs)
+    models["ground_truth"] = {
+        "collision_free": _num(iv.mean),
+        "ci95": {"collision_free": [_num(iv.low), _num(iv.high)]},
+        "windows": windows,
+    }
+    return {
+        "models": models,
+        "dataset": list(req.datasets),
+        "split": req.split,
+        "windows": windows,
+        "stride_steps": req.stride,
+        "n_samples": k,
+        "future_steps": future_steps,
+        "dt_s": dt_s,
+        "seed": req.seed,
+        "metrics": {
+            "collision_free": f"steps 0..{future_steps - 1}, higher is better (SPEC §6)",
+            "smoothness": "1 / (speed + acceleration error), higher is better",
+            "best_of_1": "ADE of the first sample, m",
+            f"best_of_{k}": f"min ADE over {k} samples, m",
+            f"min_fde_{k}": f"min FDE over {k} samples, m",
+            "trajectories_per_s": "sampled futures per second of sampling (VAE encoding "
+            "included), in batches of the evaluation",
+            "ci95": "normal 95% interval over windows (overlapping windows are correlated)",
+        },
+    }
+
+
+def _num(x: float) -> float | None:
+    return None if x is None or not math.isfinite(x) else round(float(x), 6)
+
+
+def _list(curve: NDArray[np.float64] | None, windows: int) -> list[float]:
+    if curve is None:
+        return []
+    return [round(float(v), 5) for v in curve / windows]
+
+
+def _columns(summary: dict[str, Any]) -> list[str]:
+    k = summary["n_samples"]
+    return ["collision_free", "smoothness", "best_of_1", f"best_of_{k}", f"min_fde_{k}"]
+
+
+def _markdown_table(summary: dict[str, Any]) -> str:
+    cols = _columns(summary)
+    head = ["model", "CFS ↑", "smoothness ↑", "best of 1 ↓", f"best of {summary['n_samples']} ↓",
+            f"minFDE {summary['n_samples']} ↓", "traj/s"]  # fmt: skip
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    for name, row in summary["models"].items():
+        cells = [name]
+        for c in cols:
+            v = row.get(c)
+            if v is None:
+                cells.append("–")
+                continue
+            lo, hi = row["ci95"].get(c, [None, None])
+            digits = 1 if c == "collision_free" else (2 if c == "smoothness" else 3)
+            band = f" ± {(hi - lo) / 2:.{digits}f}" if lo is not None and hi is not None else ""
+            det = "†" if c.startswith(("best_of_", "min_fde")) and c != "best_of_1" else ""
+            mark = det if row.get("stochastic") is False else ""
+            cells.append(f"{v:.{digits}f}{band}{mark}")
+        tps = row.get("trajectories_per_s")
+        cells.append("–" if tps is None else f"{tps:.0f}")
+        lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
+def _write_tables(out: Path, summary: dict[str, Any]) -> list[str]:
+    k = summary["n_samples"]
+    md = [
+        f"# Evaluation on {summary['windows']} {summary['split']} windows",
+        "",
+        f"Datasets: {', '.join(summary['dataset'])}; windows every {summary['stride_steps']} "
+        f"steps; {k} samples a window; ± is half the 95% interval over windows.",
+        "",
+        _markdown_table(summary),
+        "",
+        f"† a deterministic model: its {k} samples are one prediction, so best of {k} equals "
+        "best of 1 (the paper's N/A).",
+        "CFS: index of the first collided step (0..{}), averaged over samples; the ground "
+        "truth row is the recorded future's own score.".format(summary["future_steps"] - 1),
+        "",
+    ]
+    with atomic_path(out / "metrics.md") as tmp:
+        tmp.write_text("\n".join(md))
+    write_json_atomic(out / "metrics.json", summary)
+    buf = io.StringIO()
+    cols = _columns(summary)
+    writer = csv.writer(buf)
+    writer.writerow(["model", *cols, *(f"{c}_ci95_low" for c in cols),
+                     *(f"{c}_ci95_high" for c in cols), "trajectories_per_s", "windows",
+                     "sampler", "family"])  # fmt: skip
+    for name, row in summary["models"].items():
+        ci = row.get("ci95", {})
+        writer.writerow(
+            [
+                name,
+                *(_cell(row.get(c)) for c in cols),
+                *(_cell(ci.get(c, [None, None])[0]) for c in cols),
+                *(_cell(ci.get(c, [None, None])[1]) for c in cols),
+                _cell(row.get("trajectories_per_s")),
+                row.get("windows"),
+                row.get("sampler", ""),
+                row.get("family", ""),
+            ]
+        )
+    with atomic_path(out / "metrics.csv") as tmp:
+        tmp.write_text(buf.getvalue())
+    return [str(out / n) for n in ("metrics.md", "metrics.json", "metrics.csv")]
+
+
+def _cell(v: object) -> str:
+    return "" if v is None else str(v)
+
+
+def read_metrics(path: str | Path) -> dict[str, Any]:
+    """metrics.json of an evaluation folder (or the file)."""
+    p = Path(path)
+    data: dict[str, Any] = json.loads((p / "metrics.json" if p.is_dir() else p).read_text())
+    return data
+
+
+def model_names(summary: dict[str, Any]) -> Sequence[str]:
+    return [n for n in summary["models"] if n != "ground_truth"]

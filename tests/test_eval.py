@@ -1,0 +1,147 @@
+"""egonav-eval: every model on the same test windows, tables in three formats, the plots, and
+one-line refusals."""
+
+from __future__ import annotations
+
+import csv
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+from click.testing import CliRunner
+
+from egonav_data import DatasetReader
+from egonav_model import metrics as M
+from egonav_model.config import load_config
+from egonav_model.evaluate import EvalRequest, evaluate
+from egonav_model.predictor import Predictor
+from egonav_model.train import TrainRequest, train
+from egonav_model.windows import Windows, WindowSpec
+
+from .conftest import SHORT_TOML
+
+
+@pytest.fixture(scope="module")
+def runs(split_dataset: Path, tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
+    folder = tmp_path_factory.mktemp("evalruns")
+    toml = folder / "short.toml"
+    toml.write_text(SHORT_TOML)
+    out = {}
+    for variant in ("diffusion", "cv"):
+        cfg = load_config(toml, variant=variant)
+        req = TrainRequest(
+            (str(split_dataset),), str(folder / variant), cfg, max_steps=3, vae_steps=2
+        )
+        train(req)
+        out[variant] = folder / variant
+    return out
+
+
+def _eval(*args: str) -> tuple[int, str]:
+    from egonav_cli.eval import main
+
+    res = CliRunner().invoke(main, list(args))
+    return res.exit_code, res.output
+
+
+def test_tables_hold_every_model_and_the_truth(
+    runs: dict[str, Path], split_dataset: Path, tmp_path: Path
+) -> None:
+    out = tmp_path / "eval"
+    code, text = _eval(str(runs["diffusion"]), str(runs["cv"]), str(split_dataset), "-o",
+                       str(out), "--stride", "5", "--n-samples", "4")  # fmt: skip
+    assert code == 0, text
+    data = json.loads((out / "metrics.json").read_text())
+    assert set(data["models"]) == {"diffusion", "cv", "ground_truth"}
+    # the test recording is 8 s: windows of 1 s past + 1 s future every 5 steps
+    n = len(Windows([DatasetReader(split_dataset)], WindowSpec(20, 20, 20.0, 5), "test"))
+    assert data["windows"] == n and n > 10
+    for name in ("diffusion", "cv"):
+        row = data["models"][name]
+        for key in ("collision_free", "smoothness", "best_of_1", "best_of_4", "min_fde_4"):
+            assert isinstance(row[key], float), (name, key)
+            lo, hi = row["ci95"][key]
+            assert lo <= row[key] <= hi
+        assert row["best_of_4"] <= row["best_of_1"] and row["windows"] == n
+        assert row["trajectories_per_s"] > 0
+    assert data["models"]["cv"]["stochastic"] is False
+    # constant velocity's samples are one prediction: best of 4 is its best of 1
+    assert data["models"]["cv"]["best_of_4"] == data["models"]["cv"]["best_of_1"]
+    rows = list(csv.DictReader((out / "metrics.csv").open()))
+    assert [r["model"] for r in rows] == ["diffusion", "cv", "ground_truth"]
+    assert float(rows[1]["best_of_1"]) == pytest.approx(data["models"]["cv"]["best_of_1"])
+    md = (out / "metrics.md").read_text()
+    assert "| cv |" in md and "| ground_truth |" in md
+    for png in ("samples.png", "future_panoramas.png", "curves.png"):
+        assert (out / png).stat().st_size > 10_000, png
+
+
+def test_constant_velocity_scores_are_the_hand_computed_ones(
+    runs: dict[str, Path], split_dataset: Path, tmp_path: Path
+) -> None:
+    """Constant velocity needs no model: its ADE per window, from the windows' own states,
+    must be what the evaluation reports (pins the past/future alignment and the averaging)."""
+    res = evaluate(EvalRequest((str(runs["cv"]),), (str(split_dataset),), str(tmp_path), 7,
+                               n_samples=1, plots=False))  # fmt: skip
+    w = Windows([DatasetReader(split_dataset)], WindowSpec(20, 20, 20.0, 7), "test", panoramas=True)
+    ades, cfs_truth = [], []
+    for i in range(len(w)):
+        item = w[i]
+        past, fut = item["past"][:, :3].astype(np.float64), item["future"][:, :3]
+        v = past[-1] - past[-2]
+        pred = past[-1] + v * np.arange(1, 21)[:, None]
+        ades.append(np.linalg.norm(pred - fut, axis=1).mean())
+        cfs_truth.append(M.collision_free_score(fut, item["panorama"]))
+    got = res.summary["models"]["cv"]
+    assert got["best_of_1"] == pytest.approx(np.mean(ades), abs=1e-5)
+    assert res.summary["models"]["ground_truth"]["collision_free"] == pytest.approx(
+        np.mean(cfs_truth), abs=1e-6
+    )
+
+
+def test_a_model_that_returns_the_truth_scores_zero_error(
+    runs: dict[str, Path], split_dataset: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """The sampler replaced by the windows' true futures: zero ADE/FDE and the truth's CFS."""
+    w = Windows([DatasetReader(split_dataset)], WindowSpec(20, 20, 20.0, 5), "test")
+    futures = {int(f): w[i]["future"] for i, f in enumerate(w.index[:, 1])}
+    current: list[int] = []
+
+    real_batch = Windows.batch
+
+    def spy_batch(self, indices):  # remember which windows the evaluation reads
+        out = real_batch(self, indices)
+        current[:] = [int(f) for f in out["frame_index"]]
+        return out
+
+    def truth_sample(self, past, panorama, n_samples, sampler, **kw):
+        f = np.stack([futures[t] for t in current]).astype(np.float64)
+        return np.repeat(f[:, None], n_samples, axis=1), None
+
+    monkeypatch.setattr(Windows, "batch", spy_batch)
+    monkeypatch.setattr(Predictor, "sample_ego", truth_sample)
+    res = evaluate(EvalRequest((str(runs["cv"]),), (str(split_dataset),), str(tmp_path), 5,
+                               n_samples=3, plots=False))  # fmt: skip
+    row = res.summary["models"]["cv"]
+    assert row["best_of_1"] == 0.0 and row["min_fde_3"] == 0.0
+    assert row["collision_free"] == res.summary["models"]["ground_truth"]["collision_free"]
+    assert row["smoothness"] is None and row["smoothness_left_out"] == res.windows
+
+
+def test_refusals_are_one_line(runs: dict[str, Path], split_dataset: Path, tmp_path: Path) -> None:
+    code, text = _eval(str(runs["cv"]), str(split_dataset), "-o", str(tmp_path / "a"),
+                       "--split", "nope")  # fmt: skip
+    assert code == 2 and "no nope recordings" in text and "--split nope" in text
+    code, text = _eval(str(runs["cv"]), str(split_dataset), "-o", str(tmp_path / "b"),
+                       "--samplers", "euler")  # fmt: skip
+    assert code == 2 and "unknown sampler(s) euler" in text
+    broken = tmp_path / "broken.safetensors"
+    broken.write_bytes(b"not a checkpoint")
+    code, text = _eval(str(broken), str(split_dataset), "-o", str(tmp_path / "c"))
+    assert code == 2 and "broken.safetensors" in text and len(text.strip().splitlines()) == 1
+    code, text = _eval(str(runs["cv"]), str(split_dataset), "-o", str(tmp_path / "d"),
+                       "--stride", "0")  # fmt: skip
+    assert code == 2 and "--stride must be at least 1" in text
+    for name in "abcd":
+        assert not (tmp_path / name).exists()
