@@ -28,7 +28,7 @@ import numpy as np
 import torch
 from numpy.typing import NDArray
 
-from egonav_data import DatasetError, DatasetReader, atomic_path, write_json_atomic
+from egonav_data import DatasetError, DatasetReader, atomic_path
 
 from . import metrics as M
 from .errors import CheckpointError, ConfigError
@@ -427,7 +427,8 @@ def _write_tables(out: Path, summary: dict[str, Any]) -> list[str]:
     ]
     with atomic_path(out / "metrics.md") as tmp:
         tmp.write_text("\n".join(md))
-    write_json_atomic(out / "metrics.json", summary)
+    with atomic_path(out / "metrics.json") as tmp:  # in the table's order, not sorted
+        tmp.write_text(json.dumps(summary, indent=2) + "\n")
     buf = io.StringIO()
     cols = _columns(summary)
     writer = csv.writer(buf)

@@ -103,10 +103,10 @@ def _samples_figure(
         ax.plot(past[:, 0], past[:, 1], "-", color="tab:blue", lw=2, label="past")
         ax.plot(truth[:, 0], truth[:, 1], "-", color="tab:green", lw=2, label="recorded future")
         ax.plot([0], [0], "k^", ms=7)
-        ax.set_aspect("equal", adjustable="datalim")
         lim = max(3.0, float(np.abs(np.concatenate([truth, past])[:, :2]).max()) + 1.0)
         ax.set_xlim(-lim * 0.5, lim)
         ax.set_ylim(-lim * 0.75, lim * 0.75)
+        ax.set_aspect("equal", adjustable="box")
         key = ref.recordings[int(keep["rec"][i])].key
         title = _TITLES[what]
         ax.set_title(f"{title}: {key.recording_id} frame {int(keep['frame'][i])}", fontsize=9)

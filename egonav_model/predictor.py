@@ -60,6 +60,9 @@ def _find_vae(ck: Checkpoint, vae: str | Path | None) -> Checkpoint | None:
     places += [ck.path.parent.parent / "vae" / "best.safetensors"]
     if ck.extra.get("run"):
         places.append(Path(ck.extra["run"]) / "vae" / "best.safetensors")
+    if ck.extra.get("vae_path"):  # a run trained with --vae: the VAE it was given
+        places.append(Path(ck.extra["vae_path"]))
+    places = list(dict.fromkeys(places))
     for p in places:
         if p.is_dir():
             p = p / "vae" / "best.safetensors"

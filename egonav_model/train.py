@@ -645,6 +645,7 @@ def _train_model(
     vae_sha: str | None,
     device: torch.device,
     ranks: _Ranks,
+    vae_path: str | None = None,
 ) -> StageSummary:
     cfg = req.config
     torch.manual_seed(_step_seed(req.seed, "model/init", 0))
@@ -691,7 +692,8 @@ def _train_model(
             normalizers=norms,
             step=step,
             optimizer=opt,
-            extra=dict(extra) | {"vae_sha256": vae_sha, "run": str(run.resolve())},
+            extra=dict(extra)
+            | {"vae_sha256": vae_sha, "vae_path": vae_path, "run": str(run.resolve())},
         )
 
     stage = _Stage(
@@ -804,7 +806,8 @@ def train(req: TrainRequest) -> TrainSummary:
             val_w = Windows(readers, spec, recordings=splits["val"], latents=cache)
     summary.windows = {"train": len(train_w), "val": len(val_w) if val_w is not None else 0}
     norms = _normalizers(run, train_w, cfg, resuming, ranks)
-    summary.model = _train_model(req, run, train_w, val_w, norms, vae_sha, device, ranks)
+    vae_path = str(Path(vae_ck.path).resolve()) if vae_ck is not None else None
+    summary.model = _train_model(req, run, train_w, val_w, norms, vae_sha, device, ranks, vae_path)
     if ranks.main:
         write_json_atomic(run / "summary.json", _summary_dict(summary))
     return summary

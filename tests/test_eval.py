@@ -27,11 +27,12 @@ def runs(split_dataset: Path, tmp_path_factory: pytest.TempPathFactory) -> dict[
     folder = tmp_path_factory.mktemp("evalruns")
     toml = folder / "short.toml"
     toml.write_text(SHORT_TOML)
-    out = {}
-    for variant in ("diffusion", "cv"):
+    out: dict[str, Path] = {}
+    for variant in ("diffusion", "cv", "lstm", "cxa"):
         cfg = load_config(toml, variant=variant)
+        vae = str(out["diffusion"]) if variant in ("lstm", "cxa") else None
         req = TrainRequest(
-            (str(split_dataset),), str(folder / variant), cfg, max_steps=3, vae_steps=2
+            (str(split_dataset),), str(folder / variant), cfg, max_steps=3, vae_steps=2, vae=vae
         )
         train(req)
         out[variant] = folder / variant
@@ -49,15 +50,17 @@ def test_tables_hold_every_model_and_the_truth(
     runs: dict[str, Path], split_dataset: Path, tmp_path: Path
 ) -> None:
     out = tmp_path / "eval"
-    code, text = _eval(str(runs["diffusion"]), str(runs["cv"]), str(split_dataset), "-o",
-                       str(out), "--stride", "5", "--n-samples", "4")  # fmt: skip
+    models = [str(runs[m]) for m in ("diffusion", "cv", "lstm", "cxa")]
+    code, text = _eval(*models, str(split_dataset), "-o", str(out), "--stride", "5",
+                       "--n-samples", "4")  # fmt: skip
     assert code == 0, text
     data = json.loads((out / "metrics.json").read_text())
-    assert set(data["models"]) == {"diffusion", "cv", "ground_truth"}
+    assert list(data["models"]) == ["diffusion", "cv", "lstm", "cxa", "ground_truth"]
+    assert data["models"]["lstm"]["stochastic"] and not data["models"]["cxa"]["stochastic"]
     # the test recording is 8 s: windows of 1 s past + 1 s future every 5 steps
     n = len(Windows([DatasetReader(split_dataset)], WindowSpec(20, 20, 20.0, 5), "test"))
     assert data["windows"] == n and n > 10
-    for name in ("diffusion", "cv"):
+    for name in ("diffusion", "cv", "lstm", "cxa"):
         row = data["models"][name]
         for key in ("collision_free", "smoothness", "best_of_1", "best_of_4", "min_fde_4"):
             assert isinstance(row[key], float), (name, key)
@@ -69,7 +72,7 @@ def test_tables_hold_every_model_and_the_truth(
     # constant velocity's samples are one prediction: best of 4 is its best of 1
     assert data["models"]["cv"]["best_of_4"] == data["models"]["cv"]["best_of_1"]
     rows = list(csv.DictReader((out / "metrics.csv").open()))
-    assert [r["model"] for r in rows] == ["diffusion", "cv", "ground_truth"]
+    assert [r["model"] for r in rows] == ["diffusion", "cv", "lstm", "cxa", "ground_truth"]
     assert float(rows[1]["best_of_1"]) == pytest.approx(data["models"]["cv"]["best_of_1"])
     md = (out / "metrics.md").read_text()
     assert "| cv |" in md and "| ground_truth |" in md
