@@ -1,24 +1,18 @@
-"""egonav-demo: the whole pipeline on a synthetic recording made on the spot."""
+"""egonav-demo: the whole pipeline on synthetic recordings made on the spot: ingest, visual
+memory, training, evaluation."""
 
 from __future__ import annotations
 
-import json
 import sys
 import time
-from dataclasses import asdict
 from pathlib import Path
 
 import click
 import numpy as np
 
-from egonav_data.config import IngestConfig
-from egonav_data.pipeline.build_vm import VmConfig, build_vm
-from egonav_data.pipeline.ingest import ingest
-from egonav_data.pipeline.preview import write_previews
 from egonav_data.store.layout import load_frames, load_keyframes
-from egonav_data.synth import SynthConfig, write_synthetic_recording
 
-from .common import EXIT_FAILED, handle_errors, parse_resolution
+from .common import handle_errors, parse_resolution
 
 
 def plot_trajectory(
@@ -66,84 +60,55 @@ def plot_trajectory(
     default=Path("demo_out"),
     show_default=True,
     type=click.Path(path_type=Path),
-    help="Folder for the recording and dataset.",
+    help="Folder for the recordings, the dataset, the runs and the evaluation.",
 )
-@click.option("--duration", default=30.0, show_default=True, type=float, help="Seconds.")
-@click.option("--resolution", default="424x240", show_default=True, help="WIDTHxHEIGHT.")
-@click.option(
-    "--seed",
-    default=2,
-    show_default=True,
-    type=int,
-    help="Scene seed (the default walk has a fork and stairs in its 30 s).",
-)
+@click.option("--duration", default=40.0, show_default=True, type=float, help="Seconds a walk.")
+@click.option("--resolution", default="160x120", show_default=True, help="WIDTHxHEIGHT.")
+@click.option("--vae-steps", default=120, show_default=True, type=int, help="VAE steps.")
+@click.option("--steps", default=400, show_default=True, type=int, help="Diffusion steps.")
+@click.option("-q", "--quiet", is_flag=True, help="No progress bars.")
 @handle_errors
-def main(output: Path, duration: float, resolution: str, seed: int) -> None:
-    """Make a synthetic walk, ingest it, build its visual memory, and summarise.
+def main(
+    output: Path, duration: float, resolution: str, vae_steps: int, steps: int, quiet: bool
+) -> None:
+    """The whole pipeline at its smallest, in minutes on a laptop's CPU.
 
-    Writes OUTPUT/recordings/walk_seed<SEED>.mcap with its ground-truth sidecar and two
-    pictures (.top.png: the scene from above; .frames.png: camera frames), OUTPUT/dataset/
-    (frames, keyframes, panoramas), OUTPUT/trajectory.png and OUTPUT/previews/ (panoramas and
-    the point cloud from above).
+    Makes a training walk and a test walk (synthetic, with forks, doors and stairs), ingests
+    them, builds their visual memory, trains the tiny panorama VAE and diffusion model (and
+    the constant-velocity baseline), evaluates both on the test walk and prints the metrics
+    table. The pictures: OUTPUT/eval/samples.png (predicted futures over the scene from above),
+    future_panoramas.png, curves.png; OUTPUT/trajectory.png (the training walk and its
+    keyframes). Started again, it reuses what it finished.
     """
+    from .bench import BenchSize, run_synthetic
+
     width, height = parse_resolution(resolution)
-    rec_dir = output / "recordings"
-    rec_dir.mkdir(parents=True, exist_ok=True)
-    rec = rec_dir / f"walk_seed{seed}.mcap"
+    spec = BenchSize(
+        "demo",
+        {"train": (1, duration), "test": (1, max(duration * 0.75, 12.0))},
+        (width, height),
+        "tiny",
+        vae_steps=vae_steps,
+        steps={"default": steps, "cv": 0},
+        eval_stride=20,
+        sampler_windows=0,
+    )
     t0 = time.perf_counter()
-    spec = SynthConfig(duration_s=duration, width=width, height=height, seed=seed)
-    click.echo(
-        f"[1/3] synthetic recording: {duration:g} s walk, {width}x{height} RGB-D at "
-        f"{spec.rgbd_hz:g} Hz, poses at {spec.pose_hz:g} Hz -> {rec}"
+    command = f"egonav-demo -o {output}"
+    _, results = run_synthetic(
+        output, spec, ["diffusion", "cv"], 1, not quiet and sys.stderr.isatty(), command
     )
-    sidecar = Path(str(rec) + ".json")
-    if (
-        rec.exists()
-        and sidecar.exists()
-        and json.loads(sidecar.read_text()).get("config") == asdict(spec)
-    ):
-        click.echo(
-            f"      {rec.stat().st_size / 1e6:.1f} MB, made by an earlier run with the same "
-            "settings: reused"
-        )
-    else:
-        write_synthetic_recording(rec, spec, preview=3)
-        click.echo(f"      {rec.stat().st_size / 1e6:.1f} MB in {time.perf_counter() - t0:.1f} s")
-    t1 = time.perf_counter()
     dataset = output / "dataset"
-    click.echo(f"[2/3] egonav-ingest {rec} -o {dataset} --force")
-    report = ingest([rec], dataset, IngestConfig(), force=True, progress=sys.stderr.isatty())
-    t2 = time.perf_counter()
-    click.echo(report.summary())
-    if not report.ok:
-        sys.exit(EXIT_FAILED)
-    frames = load_frames(dataset)
-    kfs = load_keyframes(dataset)
-    p = frames["position_m"]
-    path_m = float(np.linalg.norm(np.diff(p, axis=0), axis=1).sum()) if len(p) > 1 else 0.0
-    speed = np.linalg.norm(frames["velocity_mps"][:, :2], axis=1)
-    click.echo(f"      ingest took {t2 - t1:.1f} s")
+    frames, kfs = load_frames(dataset), load_keyframes(dataset)
+    plot_trajectory(frames, kfs, output / "trajectory.png")
+    eval_dir = output / "eval"
     click.echo(
-        f"dataset: {len(p)} frames at 20 Hz over {path_m:.1f} m, mean walking speed "
-        f"{speed.mean():.2f} m/s, {len(kfs['t_ns'])} keyframes "
-        f"({len(kfs['t_ns']) / max(duration, 1e-9):.2f} per s)"
+        f"pictures: {eval_dir / 'samples.png'} (predicted futures over the scene), "
+        f"{eval_dir / 'future_panoramas.png'}, {eval_dir / 'curves.png'}, "
+        f"{output / 'trajectory.png'}"
     )
-    plot = output / "trajectory.png"
-    plot_trajectory(frames, kfs, plot)
-    click.echo(
-        f"[3/3] egonav-build-vm {dataset} --segmenter groundtruth --force "
-        f"(previews in {output / 'previews'})"
-    )
-    t3 = time.perf_counter()
-    vm = build_vm(
-        dataset, VmConfig(segmenter="groundtruth"), force=True, progress=sys.stderr.isatty()
-    )
-    click.echo(vm.summary())
-    if not vm.ok:
-        sys.exit(EXIT_FAILED)
-    pictures = write_previews(dataset, vm.recordings[0].recording_id, 3, output / "previews")
-    click.echo(f"      visual memory took {time.perf_counter() - t3:.1f} s")
-    click.echo(
-        f"plots: {plot}, {rec}.top.png (the scene), {rec}.frames.png (camera frames), "
-        f"{', '.join(str(p) for p in pictures)} (panoramas, point cloud)"
-    )
+    click.echo(f"done in {time.perf_counter() - t0:.0f} s; the tables: {results}")
+
+
+if __name__ == "__main__":
+    main()

@@ -30,8 +30,9 @@ from .common import handle_errors
     "--model",
     "model",
     default=None,
-    help="diffusion (default) or an ablation: no_attention, rgbd_only, "
-    "no_vm_prediction, markov_past, traj_only.",
+    help="diffusion (default), an ablation (no_attention, rgbd_only, no_vm_prediction, "
+    "markov_past, traj_only) or a baseline (cv: constant velocity, no training; lstm: the "
+    "LSTM-VAE; cxa: the cascaded cross-attention transformer).",
 )
 @click.option(
     "--max-steps",

@@ -32,6 +32,7 @@ from egonav_data import DatasetError, DatasetReader, atomic_path
 
 from . import metrics as M
 from .errors import CheckpointError, ConfigError
+from .forks import ForkWindow, fork_windows
 from .predictor import Predictor
 from .windows import RecordingKey, Windows, WindowSpec, assign_splits
 
@@ -74,6 +75,8 @@ class EvalEntry:
     error_curve: NDArray[np.float64] | None = None
     sample_s: float = 0.0
     trajectories: int = 0
+    fork_taken: list[bool] = field(default_factory=list)
+    fork_all: list[bool] = field(default_factory=list)
 
     @property
     def trajectories_per_s(self) -> float:
@@ -90,7 +93,7 @@ class EvalResult:
     summary: dict[str, Any]
 
     def text(self) -> str:
-        return "\n".join([_markdown_table(self.summary), "", "wrote " + ", ".join(self.files)])
+        return "\n".join([markdown_table(self.summary), "", "wrote " + ", ".join(self.files)])
 
 
 # --------------------------------------------------------------------------- loading
@@ -282,7 +285,16 @@ def evaluate(req: EvalRequest) -> EvalResult:
         bar.update(len(rows))
     bar.close()
     n = len(eval_rows)
+    forks = _fork_coverage(req, readers, keys, loaded, entries)
     summary = _summary(req, entries, truth_cfs, n, f_steps, dt_s)
+    summary["forks"] = forks
+    for e in entries:
+        if e.fork_taken:
+            summary["models"][e.name]["forks"] = {
+                "windows": len(e.fork_taken),
+                "covers_taken": float(np.mean(e.fork_taken)),
+                "covers_all": float(np.mean(e.fork_all)),
+            }
     out = Path(req.out_dir)
     out.mkdir(parents=True, exist_ok=True)
     files = _write_tables(out, summary)
@@ -299,6 +311,53 @@ def evaluate(req: EvalRequest) -> EvalResult:
             req.seed,
         )
     return EvalResult(str(out), n, entries, truth_cfs, files, summary)
+
+
+# --------------------------------------------------------------------------- forks
+def _fork_coverage(
+    req: EvalRequest,
+    readers: list[DatasetReader],
+    keys: list[RecordingKey],
+    loaded: list[tuple[str, Predictor]],
+    entries: list[EvalEntry],
+) -> dict[str, Any]:
+    """Multi-modality at forks (synthetic recordings, whose sidecar records the forks and the
+    branch taken): for every window at a fork (every step, not only the evaluated stride), does
+    some sample follow the branch taken, and does every open branch get a sample."""
+    cfg = max((p.config for _, p in loaded), key=lambda c: c.past_steps)
+    spec = WindowSpec(cfg.past_steps, cfg.future_steps, cfg.rate_hz, 1)
+    every = Windows(readers, spec, recordings=keys, panoramas=True)
+    found: list[tuple[int, ForkWindow]] = []
+    reasons: dict[str, str] = {}
+    for r, rec in enumerate(every.recordings):
+        frames = every.index[every.index[:, 0] == r, 1]
+        scan = fork_windows(rec.reader, rec.key.recording_id, spec, frames=frames)
+        if scan.reason:
+            reasons[str(rec.key)] = scan.reason
+        row_of = {int(f): i for i, f in enumerate(every.index[:, 1]) if every.index[i, 0] == r}
+        found += [(row_of[w.frame_index], w) for w in scan.windows]
+    for s in range(0, len(found), req.batch_size):
+        part = found[s : s + req.batch_size]
+        batch = every.batch([row for row, _ in part])
+        for i, entry in enumerate(entries):
+            past = batch["past"][:, -entry.predictor.config.past_steps :]
+            pano = batch["panorama"] if entry.predictor.config.use_panorama else None
+            gen = torch.Generator().manual_seed(req.seed * 7_000_003 + s * 101 + i)
+            states, _ = entry.predictor.sample_ego(
+                past, pano, req.n_samples, entry.sampler, generator=gen
+            )
+            for (_, fw), q in zip(part, states[..., :3], strict=True):
+                taken, every_branch = M.branch_coverage(q, list(fw.branches), fw.taken)
+                entry.fork_taken.append(bool(taken))
+                entry.fork_all.append(bool(every_branch))
+    return {
+        "windows": len(found),
+        "forks": len({(int(every.index[row, 0]), w.fork_id) for row, w in found}),
+        "without_forks": reasons,
+        "rule": "windows whose recorded future passes a fork 1 m or more ahead and clearly "
+        "enters the branch taken (egonav_model.forks); a sample follows the branch its end "
+        "point is nearest, within 1 m of it and 1 m or more along it",
+    }
 
 
 # --------------------------------------------------------------------------- tables
@@ -385,7 +444,7 @@ def _columns(summary: dict[str, Any]) -> list[str]:
     return ["collision_free", "smoothness", "best_of_1", f"best_of_{k}", f"min_fde_{k}"]
 
 
-def _markdown_table(summary: dict[str, Any]) -> str:
+def markdown_table(summary: dict[str, Any]) -> str:
     cols = _columns(summary)
     head = ["model", "CFS ↑", "smoothness ↑", "best of 1 ↓", f"best of {summary['n_samples']} ↓",
             f"minFDE {summary['n_samples']} ↓", "traj/s"]  # fmt: skip
@@ -409,6 +468,26 @@ def _markdown_table(summary: dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
+def forks_table(summary: dict[str, Any]) -> str:
+    """Fork coverage per model, or a line saying why there is none."""
+    forks = summary.get("forks", {})
+    if not forks.get("windows"):
+        return "No window at a fork (fork coverage needs synthetic recordings with their sidecars)."
+    k = summary["n_samples"]
+    lines = [
+        f"{forks['windows']} windows at {forks['forks']} forks; share of windows whose {k} "
+        "samples follow:",
+        "",
+        "| model | the branch taken ↑ | every open branch ↑ |",
+        "|---|---|---|",
+    ]
+    for name, row in summary["models"].items():
+        f = row.get("forks")
+        if f:
+            lines.append(f"| {name} | {f['covers_taken']:.2f} | {f['covers_all']:.2f} |")
+    return "\n".join(lines)
+
+
 def _write_tables(out: Path, summary: dict[str, Any]) -> list[str]:
     k = summary["n_samples"]
     md = [
@@ -417,12 +496,16 @@ def _write_tables(out: Path, summary: dict[str, Any]) -> list[str]:
         f"Datasets: {', '.join(summary['dataset'])}; windows every {summary['stride_steps']} "
         f"steps; {k} samples a window; ± is half the 95% interval over windows.",
         "",
-        _markdown_table(summary),
+        markdown_table(summary),
         "",
         f"† a deterministic model: its {k} samples are one prediction, so best of {k} equals "
         "best of 1 (the paper's N/A).",
         "CFS: index of the first collided step (0..{}), averaged over samples; the ground "
         "truth row is the recorded future's own score.".format(summary["future_steps"] - 1),
+        "",
+        "## At forks",
+        "",
+        forks_table(summary),
         "",
     ]
     with atomic_path(out / "metrics.md") as tmp:

@@ -80,13 +80,19 @@ def test_ingest_cli_failed_recording_exits_1_in_one_line(tmp_path: Path) -> None
 
 
 def test_demo_runs_end_to_end(tmp_path: Path) -> None:
+    """The README's main command, at a test's size: recordings to a metrics table."""
     r = CliRunner().invoke(
-        demo_main, ["-o", str(tmp_path), "--duration", "3", "--resolution", "96x64"]
-    )
+        demo_main,
+        ["-o", str(tmp_path), "--duration", "12", "--resolution", "64x48", "--vae-steps", "2",
+         "--steps", "2", "-q"],
+    )  # fmt: skip
     assert r.exit_code == 0, r.output
     assert (tmp_path / "trajectory.png").stat().st_size > 1000
-    assert len(list((tmp_path / "previews").glob("*.png"))) == 2
     assert (tmp_path / "dataset" / "vm").is_dir()
     f = load_frames(tmp_path / "dataset")
-    assert len(f["t_ns"]) >= 55  # 3 s at 20 Hz
-    assert "keyframes" in r.output
+    assert len(f["t_ns"]) >= 2 * 12 * 20 - 10  # two 12 s walks at 20 Hz
+    assert "| diffusion |" in r.output and "| cv |" in r.output and "| ground_truth |" in r.output
+    metrics = json.loads((tmp_path / "eval" / "metrics.json").read_text())
+    assert metrics["windows"] >= 1 and set(metrics["models"]) == {"diffusion", "cv", "ground_truth"}
+    assert (tmp_path / "eval" / "samples.png").stat().st_size > 10_000
+    assert (tmp_path / "results.md").exists()

@@ -148,3 +148,59 @@ def test_refusals_are_one_line(runs: dict[str, Path], split_dataset: Path, tmp_p
     assert code == 2 and "--stride must be at least 1" in text
     for name in "abcd":
         assert not (tmp_path / name).exists()
+
+
+@pytest.fixture(scope="module")
+def fork_dataset(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """The demo's walk (seed 2) passes a T fork at about 17 s; its sidecar records it."""
+    from egonav_data.pipeline.build_vm import VmConfig, build_vm
+    from egonav_data.pipeline.ingest import ingest
+    from egonav_data.synth import SynthConfig, write_synthetic_recording
+
+    folder = tmp_path_factory.mktemp("forkwalk")
+    rec = folder / "walk.mcap"
+    # its split is train (the scene depends on the split): the evaluation takes --split train
+    write_synthetic_recording(rec, SynthConfig(duration_s=30.0, width=64, height=48, seed=2))
+    assert ingest([rec], folder / "ds").ok
+    assert build_vm(folder / "ds", VmConfig(segmenter="groundtruth")).ok
+    return folder / "ds"
+
+
+def test_fork_coverage_is_counted_and_the_truth_covers_the_branch_taken(
+    split_dataset: Path, fork_dataset: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    toml = tmp_path / "cv.toml"
+    toml.write_text('base = "tiny"\nvariant = "cv"\npast_steps = 20\nfuture_steps = 100\n')
+    run = tmp_path / "cv"
+    train(TrainRequest((str(split_dataset),), str(run), load_config(toml)))
+    res = evaluate(EvalRequest((str(run),), (str(fork_dataset),), str(tmp_path / "e1"),
+                               n_samples=2, plots=False, split="train"))  # fmt: skip
+    forks = res.summary["forks"]
+    assert forks["windows"] >= 5 and forks["forks"] >= 1
+    cv = res.summary["models"]["cv"]["forks"]
+    assert cv["windows"] == forks["windows"] and 0.0 <= cv["covers_taken"] <= 1.0
+    # one deterministic future can never follow two branches
+    assert cv["covers_all"] == 0.0
+    assert "At forks" in (tmp_path / "e1" / "metrics.md").read_text()
+
+    # the sampler replaced by the recorded future: it follows the branch taken, every time
+    w = Windows([DatasetReader(fork_dataset)], WindowSpec(20, 100, 20.0), "train")
+    futures = {int(f): w[i]["future"] for i, f in enumerate(w.index[:, 1])}
+    current: list[int] = []
+    real_batch = Windows.batch
+
+    def spy_batch(self, indices):
+        out = real_batch(self, indices)
+        current[:] = [int(f) for f in out["frame_index"]]
+        return out
+
+    def truth_sample(self, past, panorama, n_samples, sampler, **kw):
+        f = np.stack([futures[t] for t in current]).astype(np.float64)
+        return np.repeat(f[:, None], n_samples, axis=1), None
+
+    monkeypatch.setattr(Windows, "batch", spy_batch)
+    monkeypatch.setattr(Predictor, "sample_ego", truth_sample)
+    res = evaluate(EvalRequest((str(run),), (str(fork_dataset),), str(tmp_path / "e2"),
+                               n_samples=2, plots=False, split="train"))  # fmt: skip
+    assert res.summary["models"]["cv"]["forks"]["covers_taken"] == 1.0
+    assert res.summary["models"]["cv"]["forks"]["covers_all"] == 0.0

@@ -1,0 +1,352 @@
+"""egonav-bench: the whole pipeline, from synthetic recordings to the paper's tables.
+
+    egonav-bench synthetic -o OUT [--size small|full] [--workers N]
+
+OUT/
+  recordings/     train, val and test walks (disjoint seeds), each with its ground-truth sidecar
+  dataset/        ingested, with the visual memory (ground-truth segmentation)
+  runs/NAME/      one run a model: the diffusion model (it trains the VAE the others share),
+                  its ablations and the baselines
+  eval/           every model on the test windows (metrics.md, .json, .csv and the plots)
+  eval_samplers/  the diffusion model with the hybrid, DDPM and DDIM samplers, fewer windows
+  results.md      both tables, the pictures, the command and the stage timings
+  bench.json      what each stage did and how long it took
+
+Every stage is resumable: a killed bench started again redoes nothing finished (recordings
+with their sidecar are kept, ingest and build-vm skip what they did, runs resume from their
+last checkpoint, an evaluation whose models have not changed is kept).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import sys
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import click
+
+from .common import EXIT_FAILED, handle_errors
+
+MODELS = (
+    "diffusion",
+    "no_attention",
+    "rgbd_only",
+    "no_vm_prediction",
+    "markov_past",
+    "traj_only",
+    "cv",
+    "lstm",
+    "cxa",
+)
+"""The models of the paper's Tables 1 and 2, in the order of the table."""
+OWN_VAE = ("diffusion", "rgbd_only")
+"""Runs that train a VAE: the diffusion run's is shared by the rest; the RGBD-only ablation
+needs one without the class channel."""
+
+
+@dataclass(frozen=True)
+class BenchSize:
+    """How big a bench is: recordings (count x seconds per split), camera, model config and
+    the training steps of each model."""
+
+    name: str
+    recordings: dict[str, tuple[int, float]]
+    resolution: tuple[int, int]
+    config: str
+    vae_steps: int
+    steps: dict[str, int]
+    eval_stride: int
+    sampler_windows: int
+    overrides: dict[str, Any] = field(default_factory=dict)
+
+    def steps_of(self, model: str) -> int:
+        return self.steps.get(model, self.steps["default"])
+
+
+SIZES = {
+    "small": BenchSize(
+        "small",
+        {"train": (2, 30.0), "val": (1, 20.0), "test": (1, 30.0)},
+        (160, 120),
+        "tiny",
+        vae_steps=150,
+        steps={"default": 300, "cv": 0},
+        eval_stride=10,
+        sampler_windows=8,
+    ),
+    "full": BenchSize(
+        "full",
+        {"train": (6, 60.0), "val": (2, 40.0), "test": (3, 60.0)},
+        (160, 120),
+        "cpu",
+        vae_steps=1500,
+        steps={"default": 1500, "diffusion": 4000, "cv": 0},
+        eval_stride=10,
+        sampler_windows=40,
+    ),
+}
+SEEDS = {"train": 1000, "val": 2000, "test": 3000}
+"""Seed bases of each split: scenes of different splits never share a seed."""
+
+
+def _sha(path: Path) -> str:
+    return hashlib.sha256(path.read_bytes()).hexdigest()[:16] if path.exists() else ""
+
+
+class _Stages:
+    """bench.json: each stage's figures, written after every stage."""
+
+    def __init__(self, out: Path, size: BenchSize) -> None:
+        self.path = out / "bench.json"
+        old = json.loads(self.path.read_text()) if self.path.exists() else {}
+        self.data: dict[str, Any] = old if old.get("size") == size.name else {}
+        self.data["size"] = size.name
+        self.data.setdefault("stages", {})
+
+    def done(self, name: str, **figures: Any) -> None:
+        from egonav_data import write_json_atomic
+
+        self.data["stages"][name] = figures
+        write_json_atomic(self.path, self.data)
+
+
+def _echo(msg: str) -> None:
+    click.echo(msg)
+    sys.stdout.flush()
+
+
+def _recordings(out: Path, size: BenchSize, workers: int) -> list[Path]:
+    from egonav_data.synth import SynthConfig, write_synthetic_recording
+
+    folder = out / "recordings"
+    folder.mkdir(parents=True, exist_ok=True)
+    paths = []
+    w, h = size.resolution
+    for split, (count, seconds) in size.recordings.items():
+        for i in range(count):
+            seed = SEEDS[split] + i
+            cfg = SynthConfig(duration_s=seconds, width=w, height=h, seed=seed, split=split)
+            path = folder / f"{split}_{seed}.mcap"
+            sidecar = Path(str(path) + ".json")
+            same = sidecar.exists() and json.loads(sidecar.read_text()).get("config") == asdict(cfg)
+            if not (path.exists() and same):
+                write_synthetic_recording(path, cfg)
+            paths.append(path)
+    return paths
+
+
+def _train(out: Path, size: BenchSize, model: str, dataset: Path, progress: bool) -> Path:
+    from egonav_model.config import load_config
+    from egonav_model.train import TrainRequest, train
+
+    run = out / "runs" / model
+    cfg = load_config(size.config, variant=model)
+    if size.overrides:
+        cfg = cfg.override(size.overrides)
+    shared = None if model in OWN_VAE or not cfg.use_panorama else str(out / "runs" / "diffusion")
+    req = TrainRequest(
+        (str(dataset),),
+        str(run),
+        cfg,
+        max_steps=max(1, size.steps_of(model)),
+        vae_steps=size.vae_steps,
+        vae=shared,
+        progress=progress,
+    )
+    summary = train(req)
+    _echo("      " + summary.text().replace("\n", "\n      "))
+    return run
+
+
+def _evaluate(
+    out: Path, name: str, runs: list[Path], dataset: Path, progress: bool, **kw: Any
+) -> dict[str, Any]:
+    """One evaluation, kept when its models and settings have not changed since."""
+    from egonav_model.evaluate import EvalRequest, evaluate
+
+    folder = out / name
+    stamp = {
+        "models": {str(r): _sha(r / "model" / "best.safetensors") for r in runs},
+        "dataset": str(dataset),
+        **{k: list(v) if isinstance(v, tuple) else v for k, v in kw.items()},
+    }
+    marker = folder / "stamp.json"
+    if marker.exists() and json.loads(marker.read_text()) == stamp:
+        _echo(f"      {folder}: kept (same models and settings)")
+        return dict(json.loads((folder / "metrics.json").read_text()))
+    req = EvalRequest(
+        tuple(str(r) for r in runs), (str(dataset),), str(folder), progress=progress, **kw
+    )
+    result = evaluate(req)
+    from egonav_data import write_json_atomic
+
+    write_json_atomic(marker, stamp)
+    return result.summary
+
+
+def _results_md(out: Path, size: BenchSize, table: dict[str, Any],
+                samplers: dict[str, Any] | None, stages: dict[str, Any],
+                command: str) -> Path:  # fmt: skip
+    from egonav_data import atomic_path
+    from egonav_model.evaluate import forks_table, markdown_table
+
+    lines = [
+        f"# Synthetic benchmark ({size.name})",
+        "",
+        "Made by:",
+        "",
+        "```",
+        command,
+        "```",
+        "",
+        f"Recordings (count x seconds): {size.recordings}, {size.resolution[0]}x"
+        f"{size.resolution[1]} RGB-D; config `{size.config}`; VAE {size.vae_steps} steps; "
+        f"model steps {size.steps}.",
+        "",
+        f"## All models ({table['windows']} test windows, every {table['stride_steps']} steps, "
+        f"{table['n_samples']} samples)",
+        "",
+        markdown_table(table),
+        "",
+        "† deterministic: best of N equals best of 1.",
+        "",
+        "## At forks",
+        "",
+        forks_table(table),
+        "",
+        *(
+            [
+                f"## Samplers of the diffusion model ({samplers['windows']} windows)",
+                "",
+                markdown_table(samplers),
+                "",
+            ]
+            if samplers is not None
+            else []
+        ),
+        "## Pictures",
+        "",
+        "![samples](eval/samples.png)",
+        "",
+        "![future panoramas](eval/future_panoramas.png)",
+        "",
+        "![curves](eval/curves.png)",
+        "",
+        "## Stage times",
+        "",
+        "| stage | seconds |",
+        "|---|---|",
+        *(f"| {k} | {v.get('seconds', 0):.0f} |" for k, v in stages.items()),
+        "",
+    ]
+    path = out / "results.md"
+    with atomic_path(path) as tmp:
+        tmp.write_text("\n".join(lines))
+    return path
+
+
+@click.group(context_settings={"help_option_names": ["-h", "--help"]})
+def main() -> None:
+    """End-to-end benchmarks."""
+
+
+@main.command("synthetic")
+@click.option("-o", "--output", "out", required=True, type=click.Path(path_type=Path))
+@click.option("--size", type=click.Choice(sorted(SIZES)), default="small", show_default=True)
+@click.option("--workers", type=int, default=1, show_default=True,
+              help="Processes for ingest and build-vm.")  # fmt: skip
+@click.option(
+    "--models",
+    default=",".join(MODELS),
+    show_default=True,
+    help="Comma-separated models to train and evaluate.",
+)
+@click.option("-q", "--quiet", is_flag=True, help="No progress bars.")
+@handle_errors
+def synthetic(out: Path, size: str, workers: int, models: str, quiet: bool) -> None:
+    """Synthetic train / val / test scenes -> ingest -> build-vm -> VAE -> every model ->
+    evaluation -> OUT/results.md. Started again, it redoes nothing finished."""
+    chosen = [m.strip() for m in models.split(",") if m.strip()]
+    unknown = [m for m in chosen if m not in MODELS]
+    if unknown:
+        raise click.BadParameter(
+            f"unknown model(s) {', '.join(unknown)}; choose from {', '.join(MODELS)}",
+            param_hint="--models",
+        )
+    if any(m not in OWN_VAE for m in chosen) and "diffusion" not in chosen:
+        chosen.insert(0, "diffusion")  # its VAE is the one the others share
+    spec = SIZES[size]
+    command = f"egonav-bench synthetic -o {out} --size {size} --workers {workers}"
+    if models != ",".join(MODELS):
+        command += f" --models {models}"
+    run_synthetic(out, spec, chosen, workers, not quiet and sys.stderr.isatty(), command)
+
+
+def run_synthetic(
+    out: Path, spec: BenchSize, chosen: list[str], workers: int, progress: bool, command: str
+) -> tuple[dict[str, Any], Path]:
+    """The bench's stages (see the module docstring); returns the table and results.md."""
+    from egonav_data.config import IngestConfig
+    from egonav_data.pipeline.build_vm import VmConfig, build_vm
+    from egonav_data.pipeline.ingest import ingest
+    from egonav_model.evaluate import markdown_table
+
+    out.mkdir(parents=True, exist_ok=True)
+    stages = _Stages(out, spec)
+    t = time.perf_counter()
+    _echo(f"[1/5] synthetic recordings ({spec.name}) -> {out / 'recordings'}")
+    recs = _recordings(out, spec, workers)
+    stages.done("synth", seconds=time.perf_counter() - t, recordings=len(recs))
+    t = time.perf_counter()
+    dataset = out / "dataset"
+    _echo(f"[2/5] egonav-ingest -> {dataset}")
+    report = ingest(recs, dataset, IngestConfig(), workers=workers, progress=progress)
+    if not report.ok:
+        _echo(report.summary())
+        sys.exit(EXIT_FAILED)
+    stages.done("ingest", seconds=time.perf_counter() - t)
+    t = time.perf_counter()
+    _echo(f"[3/5] egonav-build-vm {dataset} --segmenter groundtruth")
+    vm = build_vm(dataset, VmConfig(segmenter="groundtruth"), workers=workers, progress=progress)
+    if not vm.ok:
+        _echo(vm.summary())
+        sys.exit(EXIT_FAILED)
+    stages.done("build_vm", seconds=time.perf_counter() - t)
+    _echo(f"[4/5] egonav-train: {', '.join(chosen)} (config {spec.config})")
+    runs = []
+    for model in chosen:
+        t = time.perf_counter()
+        _echo(f"    {model}")
+        runs.append(_train(out, spec, model, dataset, progress))
+        stages.done(f"train {model}", seconds=time.perf_counter() - t)
+    _echo("[5/5] egonav-eval")
+    t = time.perf_counter()
+    table = _evaluate(out, "eval", runs, dataset, progress, stride=spec.eval_stride)
+    stages.done("eval", seconds=time.perf_counter() - t)
+    samplers = None
+    if spec.sampler_windows and "diffusion" in chosen:
+        t = time.perf_counter()
+        samplers = _evaluate(
+            out,
+            "eval_samplers",
+            [out / "runs" / "diffusion"],
+            dataset,
+            progress,
+            stride=spec.eval_stride,
+            samplers=("hybrid", "ddpm", "ddim"),
+            max_windows=spec.sampler_windows,
+            plots=False,
+        )
+        stages.done("eval samplers", seconds=time.perf_counter() - t)
+    path = _results_md(out, spec, table, samplers, stages.data["stages"], command)
+    _echo(markdown_table(table))
+    _echo(f"results: {path}")
+    return table, path
+
+
+if __name__ == "__main__":
+    main()
