@@ -107,6 +107,9 @@ class TrainSummary:
         for name, s in (("vae", self.vae), ("model", self.model)):
             if s is None:
                 continue
+            if s.steps == 0 and s.checkpoint:  # constant velocity: nothing to fit
+                lines.append(f"{name}: nothing to fit, saved -> {s.checkpoint}")
+                continue
             resumed = f" (resumed at {s.resumed_from})" if s.resumed_from else ""
             lines.append(
                 f"{name}: {s.steps} steps{resumed}, loss {s.last_loss:.4g}, best val "
