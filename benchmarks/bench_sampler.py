@@ -6,6 +6,7 @@ Targets (issue 9): at least 50 trajectories/s with the hybrid, at least 33x fast
 second busy process on 2 cores makes OpenMP threads wait on each other).
 
     .venv/bin/python benchmarks/bench_sampler.py [--threads 2] [--repeats 7] [--json out.json]
+    .venv/bin/python benchmarks/bench_sampler.py --profile 15    # also the top ops of a call
 """
 
 from __future__ import annotations
@@ -41,6 +42,9 @@ def main() -> None:
     ap.add_argument("--ddpm-repeats", type=int, default=1)
     ap.add_argument("--guidance", type=float, default=None, help="default: the config's")
     ap.add_argument("--json", type=Path)
+    ap.add_argument(
+        "--profile", type=int, default=0, metavar="N", help="print the N top ops of 3 hybrid calls"
+    )
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
     torch.manual_seed(0)
@@ -62,12 +66,14 @@ def main() -> None:
     hybrid()  # warm-up
     t_hybrid = timed(hybrid, args.repeats)
     t_ddpm = timed(ddpm, args.ddpm_repeats)
-    # where the time goes: one UNet forward of the sampling batch, and the sampler steps
+    # where the time goes: one UNet forward of the sampling batch as the loop runs it (its
+    # block conditions computed beforehand, once a call), and the sampler steps
     x = torch.randn(batch, cfg.future_steps, cfg.target_channels)
     p = past.repeat(batch, 1, 1)
     lat = latent.repeat(batch, 1) if latent is not None else None
     with torch.inference_mode():
-        t_fwd = timed(lambda: model.unet(x, 500, p, lat), 30)
+        cond = next(model.step_conditions([500], past, latent, n, scale))
+        t_fwd = timed(lambda: model.unet(x, 500, p, lat, condition=cond), 30)
     sampler = model.sampler("hybrid")
     eps = torch.randn(n, cfg.future_steps, cfg.target_channels)
     xs = torch.randn_like(eps)
@@ -105,6 +111,13 @@ def main() -> None:
         f"{(t_hybrid - steps * t_fwd - t_steps) * 1e3:.1f} ms"
     )
     print(f"load average (1 min) at the end: {result['load_average_1min']:.2f}")
+    if args.profile:
+        from torch.profiler import ProfilerActivity, profile
+
+        with profile(activities=[ProfilerActivity.CPU]) as prof:
+            for _ in range(3):
+                hybrid()
+        print(prof.key_averages().table(sort_by="self_cpu_time_total", row_limit=args.profile))
     if args.json:
         args.json.write_text(json.dumps(result, indent=2))
 

@@ -4,7 +4,10 @@
 Makes (or reuses) a synthetic dataset with its visual memory in bench_out/train/, then times
 `--steps` optimiser steps of each stage as `egonav-train` runs them (batches drawn as the
 trainer draws them, latents from the cache), after `--warmup` steps. Figures are medians of
-the per-step times.
+the per-step times; from them, the minutes the config's own step counts take at these rates
+(`vae.max_steps` x `vae.batch_size` panoramas, `train.max_steps` x `train.batch_size` windows;
+validation, checkpoints and the latent cache not counted). Target (issue 9): the `cpu` config's
+two stages in at most 30 minutes together on 2 threads.
 
     .venv/bin/python benchmarks/bench_train.py [--config cpu] [--steps 20] [--json out.json]
 """
@@ -134,12 +137,21 @@ def main() -> None:
     out["diffusion_windows_per_s"] = round(b / statistics.median(step_s), 1)
     out["diffusion_data_share"] = round(statistics.median(data_s) / statistics.median(step_s), 3)
     out["diffusion_parameters"] = sum(p.numel() for p in model.parameters())
+    vae_min = cfg.vae.max_steps * cfg.vae.batch_size / float(out["vae_panoramas_per_s"]) / 60
+    model_min = cfg.train.max_steps * b / float(out["diffusion_windows_per_s"]) / 60
+    out["vae_expected_minutes"] = round(vae_min, 1)
+    out["diffusion_expected_minutes"] = round(model_min, 1)
     print(
         f"{args.config} on {args.threads} threads: VAE {out['vae_panoramas_per_s']} "
         f"panoramas/s (data {100 * float(out['vae_data_share']):.1f}% of a step), diffusion "
         f"{out['diffusion_windows_per_s']} windows/s (data "
         f"{100 * float(out['diffusion_data_share']):.1f}%), latent cache "
         f"{out['latent_cache_s']} s for {len(train_w)} windows' recordings"
+    )
+    print(
+        f"expected training time at these rates: VAE {cfg.vae.max_steps} steps x "
+        f"{cfg.vae.batch_size} = {vae_min:.1f} min, diffusion {cfg.train.max_steps} steps x {b} "
+        f"= {model_min:.1f} min, {vae_min + model_min:.1f} min in all"
     )
     if args.json:
         args.json.write_text(json.dumps(out, indent=2) + "\n")

@@ -348,5 +348,13 @@ def run_synthetic(
     return table, path
 
 
+def _register_ethucy() -> None:
+    from .bench_ethucy import ethucy
+
+    main.add_command(ethucy)
+
+
+_register_ethucy()
+
 if __name__ == "__main__":
     main()

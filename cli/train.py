@@ -24,7 +24,7 @@ from .common import handle_errors
     "config",
     default="cpu",
     show_default=True,
-    help="A named config (tiny, cpu, paper) or a TOML file overriding one.",
+    help="A named config (tiny, cpu, paper, ethucy) or a TOML file overriding one.",
 )
 @click.option(
     "--model",

@@ -15,6 +15,7 @@ from .errors import (
 )
 from .geometry import ego_frame
 from .pipeline.ingest import ingest, ingest_recording
+from .pipeline.parallel import map_in_processes
 from .recording import open_recording
 from .stages.sync import span_ids
 from .store.layout import Dataset, load_frames, load_keyframes
@@ -43,6 +44,7 @@ __all__ = [
     "load_frames",
     "load_keyframes",
     "load_panoramas",
+    "map_in_processes",
     "open_recording",
     "span_ids",
     "write_json_atomic",

@@ -59,9 +59,10 @@ NUM_CLASSES = 8
 """Semantic classes of SPEC §3.3 (floor ... other)."""
 
 BETA_SCHEDULES = ("linear", "scaled_linear", "squaredcos_cap_v2")
-PREDICTION_TYPES = ("epsilon",)
+PREDICTION_TYPES = ("epsilon", "sample")
 MMD_KERNELS = ("imq", "rbf")
 CONDITIONING = ("add", "film")
+ACTIVATIONS = ("mish", "silu")
 
 _T = TypeVar("_T")
 
@@ -141,8 +142,18 @@ class VAEConfig:
     strides: tuple[int, ...] = (2, 2, 3, 3)
     """Down-sampling factor of each stage; their product must divide 180 and 360."""
     kernel_size: int = 3
+    patchify: bool = False
+    """The first stage is a patch embedding: a strides[0] x strides[0] convolution with the same
+    stride (non-overlapping patches: no padding, the azimuth's seam falls between patches), and
+    the decoder ends in its mirror, a 1 x 1 convolution to strides[0]^2 x the channels and a
+    pixel shuffle; no convolution then runs at the panorama's full resolution (the costliest
+    part of a training step otherwise). False: a kernel_size convolution of stride strides[0]
+    first, and nearest up-sampling then a kernel_size convolution at full resolution last."""
     groups: int = 8
     """GroupNorm groups; every width must be a multiple."""
+    activation: str = "mish"
+    """The activation after each GroupNorm: `mish` or `silu` (x sigmoid(x): a close relative,
+    about 5x cheaper forward and backward on a CPU)."""
     mmd_kernel: str = "imq"
     """InfoVAE's MMD kernel between batch latents and prior samples: `imq` or `rbf`."""
     mmd_weight: float = 10.0
@@ -188,6 +199,14 @@ class VAEConfig:
                 )
         if self.kernel_size < 1 or self.kernel_size % 2 == 0:
             _fail(p + "kernel_size", self.kernel_size, "an odd positive integer")
+        if self.patchify and self.strides[0] < 2:
+            _fail(
+                p + "strides[0]",
+                self.strides[0],
+                "at least 2 with vae.patchify (it is the patch side)",
+                "use e.g. strides = [4, 3, 3] or patchify = false",
+            )
+        _one_of(self, p, "activation", ACTIVATIONS)
         _one_of(self, p, "mmd_kernel", MMD_KERNELS)
         for name in ("mmd_weight", "kl_weight", "l1_weight", "ce_weight"):
             if getattr(self, name) < 0:
@@ -219,6 +238,10 @@ class UNetConfig:
     conditioning: str = "add"
     """How the condition enters each block: `add` (a linear layer added to the block's output
     activation, as the paper) or `film` (scale and shift, as Diffusion Policy)."""
+    activation: str = "mish"
+    """The activation of the convolution blocks and the condition MLPs: `mish` (Diffusion
+    Policy's) or `silu` (x sigmoid(x): a close relative, cheaper on a CPU). The attention
+    blocks' feed-forward keeps GELU."""
 
     def __post_init__(self) -> None:
         p = "unet."
@@ -251,6 +274,7 @@ class UNetConfig:
                 f"a divisor of the bottleneck width unet.widths[-1]={self.widths[-1]}",
             )
         _one_of(self, p, "conditioning", CONDITIONING)
+        _one_of(self, p, "activation", ACTIVATIONS)
 
     @property
     def levels(self) -> int:
@@ -266,7 +290,11 @@ class DiffusionConfig:
     beta_start: float = 1e-4
     """Only for the linear schedules."""
     beta_end: float = 0.02
-    prediction_type: str = "epsilon"
+    prediction_type: str = "sample"
+    """What the denoiser predicts: `sample` (the clean future x0; Smooth L1 on it) or `epsilon`
+    (the noise, as the paper, Smooth L1 on the noise; the `paper` config). At the budgets of a
+    CPU x0 learns far sooner: the tiny traj-only model after 300 steps on the small bench
+    scored CFS 98.2 against 16.5, best of 1 1.16 m against 1.98 m (docs/model.md)."""
     clip_sample: bool = True
     """Clamp the predicted clean sample to [-clip_sample_range, clip_sample_range] at each
     step, as Diffusion Policy: it keeps an imperfect eps model from running away at the noisy
@@ -622,7 +650,17 @@ def _tiny() -> ModelConfig:
 def _cpu() -> ModelConfig:
     return ModelConfig(
         name="cpu",
-        vae=VAEConfig(widths=(16, 32, 64, 64), batch_size=16, max_steps=3000),
+        # a 4 x 4 patch embedding and head (nothing convolved at full resolution) and SiLU:
+        # 5x cheaper a panorama than (16, 32, 64, 64) with strides (2, 2, 3, 3) and Mish,
+        # and no worse for the same training time (docs/benchmarks.md)
+        vae=VAEConfig(
+            widths=(32, 64, 64),
+            strides=(4, 3, 3),
+            patchify=True,
+            activation="silu",
+            batch_size=16,
+            max_steps=3000,
+        ),
         unet=UNetConfig(
             widths=(48, 96),
             kernel_size=3,
@@ -630,11 +668,12 @@ def _cpu() -> ModelConfig:
             attention_layers=1,
             attention_heads=4,
             cond_dim=128,
+            activation="silu",
         ),
         train=TrainConfig(
             lr=3e-4,
             batch_size=64,
-            max_steps=20_000,
+            max_steps=7500,
             warmup_steps=200,
             ema_decay=0.999,
             val_every=500,
@@ -648,6 +687,7 @@ def _cpu() -> ModelConfig:
 def _paper() -> ModelConfig:
     return ModelConfig(
         name="paper",
+        diffusion=DiffusionConfig(prediction_type="epsilon"),
         vae=VAEConfig(widths=(64, 128, 256, 256), batch_size=64, max_steps=100_000),
         unet=UNetConfig(
             widths=(256, 512, 1024),
@@ -669,7 +709,51 @@ def _paper() -> ModelConfig:
     )
 
 
-_NAMED = {"tiny": _tiny, "cpu": _cpu, "paper": _paper}
+def _ethucy() -> ModelConfig:
+    """The trajectory-only model of the ETH/UCY protocol (docs/ethucy.md): the field's
+    horizons at the annotations' own rate, 8 past steps (3.2 s) and 12 future (4.8 s) at
+    2.5 Hz, no panorama; a two-level UNet (12 -> 6), sized so that the five leave-one-out
+    scenes train and are scored within the bench's hour on two CPU cores."""
+    return ModelConfig(
+        name="ethucy",
+        variant="traj_only",
+        past_steps=8,
+        future_steps=12,
+        rate_hz=2.5,
+        use_panorama=False,
+        predict_latents=False,
+        unet=UNetConfig(
+            widths=(32, 64),
+            kernel_size=3,
+            blocks_per_level=1,
+            attention_layers=1,
+            attention_heads=2,
+            cond_dim=64,
+            activation="silu",
+        ),
+        # standard normalisation (no clipping): the lateral spread, where the futures differ,
+        # is a tenth of the min-max range; the default sampler is 10 DDIM steps
+        diffusion=DiffusionConfig(
+            clip_sample=False, hybrid_ddim_steps=10, hybrid_ddpm_steps=0, ddim_steps=10
+        ),
+        train=TrainConfig(
+            lr=1e-3,
+            batch_size=128,
+            max_steps=3000,
+            warmup_steps=100,
+            ema_decay=0.999,
+            val_every=500,
+            checkpoint_every=500,
+            num_workers=0,
+        ),
+        lstm=LSTMConfig(hidden=64),
+        cxa=CXAConfig(
+            d_model=64, heads=4, encoder_layers=1, decoder_layers=1, ff=128, token_stride=4
+        ),
+    )
+
+
+_NAMED = {"tiny": _tiny, "cpu": _cpu, "paper": _paper, "ethucy": _ethucy}
 CONFIG_NAMES = tuple(_NAMED)
 
 

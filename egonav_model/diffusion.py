@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import contextlib
 import copy
-from collections.abc import Iterator
+from collections.abc import Iterator, Sequence
 
 import torch
 from torch import Tensor, nn
@@ -135,7 +135,8 @@ class TrajectoryDiffusion(nn.Module):
         timestep, noise, keep = draws or self.draw(target.shape[0], generator, target.device)
         with autocast(target.device, self.config.train.mixed_precision):
             pred = self.unet(self.add_noise(target, noise, timestep), timestep, past, latent, keep)
-        return nn.functional.smooth_l1_loss(pred.float(), noise)
+        goal = target if self.config.diffusion.prediction_type == "sample" else noise
+        return nn.functional.smooth_l1_loss(pred.float(), goal)
 
     # --- sampling -----------------------------------------------------------------------------
 
@@ -146,14 +147,17 @@ class TrajectoryDiffusion(nn.Module):
         past: Tensor,
         latent: Tensor | None,
         guidance_scale: float,
+        condition: Sequence[Tensor] | None = None,
     ) -> Tensor:
         """Classifier-free guided noise eps_u + w (eps_c - eps_u), (N, F, C).
 
         With w = 1 it is the conditional model alone, one pass; otherwise both branches go
         through the UNet as one batch of 2N (the second half with the null condition).
+        `condition`: the UNet's block conditions of this step for the whole batch (N rows, or
+        2N with guidance), computed beforehand (`step_conditions`).
         """
         if guidance_scale == 1.0:
-            return self.unet(sample, timestep, past, latent)
+            return self.unet(sample, timestep, past, latent, condition=condition)
         n = sample.shape[0]
         keep = torch.arange(2 * n, device=sample.device) < n
         both = self.unet(
@@ -162,9 +166,39 @@ class TrajectoryDiffusion(nn.Module):
             torch.cat([past, past]),
             None if latent is None else torch.cat([latent, latent]),
             keep,
+            condition=condition,
         )
         cond, uncond = both.chunk(2)
         return uncond + guidance_scale * (cond - uncond)
+
+    def step_conditions(
+        self,
+        timesteps: Sequence[int],
+        past: Tensor,
+        latent: Tensor | None,
+        n_samples: int,
+        guidance_scale: float,
+    ) -> Iterator[list[Tensor]]:
+        """The UNet's block conditions of each step of a sample call, in turn.
+
+        The past and the latent do not change across the denoising steps and are the same for
+        the n samples of a window: their embeddings are computed once, on the B windows (x 2
+        with guidance: the conditional rows, then the null ones), and each step embeds only
+        its timestep, on those rows, before the result is repeated for the samples. Each
+        step's list holds (B n [x 2], C_block) tensors, in the batch order `guided_noise`
+        builds (windows in turn, their samples together; the null half second).
+        """
+        rows, keep = past.shape[0], None
+        if guidance_scale != 1.0:
+            past = torch.cat([past, past])
+            latent = None if latent is None else torch.cat([latent, latent])
+            keep = torch.arange(2 * rows, device=past.device) < rows
+        unet = self.unet
+        context = unet.embed_context(past, latent, keep)
+        for t in timesteps:
+            timestep = torch.full((1,), t, device=past.device, dtype=torch.long)
+            cond = unet.condition_from_context(timestep, context)
+            yield [c.repeat_interleave(n_samples, dim=0) for c in unet.block_conditions(cond)]
 
     def sampler(
         self, name: str, steps: int | None = None, ddpm_steps: int | None = None
@@ -203,15 +237,18 @@ class TrajectoryDiffusion(nn.Module):
         scale = self.config.diffusion.guidance_scale if guidance_scale is None else guidance_scale
         chosen = self.sampler(sampler, steps, ddpm_steps)
         b, n, device = past.shape[0], n_samples, self.device
-        past_n = past.to(device).repeat_interleave(n, dim=0)
-        latent_n = None
-        if latent is not None and self.config.use_panorama:
-            latent_n = latent.to(device).repeat_interleave(n, dim=0)
+        past, latent = past.to(device), None if latent is None else latent.to(device)
+        if not self.config.use_panorama:
+            latent = None
+        past_n = past.repeat_interleave(n, dim=0)
+        latent_n = None if latent is None else latent.repeat_interleave(n, dim=0)
         shape = (b * n, self.config.future_steps, self.config.target_channels)
         x = randn(shape, generator, device)
-        for t in chosen.timesteps:
+        timesteps = chosen.timesteps
+        conditions = self.step_conditions(timesteps, past, latent, n, scale)
+        for t in timesteps:
             with autocast(device, self.config.train.mixed_precision):
-                eps = self.guided_noise(x, t, past_n, latent_n, scale)
+                eps = self.guided_noise(x, t, past_n, latent_n, scale, next(conditions))
             x = chosen.step(eps.float(), t, x, generator)
         return x.view(b, n, *shape[1:])
 

@@ -312,11 +312,15 @@ class StreamingPredictor:
     resamples the poses onto the model's grid ending at t (the latest pose by default) and
     uses the latest panorama at or before t. A gap longer than `max_gap_s` in the poses
     inside the window, or too short a history, is a ShapeError that says how long to wait.
+    `max_gap_s` defaults to ingest's rule: 0.25 s, or 1.5 model steps for a slow model (a
+    2.5 Hz model's poses come every 0.4 s).
     """
 
-    def __init__(self, predictor: Predictor, max_gap_s: float = 0.25) -> None:
+    def __init__(self, predictor: Predictor, max_gap_s: float | None = None) -> None:
         self.predictor = predictor
         cfg = predictor.config
+        if max_gap_s is None:
+            max_gap_s = max(0.25, 1.5 / cfg.rate_hz)
         self.window_ns = round((cfg.past_steps - 1) / cfg.rate_hz * 1e9)
         self.step_ns = 1e9 / cfg.rate_hz
         self.max_gap_ns = round(max_gap_s * 1e9)

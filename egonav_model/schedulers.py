@@ -123,8 +123,11 @@ def ddim_step(
     prev_timestep: int,
     sample: Tensor,
     clip_range: float | None = None,
+    prediction_type: str = "epsilon",
 ) -> Tensor:
-    """One deterministic DDIM step (eta = 0) from x_t to x_{t_prev} (-1: x_0), epsilon model.
+    """One deterministic DDIM step (eta = 0) from x_t to x_{t_prev} (-1: x_0), for a model that
+    predicts the noise (`epsilon`) or the clean sample (`sample`: eps = (x_t - sqrt(abar_t) x0) /
+    sqrt(1 - abar_t)).
 
     DDIM eq. 12: x_prev = sqrt(abar_prev) x0_hat + sqrt(1 - abar_prev) eps,
     with x0_hat = (x_t - sqrt(1 - abar_t) eps) / sqrt(abar_t), clamped to +-clip_range if
@@ -136,6 +139,12 @@ def ddim_step(
         if prev_timestep >= 0
         else torch.ones((), dtype=sample.dtype)
     )
+    if prediction_type == "sample":  # the model predicts x0; its noise follows from x_t
+        x0 = model_output
+        if clip_range is not None:
+            x0 = x0.clamp(-clip_range, clip_range)
+        eps = (sample - abar_t.sqrt() * x0) / (1 - abar_t).sqrt()
+        return abar_prev.sqrt() * x0 + (1 - abar_prev).sqrt() * eps
     x0 = (sample - (1 - abar_t).sqrt() * model_output) / abar_t.sqrt()
     if clip_range is not None:
         x0 = x0.clamp(-clip_range, clip_range)
@@ -188,6 +197,7 @@ class DDIMSampler:
         ref = diffusers_ddim(config)
         self.alphas_cumprod = ref.alphas_cumprod.clone()
         self.clip_range = config.clip_sample_range if config.clip_sample else None
+        self.prediction_type = config.prediction_type
         self.grid = uniform_grid(config.num_train_timesteps, steps, end)
         self._next = dict(zip(self.grid[:-1], self.grid[1:], strict=True))
 
@@ -204,7 +214,9 @@ class DDIMSampler:
     ) -> Tensor:
         prev = self._next[int(timestep)]
         acp = self.alphas_cumprod.to(sample.device)
-        return ddim_step(acp, model_output, int(timestep), prev, sample, self.clip_range)
+        return ddim_step(
+            acp, model_output, int(timestep), prev, sample, self.clip_range, self.prediction_type
+        )
 
 
 class HybridSampler:

@@ -2,17 +2,26 @@
 (multi-head self-attention) between its down and up paths (EgoNav, Sec. III-E and Fig. 4).
 
 The layout is Diffusion Policy's `ConditionalUnet1D`: residual blocks of two 1-D convolutions
-(GroupNorm, Mish), a strided convolution down and a transposed one up, skip connections by
-concatenation. As the paper, the conditions (the past states, the current panorama latent and
-the diffusion timestep) are embedded, and every down, up and attention block adds a linear map
-of them to its output activation (`conditioning = "add"`; `"film"` scales and shifts instead).
-Classifier-free guidance replaces the past and latent embeddings of a sample with learned null
-embeddings where `keep_cond` is false.
+(GroupNorm, Mish or SiLU: `unet.activation`), a strided convolution down and a transposed one
+up, skip connections by concatenation. As the paper, the conditions (the past states, the
+current panorama latent and the diffusion timestep) are embedded, and every down, up and
+attention block adds a linear map of them to its output activation (`conditioning = "add"`;
+`"film"` scales and shifts instead). Classifier-free guidance replaces the past and latent
+embeddings of a sample with learned null embeddings where `keep_cond` is false.
+
+The condition enters the network only through those per-block linear maps
+(`block_conditions`), so a sampler can compute them outside the network and pass each step's
+list to `forward(..., condition=...)`: the past and latent do not change across the denoising
+steps (`embed_context` runs once a sample call) and one step's condition is the same for every
+sample of a window (computed once a window, then repeated); `TrajectoryDiffusion.sample` does
+this.
 """
 
 from __future__ import annotations
 
 import math
+import typing
+from collections.abc import Sequence
 
 import torch
 from torch import Tensor, nn
@@ -20,7 +29,16 @@ from torch import Tensor, nn
 from .config import UNetConfig
 from .errors import ShapeError
 
-__all__ = ["ConditionalUnet1D", "sinusoidal_embedding"]
+__all__ = ["ConditionalUnet1D", "activation", "sinusoidal_embedding"]
+
+
+def activation(name: str) -> nn.Module:
+    """The activation module called `name` (`mish` or `silu`, `UNetConfig.activation`)."""
+    if name == "mish":
+        return nn.Mish()
+    if name == "silu":
+        return nn.SiLU()
+    raise ValueError(f"unknown activation {name!r}; use mish or silu")  # config-checked
 
 
 def sinusoidal_embedding(x: Tensor, dim: int, max_period: float = 10_000.0) -> Tensor:
@@ -33,34 +51,38 @@ def sinusoidal_embedding(x: Tensor, dim: int, max_period: float = 10_000.0) -> T
 
 
 class _ConvBlock(nn.Sequential):
-    """Conv1d -> GroupNorm -> Mish; (B, C_in, T) -> (B, C_out, T)."""
+    """Conv1d -> GroupNorm -> activation; (B, C_in, T) -> (B, C_out, T)."""
 
-    def __init__(self, c_in: int, c_out: int, kernel: int, groups: int) -> None:
+    def __init__(self, c_in: int, c_out: int, kernel: int, groups: int, act: str) -> None:
         super().__init__(
             nn.Conv1d(c_in, c_out, kernel, padding=kernel // 2),
             nn.GroupNorm(groups, c_out),
-            nn.Mish(),
+            activation(act),
         )
 
 
 class _CondResBlock(nn.Module):
-    """Two conv blocks; the condition is mapped by a linear layer and added to (or, FiLM,
-    scales and shifts) the first one's output activation; a residual connection around."""
+    """Two conv blocks; the condition is mapped by a linear layer (`cond`, applied by the UNet:
+    `block_conditions`) and added to (or, FiLM, scales and shifts) the first one's output
+    activation; a residual connection around."""
 
     def __init__(
-        self, c_in: int, c_out: int, cond_dim: int, kernel: int, groups: int, mode: str
+        self, c_in: int, c_out: int, cond_dim: int, kernel: int, groups: int, mode: str, act: str
     ) -> None:
         super().__init__()
         self.film = mode == "film"
-        self.block1 = _ConvBlock(c_in, c_out, kernel, groups)
-        self.block2 = _ConvBlock(c_out, c_out, kernel, groups)
-        self.cond = nn.Sequential(nn.Mish(), nn.Linear(cond_dim, c_out * (2 if self.film else 1)))
+        self.block1 = _ConvBlock(c_in, c_out, kernel, groups, act)
+        self.block2 = _ConvBlock(c_out, c_out, kernel, groups, act)
+        self.cond = nn.Sequential(
+            activation(act), nn.Linear(cond_dim, c_out * (2 if self.film else 1))
+        )
         self.residual = nn.Conv1d(c_in, c_out, 1) if c_in != c_out else nn.Identity()
 
     def forward(self, x: Tensor, cond: Tensor) -> Tensor:
-        """x: (B, C_in, T), cond: (B, D) -> (B, C_out, T)."""
+        """x: (B, C_in, T), cond: this block's condition `self.cond(c)`, (B, C_out [x 2]) ->
+        (B, C_out, T)."""
         h = self.block1(x)
-        c = self.cond(cond)[:, :, None]
+        c = cond[:, :, None]
         if self.film:
             scale, shift = c.chunk(2, dim=1)
             h = h * (1 + scale) + shift
@@ -70,17 +92,19 @@ class _CondResBlock(nn.Module):
 
 
 class _Stage(nn.ModuleList):
-    """Residual blocks applied in turn, each with the condition."""
+    """Residual blocks applied in turn, each with its condition."""
 
-    def forward(self, x: Tensor, cond: Tensor) -> Tensor:
-        """x: (B, C_in, T), cond: (B, D) -> (B, C_out, T)."""
-        for block in self:
+    def forward(self, x: Tensor, conds: Sequence[Tensor]) -> Tensor:
+        """x: (B, C_in, T), conds: each block's condition, in order -> (B, C_out, T)."""
+        for block, cond in zip(self, conds, strict=True):
             x = block(x, cond)
         return x
 
 
 class _SelfAttention(nn.Module):
-    """Multi-head self-attention over the time steps (PyTorch's fused SDPA kernel)."""
+    """Multi-head self-attention over the time steps: PyTorch's fused SDPA kernel on a GPU;
+    on the CPU the plain softmax(q k^T / sqrt(d)) v, which for the UNet's 25-50 tokens takes
+    half the time of the CPU flash kernel, forward and backward (the same numbers)."""
 
     def __init__(self, width: int, heads: int) -> None:
         super().__init__()
@@ -92,7 +116,11 @@ class _SelfAttention(nn.Module):
         """x: (B, T, C) -> (B, T, C)."""
         b, t, c = x.shape
         q, k, v = self.qkv(x).view(b, t, 3, self.heads, c // self.heads).permute(2, 0, 3, 1, 4)
-        y = nn.functional.scaled_dot_product_attention(q, k, v)
+        if x.device.type == "cpu":
+            scores = (q * (q.shape[-1] ** -0.5)) @ k.transpose(-1, -2)
+            y = torch.softmax(scores, dim=-1) @ v
+        else:
+            y = nn.functional.scaled_dot_product_attention(q, k, v)
         return self.out(y.transpose(1, 2).reshape(b, t, c))
 
 
@@ -100,7 +128,7 @@ class _CondAttentionBlock(nn.Module):
     """A pre-norm transformer encoder block (self-attention, feed-forward) over the time steps;
     the condition, through a linear layer, is added to its output activation."""
 
-    def __init__(self, width: int, heads: int, ff_mult: int, cond_dim: int) -> None:
+    def __init__(self, width: int, heads: int, ff_mult: int, cond_dim: int, act: str) -> None:
         super().__init__()
         self.norm1 = nn.LayerNorm(width)
         self.attn = _SelfAttention(width, heads)
@@ -108,13 +136,14 @@ class _CondAttentionBlock(nn.Module):
         self.ff = nn.Sequential(
             nn.Linear(width, ff_mult * width), nn.GELU(), nn.Linear(ff_mult * width, width)
         )
-        self.cond = nn.Sequential(nn.Mish(), nn.Linear(cond_dim, width))
+        self.cond = nn.Sequential(activation(act), nn.Linear(cond_dim, width))
 
     def forward(self, tokens: Tensor, cond: Tensor) -> Tensor:
-        """tokens: (B, T, C), cond: (B, D) -> (B, T, C)."""
+        """tokens: (B, T, C), cond: this block's condition `self.cond(c)`, (B, C) ->
+        (B, T, C)."""
         x = tokens + self.attn(self.norm1(tokens))
         x = x + self.ff(self.norm2(x))
-        return x + self.cond(cond)[:, None, :]
+        return x + cond[:, None, :]
 
 
 class ConditionalUnet1D(nn.Module):
@@ -147,17 +176,18 @@ class ConditionalUnet1D(nn.Module):
         self.past_steps = past_steps
         self.state_dim = state_dim
         self.latent_dim = latent_dim
+        self.blocks_per_level = config.blocks_per_level
         d = config.cond_dim
-        k, g, mode = config.kernel_size, config.groups, config.conditioning
+        k, g, mode, act = config.kernel_size, config.groups, config.conditioning, config.activation
 
-        self.time_embed = nn.Sequential(nn.Linear(d, 2 * d), nn.Mish(), nn.Linear(2 * d, d))
+        self.time_embed = nn.Sequential(nn.Linear(d, 2 * d), activation(act), nn.Linear(2 * d, d))
         self.past_embed = nn.Sequential(
-            nn.Linear(past_steps * state_dim, 2 * d), nn.Mish(), nn.Linear(2 * d, d)
+            nn.Linear(past_steps * state_dim, 2 * d), activation(act), nn.Linear(2 * d, d)
         )
         self.null_past = nn.Parameter(torch.zeros(d))
         if latent_dim:
             self.latent_embed: nn.Module | None = nn.Sequential(
-                nn.Linear(latent_dim, 2 * d), nn.Mish(), nn.Linear(2 * d, d)
+                nn.Linear(latent_dim, 2 * d), activation(act), nn.Linear(2 * d, d)
             )
             self.null_latent: nn.Parameter | None = nn.Parameter(torch.zeros(d))
         else:
@@ -180,6 +210,7 @@ class ConditionalUnet1D(nn.Module):
                     k,
                     g,
                     mode,
+                    act,
                 )
                 for b in range(config.blocks_per_level)
             )
@@ -188,11 +219,11 @@ class ConditionalUnet1D(nn.Module):
             self.downsample.append(
                 nn.Identity() if last else nn.Conv1d(widths[level], widths[level], 3, 2, 1)
             )
-        self.mid = _CondResBlock(widths[-1], widths[-1], cond_dim, k, g, mode)
+        self.mid = _CondResBlock(widths[-1], widths[-1], cond_dim, k, g, mode, act)
         n_attn = config.attention_layers if use_attention else 0
         self.attention = nn.ModuleList(
             _CondAttentionBlock(
-                widths[-1], config.attention_heads, config.attention_ff_mult, cond_dim
+                widths[-1], config.attention_heads, config.attention_ff_mult, cond_dim, act
             )
             for _ in range(n_attn)
         )
@@ -206,14 +237,14 @@ class ConditionalUnet1D(nn.Module):
             c_deep, c_out = widths[level + 1], widths[level]
             self.upsample.append(nn.ConvTranspose1d(c_deep, c_deep, 4, 2, 1))
             blocks = _Stage(
-                _CondResBlock(c_deep + c_out if b == 0 else c_out, c_out, cond_dim, k, g, mode)
+                _CondResBlock(c_deep + c_out if b == 0 else c_out, c_out, cond_dim, k, g, mode, act)
                 for b in range(config.blocks_per_level)
             )
             self.up.append(blocks)
         # x_t itself joins the last features: eps is mostly x_t at high noise, and a first
         # level narrower than the target's channels could not carry it through the UNet
         self.head = nn.Sequential(
-            _ConvBlock(widths[0], widths[0], k, g),
+            _ConvBlock(widths[0], widths[0], k, g, act),
         )
         self.out = nn.Conv1d(widths[0] + in_channels, in_channels, 1)
         with torch.no_grad():  # eps = x_t (right at the noisy end) plus the features' part
@@ -234,8 +265,23 @@ class ConditionalUnet1D(nn.Module):
     ) -> Tensor:
         """The global condition (B, D): timestep (B,), past (B, P, S), latent (B, L) or None,
         keep_cond (B,) bool (false: that sample's past and latent become the null embedding)."""
+        return self.condition_from_context(timestep, self.embed_context(past, latent, keep_cond))
+
+    def condition_from_context(self, timestep: Tensor, context: Tensor) -> Tensor:
+        """The global condition (B, D) from the timestep, (B,) or (1,) for one timestep of
+        every row, and the embedded past and latent of `embed_context` (B, D - cond_dim)."""
+        time_e = self.time_embed(sinusoidal_embedding(timestep, self.null_past.shape[0]))
+        time_e = time_e.expand(context.shape[0], -1)
+        return self.cond_norm(torch.cat([time_e, context], dim=1))
+
+    def embed_context(
+        self, past: Tensor, latent: Tensor | None, keep_cond: Tensor | None = None
+    ) -> Tensor:
+        """The part of the condition that does not depend on the timestep: the past (B, P, S)
+        and latent (B, L) embeddings, concatenated (B, cond_dim [x 2]); keep_cond (B,) bool
+        (false: that sample's become the null embeddings)."""
         b = past.shape[0]
-        parts = [self.time_embed(sinusoidal_embedding(timestep, self.null_past.shape[0]))]
+        parts = []
         past_e = self.past_embed(past.reshape(b, -1))
         if keep_cond is not None:
             past_e = torch.where(keep_cond[:, None], past_e, self.null_past.to(past_e.dtype))
@@ -250,7 +296,19 @@ class ConditionalUnet1D(nn.Module):
             if keep_cond is not None:
                 lat_e = torch.where(keep_cond[:, None], lat_e, self.null_latent.to(lat_e.dtype))
             parts.append(lat_e)
-        return self.cond_norm(torch.cat(parts, dim=1))
+        return torch.cat(parts, dim=1) if len(parts) > 1 else parts[0]
+
+    def _conditioned_blocks(self) -> list[nn.Module]:
+        """Every block that takes the condition, in the order `forward` runs them."""
+        down = [blk for stage in self.down for blk in typing.cast(_Stage, stage)]
+        up = [blk for stage in self.up for blk in typing.cast(_Stage, stage)]
+        return [*down, self.mid, *self.attention, *up]
+
+    def block_conditions(self, cond: Tensor) -> list[Tensor]:
+        """The global condition (N, D) of `embed_condition` -> each conditioned block's own
+        linear map of it, (N, C_block) each, in the order `forward` takes them."""
+        blocks = typing.cast(list[_CondResBlock | _CondAttentionBlock], self._conditioned_blocks())
+        return [blk.cond(cond) for blk in blocks]
 
     def forward(
         self,
@@ -259,9 +317,15 @@ class ConditionalUnet1D(nn.Module):
         past: Tensor,
         latent: Tensor | None = None,
         keep_cond: Tensor | None = None,
+        *,
+        condition: Sequence[Tensor] | None = None,
     ) -> Tensor:
         """sample: (B, T, C) noisy target, timestep: (B,) or int, past: (B, P, S),
-        latent: (B, L) or None, keep_cond: (B,) bool or None -> predicted noise (B, T, C)."""
+        latent: (B, L) or None, keep_cond: (B,) bool or None -> predicted noise (B, T, C).
+
+        `condition`: this call's `block_conditions` computed beforehand (each (B, C_block));
+        then timestep, past, latent and keep_cond are taken as embedded in it (only the
+        shapes are checked), as the sample loop does to embed every step's condition once."""
         b, t, c = sample.shape
         if (t, c) != (self.horizon, self.in_channels):
             raise ShapeError(
@@ -273,24 +337,36 @@ class ConditionalUnet1D(nn.Module):
                 f"past has shape {tuple(past.shape)}, the UNet expects ({b}, {self.past_steps}, "
                 f"{self.state_dim})"
             )
-        if not isinstance(timestep, Tensor) or timestep.ndim == 0:
-            timestep = torch.full((b,), int(timestep), device=sample.device, dtype=torch.long)
-        cond = self.embed_condition(timestep, past, latent, keep_cond)
+        if condition is None:
+            if not isinstance(timestep, Tensor) or timestep.ndim == 0:
+                timestep = torch.full((b,), int(timestep), device=sample.device, dtype=torch.long)
+            condition = self.block_conditions(
+                self.embed_condition(timestep, past, latent, keep_cond)
+            )
+        elif len(condition) != len(self._conditioned_blocks()):
+            raise ShapeError(
+                f"condition has {len(condition)} entries, the UNet has "
+                f"{len(self._conditioned_blocks())} conditioned blocks (see block_conditions)"
+            )
+        conds = iter(condition)
+
+        def take(n: int) -> list[Tensor]:
+            return [next(conds) for _ in range(n)]
 
         x = sample.transpose(1, 2)
         skips = []
         for stage, down in zip(self.down, self.downsample, strict=True):
-            x = stage(x, cond)
+            x = stage(x, take(self.blocks_per_level))
             skips.append(x)
             x = down(x)
-        x = self.mid(x, cond)
+        x = self.mid(x, next(conds))
         if len(self.attention):
             tokens = (x + self.positions.to(x.dtype)).transpose(1, 2)
             for attn in self.attention:
-                tokens = attn(tokens, cond)
+                tokens = attn(tokens, next(conds))
             x = tokens.transpose(1, 2)
         skips.pop()  # the deepest level's skip is the mid block's own input
         for stage, up in zip(self.up, self.upsample, strict=True):
-            x = stage(torch.cat([up(x), skips.pop()], dim=1), cond)
+            x = stage(torch.cat([up(x), skips.pop()], dim=1), take(self.blocks_per_level))
         h = torch.cat([self.head(x), sample.transpose(1, 2)], dim=1)
         return self.out(h).transpose(1, 2)

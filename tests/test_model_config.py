@@ -28,9 +28,11 @@ def test_defaults_follow_the_paper() -> None:
     )
     assert c.diffusion.num_train_timesteps == 1000
     assert c.diffusion.prediction_type == "epsilon" and c.diffusion.cfg_drop_prob == 0.1
+    # the CPU sizes predict x0, which learns in the steps a CPU affords
+    assert {named_config(n).diffusion.prediction_type for n in ("tiny", "cpu")} == {"sample"}
     assert (c.diffusion.hybrid_ddim_steps, c.diffusion.hybrid_ddpm_steps) == (20, 5)
     assert c.target_channels == 73 and c.panorama_channels == 12
-    assert CONFIG_NAMES == ("tiny", "cpu", "paper")
+    assert CONFIG_NAMES == ("tiny", "cpu", "paper", "ethucy")
 
 
 @pytest.mark.parametrize(
@@ -101,8 +103,18 @@ def test_a_horizon_the_unet_cannot_halve_is_refused_with_the_fix() -> None:
         ({"diffusion": {"beta_schedule": "cubic"}}, "diffusion.beta_schedule must be one of"),
         ({"diffusion": {"prediction_type": "v"}}, "diffusion.prediction_type must be one of"),
         ({"diffusion": {"cfg_drop_prob": 0.0, "guidance_scale": 2.0}}, "no unconditional"),
-        ({"vae": {"strides": [2, 2, 7, 3]}}, "vae.strides must be positive with a product"),
+        (
+            {"vae": {"widths": [16, 16, 16, 16], "strides": [2, 2, 7, 3]}},
+            "vae.strides must be positive with a product",
+        ),
+        ({"vae": {"strides": [2, 2]}}, r"vae.strides must be as long as vae.widths"),
         ({"vae": {"mmd_kernel": "linear"}}, "vae.mmd_kernel must be one of imq, rbf"),
+        ({"vae": {"activation": "relu"}}, "vae.activation must be one of mish, silu"),
+        ({"unet": {"activation": "gelu"}}, "unet.activation must be one of mish, silu"),
+        (
+            {"vae": {"widths": [16, 32, 64], "strides": [1, 6, 6], "patchify": True}},
+            r"vae.strides\[0\] must be at least 2 with vae.patchify",
+        ),
         ({"train": {"lr": -1.0}}, "train.lr must be positive, got -1.0"),
         ({"train": {"ema_decay": 1.0}}, "train.ema_decay must be in"),
         ({"past_steps": 0}, "past_steps must be positive, got 0"),
@@ -166,5 +178,5 @@ def test_bad_toml_files_are_refused(tmp_path: Path) -> None:
     clash.write_text('variant = "markov_past"\npast_steps = 50\n')
     with pytest.raises(ConfigError, match="variant 'markov_past' means past_steps = 3"):
         load_config(clash)
-    with pytest.raises(ConfigError, match="give one of tiny, cpu, paper or a .toml file"):
+    with pytest.raises(ConfigError, match="give one of tiny, cpu, paper, ethucy or a .toml file"):
         load_config("small")

@@ -121,6 +121,61 @@ def test_sample_batches_every_sample_into_one_forward_a_step() -> None:
     assert batches == [8] * 10
 
 
+@pytest.mark.parametrize("variant", ["diffusion", "traj_only"])
+def test_the_sampler_embeds_the_condition_once_a_call(variant: str) -> None:
+    """The past and latent embeddings run once a sample call, on the windows alone, and each
+    step's precomputed block conditions give the plain forward's noise."""
+    cfg = model_config(variant, "tiny")
+    model = TrajectoryDiffusion(cfg).eval()
+    torch.nn.init.normal_(model.unet.out.weight, std=0.1)
+    torch.nn.init.normal_(model.unet.null_past, std=1.0)
+    _, past, latent = inputs(cfg, b=2)
+    rows: list[int] = []
+    model.unet.past_embed.register_forward_hook(lambda _m, args, _o: rows.append(args[0].shape[0]))
+    model.sample(past, latent, 4, "hybrid")
+    assert rows == [2]  # once, on the 2 windows (not at each of 25 steps on 8 rows)
+    rows.clear()
+    model.sample(past, latent, 4, "hybrid", guidance_scale=2.0)
+    assert rows == [4]  # the conditional and the null rows
+    x = torch.randn(8, cfg.future_steps, cfg.target_channels)
+    past_n = past.repeat_interleave(4, 0)
+    latent_n = None if latent is None else latent.repeat_interleave(4, 0)
+    steps = [999, 500, 3]
+    for scale in (1.0, 2.0):
+        conditions = model.step_conditions(steps, past, latent, 4, scale)
+        with torch.no_grad():
+            for t, condition in zip(steps, conditions, strict=True):
+                cached = model.guided_noise(x, t, past_n, latent_n, scale, condition)
+                plain = model.guided_noise(x, t, past_n, latent_n, scale)
+                torch.testing.assert_close(cached, plain, rtol=1e-4, atol=1e-5)
+    with pytest.raises(ShapeError, match="conditioned blocks"):
+        model.unet(x, 5, past_n, latent_n, condition=[torch.zeros(8, 32)])
+
+
+def test_the_cpu_attention_equals_the_fused_kernel() -> None:
+    from egonav_model.unet1d import _SelfAttention
+
+    attn = _SelfAttention(32, 4)
+    x = torch.randn(3, 25, 32, requires_grad=True)
+    q, k, v = attn.qkv(x).view(3, 25, 3, 4, 8).permute(2, 0, 3, 1, 4)
+    fused = torch.nn.functional.scaled_dot_product_attention(q, k, v)
+    want = attn.out(fused.transpose(1, 2).reshape(3, 25, 32))
+    got = attn(x)
+    torch.testing.assert_close(got, want, rtol=1e-5, atol=1e-6)
+    (g_got,) = torch.autograd.grad(got.sum(), x, retain_graph=True)
+    (g_want,) = torch.autograd.grad(want.sum(), x)
+    torch.testing.assert_close(g_got, g_want, rtol=1e-4, atol=1e-5)
+
+
+def test_the_silu_unet_maps_the_same_shapes_without_mish() -> None:
+    cfg = named_config("tiny").override({"unet": {"activation": "silu"}})
+    model = TrajectoryDiffusion(cfg).eval()
+    x, past, latent = inputs(cfg)
+    assert model(x, torch.tensor([0, 500, 999]), past, latent).shape == x.shape
+    assert not any(isinstance(m, torch.nn.Mish) for m in model.modules())
+    assert any(isinstance(m, torch.nn.SiLU) for m in model.modules())
+
+
 def test_training_drops_both_conditions_for_a_tenth_of_the_samples() -> None:
     cfg = named_config("tiny")
     model = TrajectoryDiffusion(cfg)

@@ -27,7 +27,7 @@ from egonav_model.schedulers import (
 )
 
 MU, S = 2.0, 0.5
-UNCLIPPED = DiffusionConfig(clip_sample=False)
+UNCLIPPED = DiffusionConfig(clip_sample=False, prediction_type="epsilon")
 
 
 def exact_eps(x: torch.Tensor, t: int, acp: torch.Tensor) -> torch.Tensor:
@@ -68,7 +68,7 @@ def test_ddim_timesteps_are_diffusers_trailing_spacing() -> None:
 
 @pytest.mark.parametrize("clip", [False, True])
 def test_ddim_steps_match_diffusers_step_by_step(clip: bool) -> None:
-    cfg = DiffusionConfig(clip_sample=clip, clip_sample_range=1.0)
+    cfg = DiffusionConfig(clip_sample=clip, clip_sample_range=1.0, prediction_type="epsilon")
     ours = DDIMSampler(cfg, 20)
     ref = diffusers_ddim(cfg)
     ref.set_timesteps(20)
@@ -111,7 +111,7 @@ def test_ddpm_step_uses_the_fixed_small_variance() -> None:
 
 @pytest.mark.parametrize("schedule", ["squaredcos_cap_v2", "linear"])
 def test_ddpm_reproduces_the_data_distribution(schedule: str) -> None:
-    cfg = DiffusionConfig(clip_sample=False, beta_schedule=schedule)
+    cfg = DiffusionConfig(clip_sample=False, beta_schedule=schedule, prediction_type="epsilon")
     s = DDPMSampler(cfg)
     x = run(s, s.scheduler.alphas_cumprod)
     assert abs(float(x.mean()) - MU) < 0.02  # 4 standard errors
@@ -173,3 +173,37 @@ def test_make_sampler_names_and_errors() -> None:
         make_sampler("euler", UNCLIPPED)
     with pytest.raises(ConfigError, match="do not fit between timestep 999"):
         make_sampler("hybrid", UNCLIPPED, steps=996, ddpm_steps=5)
+
+
+def exact_x0(x: torch.Tensor, t: int, acp: torch.Tensor) -> torch.Tensor:
+    """E[x0 | x_t] of the same Gaussian: what a perfect `sample`-predicting model returns."""
+    ab = acp[t].double()
+    return (x - (1 - ab).sqrt() * exact_eps(x, t, acp)) / ab.sqrt()
+
+
+@pytest.mark.parametrize("name", ["ddim", "hybrid", "ddpm"])
+def test_x0_prediction_samples_the_same_distribution(name: str) -> None:
+    """A model that predicts x0 instead of the noise: every sampler (diffusers' DDPM with
+    prediction_type sample, our DDIM step, the hybrid) returns N(mu, s^2) again, and each step
+    equals the epsilon model's step (x0 and eps determine each other at a given x_t)."""
+    cfg = DiffusionConfig(clip_sample=False, prediction_type="sample")
+    steps = {"ddpm": None, "ddim": 20, "hybrid": 20}[name]
+    s, ref = make_sampler(name, cfg, steps=steps), make_sampler(name, UNCLIPPED, steps=steps)
+    acp = make_noise_scheduler(cfg).alphas_cumprod
+    g, g_ref = torch.Generator().manual_seed(0), torch.Generator().manual_seed(0)
+    x = torch.randn(4000, 1, generator=torch.Generator().manual_seed(1), dtype=torch.float64)
+    x_ref = x.clone()
+    for t in s.timesteps:
+        x = s.step(exact_x0(x, t, acp), t, x, g)
+        x_ref = ref.step(exact_eps(x_ref, t, acp), t, x_ref, g_ref)
+    torch.testing.assert_close(x, x_ref, rtol=1e-6, atol=1e-6)
+    assert abs(float(x.mean()) - MU) < 0.03 and abs(float(x.std()) / S - 1) < 0.1
+    # and it is diffusers' DDIM step with prediction_type sample
+    if name == "ddim":
+        d = diffusers_ddim(cfg)
+        d.set_timesteps(20)
+        xt = torch.randn(16, 1, dtype=torch.float64)
+        t, prev = 999, 949
+        ours = ddim_step(acp, exact_x0(xt, t, acp), t, prev, xt, None, "sample")
+        theirs = d.step(exact_x0(xt, t, acp), t, xt, return_dict=False)[0]
+        torch.testing.assert_close(ours, theirs)

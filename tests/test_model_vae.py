@@ -126,3 +126,74 @@ def test_the_tiny_vae_learns_to_reconstruct_its_scenes() -> None:
     assert majority < 0.55 and accuracy > majority + 0.3
     depth_mae = float((out[:, 3].float() - x[:, 3].float()).abs().mean())
     assert loss.ce < 0.3 * first.ce and loss.l1 < 0.5 * first.l1 and depth_mae < 40
+
+
+PATCHED = {"vae": {"widths": [8, 16, 16], "strides": [4, 3, 3], "patchify": True}}
+
+
+@pytest.mark.parametrize("act", ["mish", "silu"])
+def test_a_patchifying_vae_runs_nothing_at_full_resolution_and_keeps_the_seam(act: str) -> None:
+    cfg = named_config("tiny").override(PATCHED | {"vae": PATCHED["vae"] | {"activation": act}})
+    vae = PanoramaVAE(cfg).eval()
+    x = scenes(2)
+    sizes: list[tuple[int, int]] = []
+    for m in vae.modules():
+        if isinstance(m, _CircularConv):
+            m.register_forward_hook(lambda _m, _a, out: sizes.append(tuple(out.shape[-2:])))
+    z = vae.encode(x)
+    out = vae.decode(z)
+    assert z.shape == (2, 64) and out.shape == (2, 5, 180, 360) and out.dtype == torch.uint8
+    # the other stages see at most the patch grid; the patch embedding and the head are
+    # products over it (checked against their convolutions below)
+    assert len(sizes) == 2 + 2 and max(sizes) == (45, 90)
+    # every conv still wraps the azimuth (the patch embedding's patches never straddle it)
+    inp = panorama_to_input(x[:1])
+    with torch.no_grad():
+        f = vae.encoder(inp)
+        g = vae.encoder(torch.roll(inp, 36, dims=-1))
+    torch.testing.assert_close(g, torch.roll(f, 1, dims=-1), rtol=1e-4, atol=1e-5)
+    wrapped = {id(m.conv) for m in vae.modules() if isinstance(m, _CircularConv)}
+    assert all(id(c) in wrapped for c in vae.modules() if isinstance(c, torch.nn.Conv2d))
+    assert any(isinstance(m, torch.nn.Mish) for m in vae.modules()) == (act == "mish")
+
+
+@pytest.mark.parametrize("variant", ["diffusion", "rgbd_only"])
+def test_the_patch_layout_loss_is_the_image_layout_loss(variant: str) -> None:
+    """The loss compares the head's patches with the panorama's pixels in patch order: it must
+    be the mean over the decoded image (what `forward` returns) exactly."""
+    vae = PanoramaVAE(model_config(variant, named_config("tiny").override(PATCHED)))
+    x = scenes(2)
+    torch.manual_seed(3)
+    loss = vae.loss(x)
+    torch.manual_seed(3)
+    with torch.no_grad():
+        rgbd, logits, *_ = vae(x)
+    l1 = (rgbd - panorama_to_input(x, use_semantics=False)).abs().mean()
+    assert loss.l1 == pytest.approx(float(l1), rel=1e-5)
+    if logits is None:
+        assert loss.ce == 0.0
+    else:
+        ce = torch.nn.functional.cross_entropy(logits, x[:, 4].long().clamp(max=7))
+        assert loss.ce == pytest.approx(float(ce), rel=1e-5)
+    loss.total.backward()
+    assert all(p.grad is not None for p in vae.parameters())
+
+
+def test_the_patch_products_are_the_convolutions_they_replace() -> None:
+    """The patch embedding and the head run as matrix products over the pixels in patch order:
+    they must equal the modules' own convolutions on the image (and a pixel shuffle)."""
+    vae = PanoramaVAE(named_config("tiny").override(PATCHED)).eval()
+    x = scenes(2)
+    with torch.no_grad():
+        inp, pixels = vae._input(x)
+        assert pixels is not None and pixels.dtype == torch.uint8
+        by_product = vae._embed_patches(inp, 2)
+        by_conv = vae.encoder[0](panorama_to_input(x))
+        torch.testing.assert_close(by_product, by_conv, rtol=1e-4, atol=1e-5)
+        z = vae.encode(x)
+        rgbd, logits = vae.decode_logits(z)
+        h = vae.decoder(vae.from_latent(z).view(2, -1, *vae.grid))
+        image = torch.nn.functional.pixel_shuffle(vae.head(h), 4)
+    torch.testing.assert_close(rgbd, torch.sigmoid(image[:, :4]), rtol=1e-4, atol=1e-5)
+    assert logits is not None
+    torch.testing.assert_close(logits, image[:, 4:], rtol=1e-4, atol=1e-5)

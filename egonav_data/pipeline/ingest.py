@@ -9,6 +9,7 @@ decoded, registered, cleaned and encoded one at a time. Memory stays bounded by 
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import json
 import os
 import re
@@ -262,12 +263,48 @@ def _gap_ns(cfg: IngestConfig, rec: Recording) -> int:
     return round(gap_s * 1e9)
 
 
+def _at_sample_rate(cfg: IngestConfig, rec: Recording) -> bool:
+    """Whether the grid is the source's own sample rate (ETH/UCY tracks at fps 2.5): then
+    every frame is a sample, nothing is interpolated (`_exact_grid`)."""
+    period = rec.extras().pose_period_s
+    return period is not None and round(period * 1e9) == cfg.grid_step_ns
+
+
+def _exact_grid(g: Grid, tr: PoseTrack, cfg: IngestConfig, path: str) -> Grid:
+    """A track's grid at its own sample rate: checked to hold every sample and nothing else
+    (the positions are then the samples' own), with the velocities of backward differences
+    (p_i - p_{i-1}) / dt, so that no frame's value depends on a later sample; the first frame
+    of a segment, which has no past, gets zero velocities."""
+    between = ~np.isin(tr.t_ns, g.t_ns)
+    if between.any() or not np.isin(g.t_ns, tr.t_ns).all():
+        first = int(tr.t_ns[np.argmax(between)]) if between.any() else 0
+        raise RecordingError(
+            f"{path}: at fps {cfg.fps:g}, the source's own sample rate, every frame must be a "
+            f"sample, but {int(between.sum())} sample(s) (the first at {first / 1e9:.3f} s) lie "
+            f"between the grid's times (multiples of {cfg.grid_step_ns / 1e9:g} s); ingest at "
+            "another fps (interpolated) or put the samples on the grid"
+        )
+    dt = cfg.grid_step_ns * 1e-9
+    follows = np.r_[False, g.segment_id[1:] == g.segment_id[:-1]]  # has a frame before it
+    vel = np.zeros_like(g.velocity_mps)
+    vel[1:] = np.diff(g.position_m, axis=0) / dt
+    ang = np.zeros_like(g.angular_velocity_radps)
+    if len(g) > 1:
+        rot = Rotation.from_quat(g.orientation_xyzw)
+        ang[1:] = (rot[1:] * rot[:-1].inv()).as_rotvec() / dt
+    vel[~follows], ang[~follows] = 0.0, 0.0
+    return dataclasses.replace(g, velocity_mps=vel, angular_velocity_radps=ang)
+
+
 def _grid(
     tracks: list[PoseTrack], cfg: IngestConfig, rec: Recording
 ) -> tuple[Grid, NDArray[np.int32]]:
     grids, track_ids, seg = [], [], 0
+    exact = _at_sample_rate(cfg, rec)
     for i, tr in enumerate(tracks):
         g = to_grid(tr, cfg.grid_step_ns, _gap_ns(cfg, rec), first_segment=seg)
+        if exact:
+            g = _exact_grid(g, tr, cfg, str(rec.path))
         seg += g.segments
         grids.append(g)
         track_ids.append(np.full(len(g), i, np.int32))

@@ -208,53 +208,72 @@ class TumFolderRecording(_ListRecording):
 class EthUcyRecording(_ListRecording):
     """A pedestrian track file (Social-GAN format): `frame ped_id x y`, tab-separated, metres.
 
-    Video frames are 25 a second (annotated every 10th: 0.4 s). Each pedestrian is a track of
-    its own (a topic `/ped/<id>`); the heading is the direction of travel.
+    Video frames are 25 a second (annotated every 10th: 0.4 s); a sample's time is its frame
+    number times 40 ms, exactly, so the annotations fall on the 2.5 Hz grid (multiples of
+    0.4 s) wherever the frame numbers are multiples of 10. Each pedestrian is a track of its
+    own (a topic `/ped/<id>`), in the ground plane (z = 0); the heading comes from the past
+    alone (`heading_from_past`).
     """
 
     format = "ethucy"
-    FRAME_S = 1.0 / 25.0
+    FRAME_NS = 40_000_000
+    """One video frame (1 / 25 s) in ns."""
     STEP_S = 0.4
+    STEP_FRAMES = 10
+    """Video frames between annotations: the 2.5 Hz of the annotation grid."""
 
     def __init__(self, path: Path) -> None:
         super().__init__(path)
         rows = _read_rows(path, 4)
         if rows.shape[0] == 0:
             raise RecordingError(f"{path} has no track rows")
+        off_grid = rows[:, 0] % self.STEP_FRAMES != 0
+        if off_grid.any():
+            self.warn(
+                f"{path}: {int(off_grid.sum())} row(s) (the first at frame "
+                f"{rows[np.argmax(off_grid), 0]:g}) are not at a multiple of "
+                f"{self.STEP_FRAMES} frames: they fall between the 2.5 Hz grid's times, so an "
+                "ingest at fps 2.5 refuses the file (a 20 Hz ingest interpolates them)"
+            )
         for ped in np.unique(rows[:, 1]):
             track = rows[rows[:, 1] == ped]
             track = track[np.argsort(track[:, 0], kind="stable")]
-            t_s = track[:, 0] * self.FRAME_S
+            t_ns = np.round(track[:, 0] * self.FRAME_NS).astype(np.int64)
             xy = track[:, 2:4]
-            yaw = _heading(t_s, xy)
+            yaw = heading_from_past(t_ns, xy)
+            quats = Rotation.from_euler("z", yaw[:, None]).as_quat()
             topic = f"/ped/{int(ped)}"
             for i in range(track.shape[0]):
-                q = Rotation.from_euler("z", [yaw[i]]).as_quat()
-                pose = NativePose(np.array([xy[i, 0], xy[i, 1], 0.0]), q)
-                self._msgs.append(_native(topic, POSE_TYPE, round(t_s[i] * 1e9), pose, (topic, i)))
+                pose = NativePose(np.array([xy[i, 0], xy[i, 1], 0.0]), quats[i])
+                self._msgs.append(_native(topic, POSE_TYPE, int(t_ns[i]), pose, (topic, i)))
         self._extras = RecordingExtras(pose_period_s=self.STEP_S, multi_track=True, pose_only=True)
 
 
-def _heading(t_s: NDArray[np.float64], xy: NDArray[np.float64]) -> NDArray[np.float64]:
-    """Yaw (rad) along a 2-D track: the direction of travel, held while standing still."""
+MIN_SPEED_MPS = 0.1
+"""Below this speed a pedestrian is taken to stand: the heading is held, not re-estimated
+from a displacement that is annotation noise."""
+
+
+def heading_from_past(t_ns: NDArray[np.int64], xy: NDArray[np.float64]) -> NDArray[np.float64]:
+    """Yaw (rad) of each sample of a 2-D track (N,), from the past alone: the direction of the
+    last displacement, p_i - p_{i-1}, where it is faster than MIN_SPEED_MPS; else the heading
+    of the sample before (held while standing). No future position enters: changing sample j
+    changes no yaw before j.
+
+    The first sample, and every one before the first move, has no past displacement; its yaw
+    is 0 (the world's +X), a convention, not an estimate. Rows with equal times (a repeated
+    annotation, dropped by ingest) count as standing."""
     n = xy.shape[0]
+    yaw = np.zeros(n)
     if n < 2:
-        return np.zeros(n)
-    v = (
-        np.gradient(xy, t_s, axis=0)
-        if np.all(np.diff(t_s) > 0)
-        else np.diff(xy, axis=0, prepend=xy[:1])
-    )
-    speed = np.linalg.norm(v, axis=1)
-    yaw = np.arctan2(v[:, 1], v[:, 0])
-    moving = speed > 0.1
-    if not moving.any():
-        return np.zeros(n)
-    idx = np.where(moving, np.arange(n), -1)
-    idx = np.maximum.accumulate(idx)
-    first = int(np.argmax(moving))
-    idx[idx < 0] = first
-    return yaw[idx]
+        return yaw
+    d = np.diff(xy, axis=0)
+    dt_s = np.diff(t_ns).astype(np.float64) / 1e9
+    moving = (dt_s > 0) & (np.linalg.norm(d, axis=1) > MIN_SPEED_MPS * dt_s)
+    step_yaw = np.arctan2(d[:, 1], d[:, 0])
+    last = np.maximum.accumulate(np.where(moving, np.arange(n - 1), -1))  # latest move <= i
+    yaw[1:] = np.where(last >= 0, step_yaw[np.maximum(last, 0)], 0.0)
+    return yaw
 
 
 def sniff_text(path: Path) -> type[_ListRecording] | None:
