@@ -734,7 +734,11 @@ def _ethucy() -> ModelConfig:
         # standard normalisation (no clipping): the lateral spread, where the futures differ,
         # is a tenth of the min-max range; the default sampler is 10 DDIM steps
         diffusion=DiffusionConfig(
-            clip_sample=False, hybrid_ddim_steps=10, hybrid_ddpm_steps=0, ddim_steps=10
+            prediction_type="sample",
+            clip_sample=False,
+            hybrid_ddim_steps=10,
+            hybrid_ddpm_steps=0,
+            ddim_steps=10,
         ),
         train=TrainConfig(
             lr=1e-3,
