@@ -762,7 +762,7 @@ CONFIG_NAMES = tuple(_NAMED)
 
 
 def named_config(name: str) -> ModelConfig:
-    """One of the named sizes: `tiny`, `cpu` or `paper`."""
+    """One of the named configs: `tiny`, `cpu`, `paper` or `ethucy`."""
     try:
         return _NAMED[name]()
     except KeyError:
