@@ -650,16 +650,17 @@ def _tiny() -> ModelConfig:
 def _cpu() -> ModelConfig:
     return ModelConfig(
         name="cpu",
-        # a 4 x 4 patch embedding and head (nothing convolved at full resolution) and SiLU:
-        # 5x cheaper a panorama than (16, 32, 64, 64) with strides (2, 2, 3, 3) and Mish,
-        # and no worse for the same training time (docs/benchmarks.md)
+        # sized for 2 CPU cores: VAE and diffusion train in about 23 minutes together. The
+        # VAE: a 4 x 4 patch embedding and head (nothing convolved at full resolution) and
+        # SiLU, a step 4.6x cheaper than (16, 32, 64, 64) with strides (2, 2, 3, 3) and Mish,
+        # and no worse for the same training time; SiLU in the UNet too (docs/benchmarks.md)
         vae=VAEConfig(
-            widths=(32, 64, 64),
+            widths=(32, 48, 64),
             strides=(4, 3, 3),
             patchify=True,
             activation="silu",
             batch_size=16,
-            max_steps=3000,
+            max_steps=2000,
         ),
         unet=UNetConfig(
             widths=(48, 96),
@@ -673,7 +674,7 @@ def _cpu() -> ModelConfig:
         train=TrainConfig(
             lr=3e-4,
             batch_size=64,
-            max_steps=7500,
+            max_steps=6000,
             warmup_steps=200,
             ema_decay=0.999,
             val_every=500,
