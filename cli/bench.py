@@ -84,7 +84,7 @@ SIZES = {
         (160, 120),
         "cpu",
         vae_steps=1500,
-        steps={"default": 1500, "diffusion": 4000, "cv": 0},
+        steps={"default": 2500, "lstm": 1500, "cxa": 1500, "cv": 0},
         eval_stride=10,
         sampler_windows=40,
     ),

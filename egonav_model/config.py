@@ -60,6 +60,7 @@ NUM_CLASSES = 8
 
 BETA_SCHEDULES = ("linear", "scaled_linear", "squaredcos_cap_v2")
 PREDICTION_TYPES = ("epsilon", "sample")
+LOSS_BALANCES = ("channels", "groups")
 MMD_KERNELS = ("imq", "rbf")
 CONDITIONING = ("add", "film")
 ACTIVATIONS = ("mish", "silu")
@@ -295,6 +296,11 @@ class DiffusionConfig:
     (the noise, as the paper, Smooth L1 on the noise; the `paper` config). At the budgets of a
     CPU x0 learns far sooner: the tiny traj-only model after 300 steps on the small bench
     scored CFS 98.2 against 16.5, best of 1 1.16 m against 1.98 m (docs/model.md)."""
+    loss_balance: str = "groups"
+    """How the loss weighs the target's channels when the future latents are denoised with the
+    states: `channels` (the plain mean over all of them, as the paper: the 9 state channels get
+    9/73 of the weight) or `groups` (the states and the latents half each, so the trajectory is
+    not drowned by the 64 latent channels; the `tiny` and `cpu` configs)."""
     clip_sample: bool = True
     """Clamp the predicted clean sample to [-clip_sample_range, clip_sample_range] at each
     step, as Diffusion Policy: it keeps an imperfect eps model from running away at the noisy
@@ -320,6 +326,7 @@ class DiffusionConfig:
             _fail(p + "beta_end", self.beta_end, f"above diffusion.beta_start={self.beta_start}")
         _one_of(self, p, "beta_schedule", BETA_SCHEDULES)
         _one_of(self, p, "prediction_type", PREDICTION_TYPES)
+        _one_of(self, p, "loss_balance", LOSS_BALANCES)
         _unit_interval(self, p, "cfg_drop_prob")
         if self.guidance_scale < 0:
             _fail(p + "guidance_scale", self.guidance_scale, "zero or positive")
@@ -688,7 +695,7 @@ def _cpu() -> ModelConfig:
 def _paper() -> ModelConfig:
     return ModelConfig(
         name="paper",
-        diffusion=DiffusionConfig(prediction_type="epsilon"),
+        diffusion=DiffusionConfig(prediction_type="epsilon", loss_balance="channels"),
         vae=VAEConfig(widths=(64, 128, 256, 256), batch_size=64, max_steps=100_000),
         unet=UNetConfig(
             widths=(256, 512, 1024),

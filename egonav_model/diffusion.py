@@ -16,7 +16,7 @@ import torch
 from torch import Tensor, nn
 
 from .config import ModelConfig
-from .errors import ShapeError
+from .models import check_inputs, check_target
 from .schedulers import Sampler, make_noise_scheduler, make_sampler
 from .unet1d import ConditionalUnet1D
 
@@ -119,24 +119,25 @@ class TrajectoryDiffusion(nn.Module):
         generator: torch.Generator | None = None,
         draws: tuple[Tensor, Tensor, Tensor] | None = None,
     ) -> Tensor:
-        """Smooth L1 between the true and the predicted noise at a uniformly drawn timestep;
-        both conditions dropped together for `cfg_drop_prob` of the samples.
+        """Smooth L1 between the true and the predicted noise (or clean future, per
+        `prediction_type`) at a uniformly drawn timestep, its channels weighed per
+        `loss_balance`; both conditions dropped together for `cfg_drop_prob` of the samples.
 
         target: (B, F, C) normalised future [states | latents], past: (B, P, S), latent: (B, L);
         draws: the batch's (timestep, noise, keep) as `draw` makes them (drawn here from
         `generator` when None).
         """
-        self._check(past, latent)
-        if target.shape[1:] != (self.config.future_steps, self.config.target_channels):
-            raise ShapeError(
-                f"target has shape {tuple(target.shape)}, the model expects (B, "
-                f"{self.config.future_steps}, {self.config.target_channels})"
-            )
+        check_inputs(self.config, past, latent)
+        check_target(self.config, target, past)
         timestep, noise, keep = draws or self.draw(target.shape[0], generator, target.device)
         with autocast(target.device, self.config.train.mixed_precision):
             pred = self.unet(self.add_noise(target, noise, timestep), timestep, past, latent, keep)
         goal = target if self.config.diffusion.prediction_type == "sample" else noise
-        return nn.functional.smooth_l1_loss(pred.float(), goal)
+        per_element = nn.functional.smooth_l1_loss(pred.float(), goal, reduction="none")
+        states = self.config.state_dim
+        if self.config.diffusion.loss_balance == "channels" or per_element.shape[-1] == states:
+            return per_element.mean()
+        return 0.5 * (per_element[..., :states].mean() + per_element[..., states:].mean())
 
     # --- sampling -----------------------------------------------------------------------------
 
@@ -232,7 +233,7 @@ class TrajectoryDiffusion(nn.Module):
         `ddpm_steps` the hybrid's k; `guidance_scale` default from the config. `latent_std` is
         not used: the diffusion model conditions on the latent's mean.
         """
-        self._check(past, latent)
+        check_inputs(self.config, past, latent)
         sampler = sampler or self.samplers[0]
         scale = self.config.diffusion.guidance_scale if guidance_scale is None else guidance_scale
         chosen = self.sampler(sampler, steps, ddpm_steps)
@@ -256,25 +257,6 @@ class TrajectoryDiffusion(nn.Module):
         """(..., F, C) -> states (..., F, S) and latents (..., F, L) (None without them)."""
         s = self.config.state_dim
         return x[..., :s], (x[..., s:] if self.config.predict_latents else None)
-
-    def _check(self, past: Tensor, latent: Tensor | None) -> None:
-        c = self.config
-        if past.ndim != 3 or past.shape[1:] != (c.past_steps, c.state_dim):
-            raise ShapeError(
-                f"past has shape {tuple(past.shape)}, the model expects (B, {c.past_steps}, "
-                f"{c.state_dim})"
-            )
-        if c.use_panorama:
-            if latent is None:
-                raise ShapeError(
-                    f"this model ({c.variant}) is conditioned on the panorama; pass latent "
-                    f"(B, {c.latent_dim})"
-                )
-            if latent.shape != (past.shape[0], c.latent_dim):
-                raise ShapeError(
-                    f"latent has shape {tuple(latent.shape)}, the model expects "
-                    f"({past.shape[0]}, {c.latent_dim})"
-                )
 
 
 class EMA:

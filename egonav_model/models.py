@@ -22,6 +22,7 @@ import torch
 from torch import Tensor, nn
 
 from .config import BASELINES, ModelConfig
+from .errors import ShapeError
 
 __all__ = ["FAMILIES", "TrajectoryModel", "build_model", "model_class"]
 
@@ -109,3 +110,36 @@ def build_model(config: ModelConfig) -> Any:
     """A fresh model of `config.family`, built from `config` alone: an `nn.Module` that is a
     `TrajectoryModel` (typed Any: Python's types cannot say both)."""
     return model_class(config.family)(config)
+
+
+def check_inputs(config: ModelConfig, past: Tensor, latent: Tensor | None) -> None:
+    """past (B, P, S); latent (B, L), required when the model sees the panorama (else
+    ignored); every model checks its inputs with it."""
+    c = config
+    if past.ndim != 3 or past.shape[1:] != (c.past_steps, c.state_dim):
+        raise ShapeError(
+            f"past has shape {tuple(past.shape)}, the model expects (B, {c.past_steps}, "
+            f"{c.state_dim})"
+        )
+    if not c.use_panorama:
+        return
+    if latent is None:
+        raise ShapeError(
+            f"this model ({c.variant}) is conditioned on the panorama; pass latent "
+            f"(B, {c.latent_dim})"
+        )
+    if latent.shape != (past.shape[0], c.latent_dim):
+        raise ShapeError(
+            f"latent has shape {tuple(latent.shape)}, the model expects "
+            f"({past.shape[0]}, {c.latent_dim})"
+        )
+
+
+def check_target(config: ModelConfig, target: Tensor, past: Tensor) -> None:
+    """target (B, F, C) with the batch of `past`."""
+    want = (past.shape[0], config.future_steps, config.target_channels)
+    if tuple(target.shape) != want:
+        raise ShapeError(
+            f"target has shape {tuple(target.shape)}, the model expects (B, "
+            f"{config.future_steps}, {config.target_channels}) with the past's B={past.shape[0]}"
+        )

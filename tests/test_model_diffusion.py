@@ -202,3 +202,21 @@ def test_ema_follows_the_warmed_up_decay() -> None:
     want = (w0 + 1 - 2 / 11) * 3 / 12 + (w0 + 2) * 9 / 12
     torch.testing.assert_close(ema.module.weight, want)
     assert not ema.module.weight.requires_grad
+
+
+@pytest.mark.parametrize("balance", ["channels", "groups"])
+def test_the_loss_weighs_states_and_latents_as_configured(balance: str) -> None:
+    """Errors only on the states: `channels` weighs them 9/73, `groups` one half. A loss that
+    ignored the setting, or swapped the groups, gives the other figure."""
+    cfg = named_config("tiny").override({"diffusion": {"loss_balance": balance}})
+    model = TrajectoryDiffusion(cfg)
+    x, past, latent = inputs(cfg, b=2)
+    pred = torch.randn_like(x)
+    model.unet.forward = lambda *args, **kw: pred  # type: ignore[method-assign]
+    target = pred.clone()  # the prediction matches the latents and misses every state by 3
+    target[..., :9] += 3.0
+    assert cfg.diffusion.prediction_type == "sample"
+    loss = model.loss(target, past, latent, generator=torch.Generator().manual_seed(0))
+    per_state = 3.0 - 0.5  # Smooth L1 (beta 1) of an error of 3
+    expected = per_state * (9 / 73 if balance == "channels" else 0.5)
+    assert float(loss) == pytest.approx(expected, rel=1e-4)

@@ -1,50 +1,18 @@
-"""What the three baselines share: the checks of their inputs and of a `sample` request."""
+"""What the three baselines share: the checks of a `sample` request (the input checks,
+`check_inputs` and `check_target`, are every model's: `egonav_model.models`)."""
 
 from __future__ import annotations
 
 from collections.abc import Mapping
 from typing import Any
 
-from torch import Tensor
+from ..errors import ConfigError
+from ..models import check_inputs, check_target
 
-from ..config import ModelConfig
-from ..errors import ConfigError, ShapeError
+__all__ = ["DIRECT", "check_inputs", "check_progress", "check_request", "check_target"]
 
 DIRECT = "direct"
 """The baselines' one sampler: a forward pass (no chain of steps)."""
-
-
-def check_inputs(config: ModelConfig, past: Tensor, latent: Tensor | None) -> None:
-    """past (B, P, S); latent (B, L), required when the model sees the panorama (else
-    ignored), as `TrajectoryDiffusion._check`."""
-    c = config
-    if past.ndim != 3 or past.shape[1:] != (c.past_steps, c.state_dim):
-        raise ShapeError(
-            f"past has shape {tuple(past.shape)}, the model expects (B, {c.past_steps}, "
-            f"{c.state_dim})"
-        )
-    if not c.use_panorama:
-        return
-    if latent is None:
-        raise ShapeError(
-            f"this model ({c.variant}) is conditioned on the panorama; pass latent "
-            f"(B, {c.latent_dim})"
-        )
-    if latent.shape != (past.shape[0], c.latent_dim):
-        raise ShapeError(
-            f"latent has shape {tuple(latent.shape)}, the model expects "
-            f"({past.shape[0]}, {c.latent_dim})"
-        )
-
-
-def check_target(config: ModelConfig, target: Tensor, past: Tensor) -> None:
-    """target (B, F, C) with the batch of `past`."""
-    want = (past.shape[0], config.future_steps, config.target_channels)
-    if tuple(target.shape) != want:
-        raise ShapeError(
-            f"target has shape {tuple(target.shape)}, the model expects (B, "
-            f"{config.future_steps}, {config.target_channels}) with the past's B={past.shape[0]}"
-        )
 
 
 def check_request(
