@@ -19,7 +19,7 @@ import io
 import json
 import math
 import time
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -205,11 +205,24 @@ def _windows(
 
 
 # --------------------------------------------------------------------------- scoring
+def _sample(
+    entry: EvalEntry, batch: Mapping[str, Any], n_samples: int, gen: torch.Generator
+) -> NDArray[np.float64]:
+    """An entry's samples for a batch of windows (the last of its past steps, the panorama
+    where it sees one), timed into its traj/s; returns the positions (B, K, F, 3) in E(t)."""
+    pred = entry.predictor
+    past = batch["past"][:, -pred.config.past_steps :]
+    pano = batch["panorama"] if pred.config.use_panorama else None
+    t0 = time.perf_counter()
+    states, _ = pred.sample_ego(past, pano, n_samples, entry.sampler, generator=gen)
+    entry.sample_s += time.perf_counter() - t0
+    entry.trajectories += states.shape[0] * states.shape[1]
+    return np.asarray(states[..., :3], dtype=np.float64)
+
+
 def _score_batch(
     entry: EvalEntry,
-    past: NDArray[np.float32],
-    panoramas: NDArray[np.uint8],
-    truth: NDArray[np.float32],
+    batch: Mapping[str, Any],
     trees: list[Any],
     dt_s: float,
     n_samples: int,
@@ -217,13 +230,8 @@ def _score_batch(
 ) -> NDArray[np.float64]:
     """Sample a batch of windows with one entry, score every window; returns the positions
     (B, K, F, 3) in E(t)."""
-    pred = entry.predictor
-    pano = panoramas if pred.config.use_panorama else None
-    t0 = time.perf_counter()
-    states, _ = pred.sample_ego(past, pano, n_samples, entry.sampler, generator=gen)
-    entry.sample_s += time.perf_counter() - t0
-    entry.trajectories += states.shape[0] * states.shape[1]
-    pos = states[..., :3]
+    truth = batch["future"][..., :3]
+    pos = _sample(entry, batch, n_samples, gen)
     for b in range(len(pos)):
         q, p = pos[b], truth[b].astype(np.float64)
         first = M.first_collisions(q, trees[b])
@@ -272,9 +280,8 @@ def evaluate(req: EvalRequest) -> EvalResult:
             for t, tree in zip(truth, trees, strict=True)
         ]
         for i, entry in enumerate(entries):
-            past = ref["past"][:, -entry.predictor.config.past_steps :]
             gen = torch.Generator().manual_seed(req.seed * 1_000_003 + s * 101 + i)
-            pos = _score_batch(entry, past, ref["panorama"], truth, trees, dt_s, req.n_samples, gen)
+            pos = _score_batch(entry, ref, trees, dt_s, req.n_samples, gen)
             if entry is show:
                 keep["pos"].append(pos.astype(np.float32))
         keep["truth"].append(truth)
@@ -340,13 +347,8 @@ def _fork_coverage(
         part = found[s : s + req.batch_size]
         batch = every.batch([row for row, _ in part])
         for i, entry in enumerate(entries):
-            past = batch["past"][:, -entry.predictor.config.past_steps :]
-            pano = batch["panorama"] if entry.predictor.config.use_panorama else None
             gen = torch.Generator().manual_seed(req.seed * 7_000_003 + s * 101 + i)
-            states, _ = entry.predictor.sample_ego(
-                past, pano, req.n_samples, entry.sampler, generator=gen
-            )
-            for (_, fw), q in zip(part, states[..., :3], strict=True):
+            for (_, fw), q in zip(part, _sample(entry, batch, req.n_samples, gen), strict=True):
                 taken, every_branch = M.branch_coverage(q, list(fw.branches), fw.taken)
                 entry.fork_taken.append(bool(taken))
                 entry.fork_all.append(bool(every_branch))

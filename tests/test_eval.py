@@ -39,6 +39,28 @@ def runs(split_dataset: Path, tmp_path_factory: pytest.TempPathFactory) -> dict[
     return out
 
 
+def sample_the_truth(monkeypatch: pytest.MonkeyPatch, dataset: Path, spec: WindowSpec,
+                     split: str) -> None:  # fmt: skip
+    """Replace every predictor's sampler by the recorded futures of the windows the
+    evaluation reads (a spy on `Windows.batch` remembers which)."""
+    w = Windows([DatasetReader(dataset)], spec, split)
+    futures = {int(f): w[i]["future"] for i, f in enumerate(w.index[:, 1])}
+    current: list[int] = []
+    real_batch = Windows.batch
+
+    def spy_batch(self, indices):
+        out = real_batch(self, indices)
+        current[:] = [int(f) for f in out["frame_index"]]
+        return out
+
+    def truth_sample(self, past, panorama, n_samples, sampler, **kw):
+        f = np.stack([futures[t] for t in current]).astype(np.float64)
+        return np.repeat(f[:, None], n_samples, axis=1), None
+
+    monkeypatch.setattr(Windows, "batch", spy_batch)
+    monkeypatch.setattr(Predictor, "sample_ego", truth_sample)
+
+
 def _eval(*args: str) -> tuple[int, str]:
     from egonav_cli.eval import main
 
@@ -107,23 +129,7 @@ def test_a_model_that_returns_the_truth_scores_zero_error(
     runs: dict[str, Path], split_dataset: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
     """The sampler replaced by the windows' true futures: zero ADE/FDE and the truth's CFS."""
-    w = Windows([DatasetReader(split_dataset)], WindowSpec(20, 20, 20.0, 5), "test")
-    futures = {int(f): w[i]["future"] for i, f in enumerate(w.index[:, 1])}
-    current: list[int] = []
-
-    real_batch = Windows.batch
-
-    def spy_batch(self, indices):  # remember which windows the evaluation reads
-        out = real_batch(self, indices)
-        current[:] = [int(f) for f in out["frame_index"]]
-        return out
-
-    def truth_sample(self, past, panorama, n_samples, sampler, **kw):
-        f = np.stack([futures[t] for t in current]).astype(np.float64)
-        return np.repeat(f[:, None], n_samples, axis=1), None
-
-    monkeypatch.setattr(Windows, "batch", spy_batch)
-    monkeypatch.setattr(Predictor, "sample_ego", truth_sample)
+    sample_the_truth(monkeypatch, split_dataset, WindowSpec(20, 20, 20.0, 5), "test")
     res = evaluate(EvalRequest((str(runs["cv"]),), (str(split_dataset),), str(tmp_path), 5,
                                n_samples=3, plots=False))  # fmt: skip
     row = res.summary["models"]["cv"]
@@ -184,22 +190,7 @@ def test_fork_coverage_is_counted_and_the_truth_covers_the_branch_taken(
     assert "At forks" in (tmp_path / "e1" / "metrics.md").read_text()
 
     # the sampler replaced by the recorded future: it follows the branch taken, every time
-    w = Windows([DatasetReader(fork_dataset)], WindowSpec(20, 100, 20.0), "train")
-    futures = {int(f): w[i]["future"] for i, f in enumerate(w.index[:, 1])}
-    current: list[int] = []
-    real_batch = Windows.batch
-
-    def spy_batch(self, indices):
-        out = real_batch(self, indices)
-        current[:] = [int(f) for f in out["frame_index"]]
-        return out
-
-    def truth_sample(self, past, panorama, n_samples, sampler, **kw):
-        f = np.stack([futures[t] for t in current]).astype(np.float64)
-        return np.repeat(f[:, None], n_samples, axis=1), None
-
-    monkeypatch.setattr(Windows, "batch", spy_batch)
-    monkeypatch.setattr(Predictor, "sample_ego", truth_sample)
+    sample_the_truth(monkeypatch, fork_dataset, WindowSpec(20, 100, 20.0), "train")
     res = evaluate(EvalRequest((str(run),), (str(fork_dataset),), str(tmp_path / "e2"),
                                n_samples=2, plots=False, split="train"))  # fmt: skip
     assert res.summary["models"]["cv"]["forks"]["covers_taken"] == 1.0
