@@ -301,6 +301,21 @@ class DiffusionConfig:
     states: `channels` (the plain mean over all of them, as the paper: the 9 state channels get
     9/73 of the weight) or `groups` (the states and the latents half each, so the trajectory is
     not drowned by the 64 latent channels; the `tiny` and `cpu` configs)."""
+    scaled_skip: bool = True
+    """x0 prediction only (ignored for the noise prediction): the noisy input reaches the
+    UNet's output layer scaled by c_skip(t) (`skip_data_std` its data scale), so the identity
+    the output starts from copies x_t where the noise is low and fades where it is high.
+    False: x_t joins at a constant learned weight that starts at the identity, right for the
+    noise prediction but, for x0, a copy of the noise at high t that the model has to
+    unlearn. True in the `tiny` and `cpu` configs."""
+    skip_data_std: float = 0.5
+    smooth_hz: float = 1.2
+    """x0 prediction only (ignored for the noise prediction): the denoiser's output keeps only
+    its DCT-II components along time up to this frequency (0: all), so every predicted future
+    is smooth by construction. 1.2 Hz (13 components over 5 s) holds the synthetic walks'
+    5 s futures to 1.6 cm on average (the 2 Hz gait bob is what goes) and, on the `cpu`
+    model, cut the samples' jitter four-fold against 2.4 Hz at the same error
+    (docs/training.md). 1.2 in the `tiny` and `cpu` configs."""
     clip_sample: bool = True
     """Clamp the predicted clean sample to [-clip_sample_range, clip_sample_range] at each
     step, as Diffusion Policy: it keeps an imperfect eps model from running away at the noisy
@@ -327,6 +342,9 @@ class DiffusionConfig:
         _one_of(self, p, "beta_schedule", BETA_SCHEDULES)
         _one_of(self, p, "prediction_type", PREDICTION_TYPES)
         _one_of(self, p, "loss_balance", LOSS_BALANCES)
+        _positive(self, p, "skip_data_std")
+        if self.smooth_hz < 0:
+            _fail(p + "smooth_hz", self.smooth_hz, "zero (off) or positive")
         _unit_interval(self, p, "cfg_drop_prob")
         if self.guidance_scale < 0:
             _fail(p + "guidance_scale", self.guidance_scale, "zero or positive")
@@ -522,6 +540,16 @@ class ModelConfig:
         return self.variant if self.variant in BASELINES else "diffusion"
 
     @property
+    def temporal_basis(self) -> int:
+        """DCT components the x0 denoiser's output keeps along time (`diffusion.smooth_hz`
+        over the future's duration); 0: all (no projection)."""
+        d = self.diffusion
+        if d.prediction_type != "sample" or d.smooth_hz <= 0:
+            return 0
+        k = math.floor(2.0 * d.smooth_hz * self.future_steps / self.rate_hz) + 1
+        return k if k < self.future_steps else 0
+
+    @property
     def target_channels(self) -> int:
         """Channels of the denoised sequence: state_dim (+ latent_dim)."""
         return self.state_dim + (self.latent_dim if self.predict_latents else 0)
@@ -565,8 +593,25 @@ class ModelConfig:
 
     @classmethod
     def from_dict(cls, data: Mapping[str, Any]) -> ModelConfig:
-        """The config saved by `to_dict` (every field present, or defaults for the missing)."""
-        return _override(cls(), data, "")
+        """The config saved by `to_dict` (every field present). A field that a saved config
+        lacks takes the value that reproduces what the config meant when it was saved (the
+        behaviour before the field existed: `SAVED_BEFORE`), else its default, so an older
+        checkpoint never runs with a newer default."""
+        filled = {k: dict(v) if isinstance(v, Mapping) else v for k, v in data.items()}
+        for dotted, value in SAVED_BEFORE.items():
+            section, name = dotted.split(".")
+            if isinstance(filled.get(section), dict):
+                filled[section].setdefault(name, value)
+        return _override(cls(), filled, "")
+
+
+SAVED_BEFORE: dict[str, Any] = {
+    "diffusion.loss_balance": "channels",
+    "diffusion.scaled_skip": False,
+    "diffusion.smooth_hz": 0.0,
+}
+"""Fields added after configs were first saved, with the value that gives the behaviour a
+saved config had before them (the plain mean loss, the constant input skip, no smoothing)."""
 
 
 def _diff(a: Mapping[str, Any], b: Mapping[str, Any], prefix: str) -> list[str]:
@@ -695,7 +740,9 @@ def _cpu() -> ModelConfig:
 def _paper() -> ModelConfig:
     return ModelConfig(
         name="paper",
-        diffusion=DiffusionConfig(prediction_type="epsilon", loss_balance="channels"),
+        diffusion=DiffusionConfig(
+            prediction_type="epsilon", loss_balance="channels", scaled_skip=False, smooth_hz=0.0
+        ),
         vae=VAEConfig(widths=(64, 128, 256, 256), batch_size=64, max_steps=100_000),
         unet=UNetConfig(
             widths=(256, 512, 1024),
@@ -743,6 +790,8 @@ def _ethucy() -> ModelConfig:
         # is a tenth of the min-max range; the default sampler is 10 DDIM steps
         diffusion=DiffusionConfig(
             prediction_type="sample",
+            scaled_skip=False,
+            smooth_hz=0.0,
             clip_sample=False,
             hybrid_ddim_steps=10,
             hybrid_ddpm_steps=0,

@@ -54,6 +54,10 @@ class TrajectoryDiffusion(nn.Module):
     def __init__(self, config: ModelConfig) -> None:
         super().__init__()
         self.config = config
+        d = config.diffusion
+        scheduler = make_noise_scheduler(d)
+        acp = scheduler.alphas_cumprod.clone().float()
+        x0 = d.prediction_type == "sample"
         self.unet = ConditionalUnet1D(
             in_channels=config.target_channels,
             horizon=config.future_steps,
@@ -62,9 +66,9 @@ class TrajectoryDiffusion(nn.Module):
             latent_dim=config.latent_dim if config.use_panorama else 0,
             config=config.unet,
             use_attention=config.use_attention,
+            input_skip=skip_scale(acp, d.skip_data_std) if x0 and d.scaled_skip else None,
+            temporal_basis=config.temporal_basis,
         )
-        scheduler = make_noise_scheduler(config.diffusion)
-        acp = scheduler.alphas_cumprod.clone().float()
         self.register_buffer("alphas_cumprod", acp, persistent=False)
         self._samplers: dict[tuple[str, int | None, int | None], Sampler] = {}
 
@@ -257,6 +261,15 @@ class TrajectoryDiffusion(nn.Module):
         """(..., F, C) -> states (..., F, S) and latents (..., F, L) (None without them)."""
         s = self.config.state_dim
         return x[..., :s], (x[..., s:] if self.config.predict_latents else None)
+
+
+def skip_scale(alphas_cumprod: Tensor, data_std: float) -> Tensor:
+    """c_skip(t) = sqrt(abar) s^2 / (abar s^2 + 1 - abar): the least-squares estimate of x_0
+    from x_t alone for data of standard deviation s (EDM's c_skip in the variance-preserving
+    form), ~1 at t = 0 and ~0 at the noisy end; (T,)."""
+    abar = alphas_cumprod.double()
+    s2 = data_std**2
+    return (abar.sqrt() * s2 / (abar * s2 + 1 - abar)).float()
 
 
 class EMA:

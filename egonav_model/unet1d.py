@@ -146,6 +146,16 @@ class _CondAttentionBlock(nn.Module):
         return x + cond[:, None, :]
 
 
+def dct_basis(length: int, components: int) -> Tensor:
+    """The first `components` orthonormal DCT-II basis vectors over `length` steps, (K, T):
+    row k is sqrt(2 / T) cos(pi k (t + 1/2) / T) (row 0 scaled to sqrt(1 / T))."""
+    t = torch.arange(length, dtype=torch.float64) + 0.5
+    k = torch.arange(components, dtype=torch.float64)[:, None]
+    basis = torch.cos(torch.pi * k * t / length) * (2.0 / length) ** 0.5
+    basis[0] /= 2.0**0.5
+    return basis.float()
+
+
 class ConditionalUnet1D(nn.Module):
     """Noise prediction eps(x_t, t | past, latent) over a (B, T, C) sequence.
 
@@ -163,6 +173,8 @@ class ConditionalUnet1D(nn.Module):
         latent_dim: int,
         config: UNetConfig,
         use_attention: bool = True,
+        input_skip: Tensor | None = None,
+        temporal_basis: int = 0,
     ) -> None:
         super().__init__()
         factor = 2 ** (config.levels - 1)
@@ -247,6 +259,25 @@ class ConditionalUnet1D(nn.Module):
             _ConvBlock(widths[0], widths[0], k, g, act),
         )
         self.out = nn.Conv1d(widths[0] + in_channels, in_channels, 1)
+        # x0 prediction: x_t joins scaled by c_skip(t) (a table over the timesteps), so that
+        # the identity it starts from copies x_t where the noise is low and fades out where it
+        # is high; without it (the noise prediction) x_t joins as it is
+        if input_skip is not None:
+            self.register_buffer("input_skip", input_skip.float().clone(), persistent=False)
+        else:
+            self.input_skip = None
+        # the output projected on the `temporal_basis` slowest DCT-II components along time
+        # (0: not): a smooth future by construction, whatever the noise the input carries
+        self.temporal_basis = temporal_basis
+        if temporal_basis:
+            if not 0 < temporal_basis <= horizon:
+                raise ShapeError(
+                    f"temporal_basis {temporal_basis} is not in 1..{horizon} (the horizon)"
+                )
+            basis = dct_basis(horizon, temporal_basis)
+            self.register_buffer("projection", basis.T @ basis, persistent=False)  # (T, T)
+        else:
+            self.projection = None
         with torch.no_grad():  # eps = x_t (right at the noisy end) plus the features' part
             # The features keep PyTorch's default initialisation: zeroing them (as before)
             # made the output exactly x_t at init, blind to the condition, and gave the whole
@@ -368,5 +399,15 @@ class ConditionalUnet1D(nn.Module):
         skips.pop()  # the deepest level's skip is the mid block's own input
         for stage, up in zip(self.up, self.upsample, strict=True):
             x = stage(torch.cat([up(x), skips.pop()], dim=1), take(self.blocks_per_level))
-        h = torch.cat([self.head(x), sample.transpose(1, 2)], dim=1)
-        return self.out(h).transpose(1, 2)
+        skip = sample
+        if self.input_skip is not None:
+            if isinstance(timestep, Tensor) and timestep.ndim:
+                scale = self.input_skip[timestep.to(self.input_skip.device)]
+                skip = sample * scale.to(sample.dtype)[:, None, None]
+            else:
+                skip = sample * self.input_skip[int(timestep)].to(sample.dtype)
+        h = torch.cat([self.head(x), skip.transpose(1, 2)], dim=1)
+        out = self.out(h).transpose(1, 2)
+        if self.projection is not None:
+            out = torch.einsum("ts,bsc->btc", self.projection.to(out.dtype), out)
+        return out

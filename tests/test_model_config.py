@@ -180,3 +180,17 @@ def test_bad_toml_files_are_refused(tmp_path: Path) -> None:
         load_config(clash)
     with pytest.raises(ConfigError, match="give one of tiny, cpu, paper, ethucy or a .toml file"):
         load_config("small")
+
+
+def test_a_saved_config_without_the_later_fields_keeps_its_old_meaning() -> None:
+    """A checkpoint saved before loss_balance, scaled_skip and smooth_hz existed must load
+    as the model it was (plain mean loss, constant skip, no smoothing), not with today's
+    defaults; a saved config that has them keeps them."""
+    data = named_config("cpu").to_dict()
+    for name in ("loss_balance", "scaled_skip", "smooth_hz"):
+        del data["diffusion"][name]
+    old = ModelConfig.from_dict(data)
+    assert old.diffusion.loss_balance == "channels" and not old.diffusion.scaled_skip
+    assert old.diffusion.smooth_hz == 0.0 and old.temporal_basis == 0
+    new = ModelConfig.from_dict(named_config("cpu").to_dict())
+    assert new == named_config("cpu") and new.temporal_basis == 13

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 from collections.abc import Iterator
 
+import numpy as np
 import pytest
 import torch
 
@@ -220,3 +221,58 @@ def test_the_loss_weighs_states_and_latents_as_configured(balance: str) -> None:
     per_state = 3.0 - 0.5  # Smooth L1 (beta 1) of an error of 3
     expected = per_state * (9 / 73 if balance == "channels" else 0.5)
     assert float(loss) == pytest.approx(expected, rel=1e-4)
+
+
+def test_the_dct_basis_is_scipys_orthonormal_dct() -> None:
+    from scipy.fft import dct
+
+    from egonav_model.unet1d import dct_basis
+
+    basis = dct_basis(100, 25).double()
+    ref = dct(np.eye(100), norm="ortho", axis=0)[:25]  # row k: the k-th DCT-II basis vector
+    np.testing.assert_allclose(basis.numpy(), ref, atol=1e-6)
+    torch.testing.assert_close(basis @ basis.T, torch.eye(25, dtype=torch.float64), atol=1e-6,
+                               rtol=0)  # fmt: skip
+
+
+def test_the_x0_model_skips_its_input_by_c_skip_and_smooths_its_output() -> None:
+    """With the features' part of the output layer zeroed, the x0 UNet returns
+    P (c_skip(t) x_t): its input scaled by c_skip (about 1 at t = 0, about 0 at t = 999)
+    and projected on the slow DCT components. A skip without the scale, or no
+    projection, gives other numbers."""
+    from egonav_model.diffusion import skip_scale
+    from egonav_model.unet1d import dct_basis
+
+    cfg = named_config("tiny")
+    assert cfg.diffusion.prediction_type == "sample" and cfg.temporal_basis == 13
+    model = TrajectoryDiffusion(cfg).eval()
+    unet = model.unet
+    with torch.no_grad():
+        unet.out.weight[:, : unet.out.weight.shape[1] - cfg.target_channels].zero_()
+    c = skip_scale(model.alphas_cumprod, cfg.diffusion.skip_data_std)
+    assert abs(float(c[0]) - 1.0) < 2e-3 and float(c[-1]) < 1e-3
+    assert bool((c[1:] <= c[:-1]).all())  # fades with the noise
+    x, past, latent = inputs(cfg, b=2)
+    basis = dct_basis(100, 13)
+    project = basis.T @ basis
+    with torch.no_grad():
+        for t in (0, 300, 999):
+            out = unet(x, torch.tensor([t, t]), past, latent)
+            want = torch.einsum("ts,bsc->btc", project, c[t] * x)
+            torch.testing.assert_close(out, want, atol=1e-5, rtol=1e-4)
+            # smooth: nothing of the output lies outside the 13 slow components
+            torch.testing.assert_close(torch.einsum("ts,bsc->btc", project, out), out,
+                                       atol=1e-5, rtol=1e-4)  # fmt: skip
+
+
+def test_the_smoothing_band_sets_the_components_and_the_noise_model_has_none() -> None:
+    cfg = named_config("cpu")
+    assert cfg.temporal_basis == 13  # 1.2 Hz over 5 s: floor(2 x 1.2 x 5) + 1
+    short = cfg.override({"past_steps": 20, "future_steps": 20})
+    assert short.temporal_basis == 3  # 1 s
+    assert cfg.override({"diffusion": {"smooth_hz": 0.0}}).temporal_basis == 0
+    eps = named_config("paper")
+    assert eps.temporal_basis == 0 and not eps.diffusion.scaled_skip
+    model = TrajectoryDiffusion(model_config("traj_only", named_config("tiny").override(
+        {"diffusion": {"prediction_type": "epsilon"}})))  # fmt: skip
+    assert model.unet.projection is None and model.unet.input_skip is None

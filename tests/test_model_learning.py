@@ -202,3 +202,61 @@ def test_trained_prediction_depends_on_the_condition(trained: Trained) -> None:
         assert wrong > 2 * right
         if t == 500:  # at t = 200 x_t alone already tells the 8 windows apart fairly well
             assert null > 1.5 * right
+
+
+def _fit(cfg: ModelConfig, steps: int) -> tuple[TrajectoryDiffusion, Normalizer, Tensor]:
+    """The model of `cfg` trained on the 8 walks for `steps` steps; returns its EMA copy,
+    the normaliser and the normalised pasts."""
+    past_m, future_m = walks()
+    norm = Normalizer.fit(np.concatenate([past_m, future_m], 1), "minmax")
+    past = torch.tensor(norm.normalize(past_m), dtype=torch.float32)
+    future = torch.tensor(norm.normalize(future_m), dtype=torch.float32)
+    torch.manual_seed(0)
+    model = TrajectoryDiffusion(cfg)
+    opt = torch.optim.AdamW(model.parameters(), lr=cfg.train.lr, weight_decay=0.0)
+    ema = EMA(model, cfg.train.ema_decay)
+    gen = torch.Generator().manual_seed(0)
+    batch_past, batch_future = past.repeat(REPEAT, 1, 1), future.repeat(REPEAT, 1, 1)
+    for _ in range(steps):
+        loss = model.loss(batch_future, batch_past, generator=gen)
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+        ema.update(model)
+    out = ema.module
+    assert isinstance(out, TrajectoryDiffusion)
+    return out, norm, past
+
+
+@pytest.mark.slow
+def test_the_x0_model_memorises_windows_smoothly(threads: None) -> None:
+    """The CPU configs' objective (x0, scaled input skip, smoothed output: 3 components over
+    these 1 s futures): after 1000 steps (two thirds of the noise model's budget) the hybrid
+    and DDIM samples of the memorised windows lie within 10 cm of their futures (measured
+    5.3 and 7.9 cm) and are about as smooth as the walks. The same x0 model with the plain
+    input skip and no smoothing, at the same budget, is jagged: the noise of x_t reaches its
+    output."""
+    base = named_config("tiny").override({"past_steps": PAST, "future_steps": FUTURE})
+    cfg = model_config("traj_only", base)
+    assert cfg.diffusion.prediction_type == "sample" and 0 < cfg.temporal_basis < FUTURE
+    plain = cfg.override({"diffusion": {"scaled_skip": False, "smooth_hz": 0.0}})
+    _, future_m = walks()
+    truth_jerk = float(np.linalg.norm(np.diff(future_m[..., :3], 2, axis=1), axis=-1).mean())
+    errors, jerks = {}, {}
+    for name, c in (("x0", cfg), ("plain", plain)):
+        model, norm, past = _fit(c, 1000)
+        gen = torch.Generator().manual_seed(0)
+        for sampler in ("hybrid", "ddim"):
+            s = model.sample(past, None, n_samples=4, sampler=sampler, generator=gen)
+            errors[name, sampler] = position_error_m(norm, s, future_m)
+            pos = norm.denormalize(s.numpy())[..., :3]
+            jerks[name, sampler] = float(np.linalg.norm(np.diff(pos, 2, axis=2), axis=-1).mean())
+    print(
+        {f"{k[0]}/{k[1]}": f"{100 * v:.1f} cm" for k, v in errors.items()},
+        {f"{k[0]}/{k[1]}": f"{1000 * v:.1f} mm" for k, v in jerks.items()},
+        f"truth {1000 * truth_jerk:.1f} mm",
+    )
+    for sampler in ("hybrid", "ddim"):
+        assert errors["x0", sampler] < 0.10
+        assert jerks["x0", sampler] < 2 * truth_jerk
+        assert jerks["plain", sampler] > 2 * jerks["x0", sampler]
