@@ -115,7 +115,9 @@ def open_recording(path: str | Path, *, threaded_hash: bool = True) -> Recording
 def discover_sources(paths: Iterable[str | Path]) -> tuple[list[Path], list[tuple[Path, str]]]:
     """Recordings under the given paths: each path is a recording, or a folder searched for them.
 
-    Returns (recordings sorted by path, [(path, reason)] for given paths that are neither).
+    Returns (recordings sorted by path, [(path, reason)] for what cannot be read: given paths
+    that are no recording, and files met in a folder's search that are named like one (`.bag`,
+    `.mcap`, `.db3`) but cannot be read as one, each with why and what to do).
     """
     found: list[Path] = []
     bad: list[tuple[Path, str]] = []
@@ -126,10 +128,11 @@ def discover_sources(paths: Iterable[str | Path]) -> tuple[list[Path], list[tupl
         elif detect_format(p) is not None:
             found.append(p)
         elif p.is_dir():
-            inside = _search(p)
-            if inside:
-                found.extend(inside)
-            else:
+            unreadable: list[tuple[Path, str]] = []
+            inside = _search(p, unreadable)
+            found.extend(inside)
+            bad.extend(unreadable)
+            if not inside and not unreadable:
                 bad.append(
                     (p, f"folder {str(p)!r} holds no supported recording. Supported: {SUPPORTED}")
                 )
@@ -145,16 +148,56 @@ def discover_sources(paths: Iterable[str | Path]) -> tuple[list[Path], list[tupl
     return unique, bad
 
 
-def _search(folder: Path) -> list[Path]:
+def _search(folder: Path, unreadable: list[tuple[Path, str]]) -> list[Path]:
+    """The recordings under `folder`; files named like a recording that are none go to
+    `unreadable` with the reason."""
     out: list[Path] = []
-    for child in sorted(folder.iterdir()):
+    try:
+        children = sorted(folder.iterdir())
+    except OSError as exc:
+        unreadable.append((folder, f"folder {str(folder)!r} cannot be listed: {exc}"))
+        return out
+    for child in children:
         if child.name.startswith("."):
             continue
         try:
             if detect_format(child) is not None:
                 out.append(child)
             elif child.is_dir():
-                out.extend(_search(child))
-        except OSError:
-            continue
+                out.extend(_search(child, unreadable))
+            elif (why := _not_a_recording(child)) is not None:
+                unreadable.append((child, why))
+        except OSError as exc:
+            unreadable.append((child, f"{str(child)!r} cannot be read: {exc}"))
     return out
+
+
+def _not_a_recording(path: Path) -> str | None:
+    """Why a file named like a recording cannot be read as one; None for other files (notes,
+    images, ...), which a folder may hold beside its recordings."""
+    name = path.name.lower()
+    if name.endswith((".bag", ".bag.active")):
+        kind, fix = "a ROS 1 bag", "it may be damaged beyond its first bytes, or no bag at all"
+    elif name.endswith(".mcap"):
+        kind, fix = "an MCAP file", "it may be damaged beyond its first bytes, or no MCAP at all"
+    elif name.endswith(".db3"):
+        return (
+            f"{str(path)!r} is a ROS 2 bag's sqlite3 file without the metadata.yaml of its bag "
+            "folder beside it; ingest the bag folder it came from, or write its metadata.yaml "
+            "with `ros2 bag reindex FOLDER`"
+        )
+    else:
+        return None
+    with path.open("rb") as fh:
+        head = fh.read(16)
+    if not head:
+        return f"{str(path)!r} is named like {kind} but is empty (0 bytes)"
+    if name.endswith((".bag", ".bag.active")) and head.startswith(b"#ROSBAG V1.2"):
+        return (
+            f"{str(path)!r} is a ROS 1 bag of format 1.2, which is not supported; bags of "
+            "format 1.2 need `rosbag reindex`/`rosbag fix` first"
+        )
+    return (
+        f"{str(path)!r} is named like {kind} but does not start like one (its first bytes: "
+        f"{head[:13]!r}); {fix}"
+    )

@@ -3,9 +3,10 @@
 from __future__ import annotations
 
 import hashlib
+import heapq
 import queue
 import threading
-from collections.abc import Collection, Hashable, Iterable, Iterator
+from collections.abc import Callable, Collection, Hashable, Iterable, Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from types import TracebackType
@@ -34,9 +35,11 @@ class Recording(Protocol):
     def messages(
         self, topics: Collection[str] | None = None, peek: Collection[str] = ()
     ) -> Iterator[RawMessage]:
-        """Messages of `topics` (all if None) in file order. For topics in `peek` a reader may
-        give only the first few KiB of each payload (enough for headers): big images are
-        then not decompressed on this pass."""
+        """Messages of `topics` (all if None) in log-time order, whatever order the file keeps
+        them in (within a bounded window where the file indexes no times: see
+        `ReorderWindow`). For topics in `peek` a reader may give only the first few KiB of
+        each payload (enough for headers): big images are then not decompressed on this
+        pass."""
         ...
 
     def fetch(self, locators: Iterable[Hashable]) -> Iterator[RawMessage]: ...
@@ -74,6 +77,110 @@ class RecordingExtras:
     multi_track: bool = False
     pose_only: bool = False
     """The format never has images (track and trajectory files)."""
+
+
+@dataclass(frozen=True, slots=True)
+class ChunkSpan:
+    """One chunk of a file: its record's byte offset and its messages' log times (ns, both
+    inclusive), as the file's index or a scan over it gives them."""
+
+    offset: int
+    start_ns: int
+    end_ns: int
+
+
+def chunks_in_time_order(spans: Sequence[ChunkSpan]) -> bool:
+    """Whether reading the chunks in file order, each chunk's messages sorted, meets every
+    message in time order: no chunk starts before one earlier in the file ends."""
+    newest: int | None = None
+    for span in sorted(spans, key=lambda s: s.offset):
+        if newest is not None and span.start_ns < newest:
+            return False
+        newest = span.end_ns if newest is None else max(newest, span.end_ns)
+    return True
+
+
+def merge_chunks(
+    spans: Sequence[ChunkSpan], load: Callable[[ChunkSpan], list[RawMessage]]
+) -> Iterator[RawMessage]:
+    """The messages of the chunks, in log-time order (ties by chunk, then as loaded).
+
+    Chunks are loaded in the order of their start times, and a message goes on as soon as no
+    chunk still to load can hold an earlier one: only the chunks whose time spans overlap the
+    present are held, whatever the file's order (a chunk spanning the whole recording holds
+    its own messages, not the file's)."""
+    heap: list[tuple[int, int, int, RawMessage]] = []
+    for rank, span in enumerate(sorted(spans, key=lambda s: (s.start_ns, s.offset))):
+        while heap and heap[0][0] <= span.start_ns:
+            yield heapq.heappop(heap)[3]
+        for i, msg in enumerate(load(span)):
+            heapq.heappush(heap, (msg.log_time_ns, rank, i, msg))
+    while heap:
+        yield heapq.heappop(heap)[3]
+
+
+def by_log_time(messages: list[RawMessage]) -> list[RawMessage]:
+    """The messages sorted by log time, ties in the order given (a no-op on sorted input)."""
+    messages.sort(key=_log_time)
+    return messages
+
+
+def _log_time(msg: RawMessage) -> int:
+    return msg.log_time_ns
+
+
+REORDER_WINDOW_NS = 2_000_000_000
+REORDER_MAX_BYTES = 128 << 20
+
+
+class ReorderWindow:
+    """Messages of a file that has no index of their times, put in time order within a
+    bounded window: a message is held until one `window_ns` newer arrives, or until the held
+    payloads pass `max_bytes` (then the oldest goes). A message that arrives behind one
+    already let go is passed on late and counted in `late`."""
+
+    def __init__(
+        self, window_ns: int = REORDER_WINDOW_NS, max_bytes: int = REORDER_MAX_BYTES
+    ) -> None:
+        self.window_ns, self.max_bytes = window_ns, max_bytes
+        self._heap: list[tuple[int, int, RawMessage]] = []
+        self._count = 0
+        self._bytes = 0
+        self._newest: int | None = None
+        self._released: int | None = None
+        self.late = 0
+
+    def push(self, msg: RawMessage) -> Iterator[RawMessage]:
+        """Take one message; give back those that are now safe to pass on, oldest first."""
+        t = msg.log_time_ns
+        heapq.heappush(self._heap, (t, self._count, msg))
+        self._count += 1
+        self._bytes += _payload_size(msg)
+        self._newest = t if self._newest is None else max(self._newest, t)
+        horizon = self._newest - self.window_ns
+        while self._heap and (self._heap[0][0] <= horizon or self._bytes > self.max_bytes):
+            yield self._pop()
+
+    def drain(self) -> Iterator[RawMessage]:
+        """Every message still held, oldest first."""
+        while self._heap:
+            yield self._pop()
+
+    def _pop(self) -> RawMessage:
+        t, _k, msg = heapq.heappop(self._heap)
+        self._bytes -= _payload_size(msg)
+        if self._released is not None and t < self._released:
+            self.late += 1
+        else:
+            self._released = t
+        return msg
+
+
+def _payload_size(msg: RawMessage) -> int:
+    try:
+        return len(msg.data)
+    except TypeError:
+        return 0
 
 
 class RecordingBase:
@@ -188,6 +295,17 @@ class HashingFile:
 
     def seek(self, offset: int, whence: int = 0) -> int:
         return self._fh.seek(offset, whence)
+
+    def goto(self, offset: int, read_through: int = 8 << 20) -> None:
+        """Move to `offset`. Where it lies a little past the hashed part, the bytes in between
+        are read (and hashed) first: a file read slightly out of order is then still hashed
+        in one pass, and not read again for its digest."""
+        if 0 <= offset - self._upto <= read_through:
+            self._fh.seek(self._upto)
+            while self._upto < offset:
+                if not self.read(min(offset - self._upto, 1 << 20)):
+                    break
+        self._fh.seek(offset)
 
     def tell(self) -> int:
         return self._fh.tell()

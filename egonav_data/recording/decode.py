@@ -2,7 +2,8 @@
 
 Small messages go through rosbags' typestores (ROS 1 and ROS 2). Images are parsed by hand: the
 header alone for every image (to learn when it was taken, without copying the pixels), the
-pixels only for the few images a keyframe keeps.
+pixels only for the few images a keyframe keeps. Foxglove schemas (protobuf or JSON, see
+`foxglove.py`) are decoded by their codec and read through the same functions.
 """
 
 from __future__ import annotations
@@ -18,6 +19,8 @@ from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 
 from ..errors import DecodeError
 from ..types import CameraIntrinsics, RawMessage
+from . import foxglove as fg
+from .foxglove import EncodedMessage
 from .native import NativeCameraInfo, NativeImage, NativePose
 
 IMAGE = "sensor_msgs/msg/Image"
@@ -31,8 +34,20 @@ TRANSFORM = "geometry_msgs/msg/Transform"
 TF = "tf2_msgs/msg/TFMessage"
 JOINT_STATE = "sensor_msgs/msg/JointState"
 FLOAT32 = "std_msgs/msg/Float32"
-POSE_TYPES = (ODOMETRY, POSE_STAMPED, POSE_COV, TRANSFORM_STAMPED, "egonav/msg/Pose")
-IMAGE_TYPES = (IMAGE, COMPRESSED, "egonav/msg/ImageFile")
+POSE_TYPES = (
+    ODOMETRY,
+    POSE_STAMPED,
+    POSE_COV,
+    TRANSFORM_STAMPED,
+    "egonav/msg/Pose",
+    fg.POSE_IN_FRAME,
+    fg.ODOMETRY,
+)
+IMAGE_TYPES = (IMAGE, COMPRESSED, "egonav/msg/ImageFile", fg.RAW_IMAGE, fg.COMPRESSED_IMAGE)
+COMPRESSED_TYPES = (COMPRESSED, fg.COMPRESSED_IMAGE)
+CAMERA_INFO_TYPES = (CAMERA_INFO, fg.CAMERA_CALIBRATION)
+TF_TYPES = (TF, fg.FRAME_TRANSFORM, fg.FRAME_TRANSFORMS)
+"""Streams of named parent -> child transforms (a tf tree)."""
 
 COLOR_ENCODINGS = ("rgb8", "bgr8", "rgba8", "bgra8", "mono8", "8UC3", "8UC1")
 DEPTH_ENCODINGS = ("16UC1", "mono16", "32FC1")
@@ -66,8 +81,14 @@ class Deserializer:
                 return
 
     def __call__(self, msg: RawMessage) -> Any:
-        """The message as a rosbags dataclass (or the native payload)."""
+        """The message as a rosbags dataclass, a protobuf message or JSON object (Foxglove),
+        or the native payload."""
         if msg.encoding == "native":
+            if isinstance(msg.data, EncodedMessage):
+                try:
+                    return msg.data.decode()
+                except DecodeError as exc:
+                    raise DecodeError(f"{msg.topic!r}: {exc}") from None
             return msg.data
         self._ensure(msg.msgtype, msg.encoding)
         try:
@@ -161,6 +182,15 @@ def decode_pose(de: Deserializer, msg: RawMessage, time_source: str) -> PoseSamp
         p, q = m.position_m, m.orientation_xyzw
         return PoseSample(msg.log_time_ns, (p[0], p[1], p[2]), (q[0], q[1], q[2], q[3]))
     mt = msg.msgtype
+    if mt in (fg.POSE_IN_FRAME, fg.ODOMETRY):
+        pose = fg.field(m, "pose")
+        return PoseSample(
+            message_time(msg, fg.stamp_ns(m), time_source),
+            fg.vector3(fg.field(pose, "position")),
+            fg.quaternion(fg.field(pose, "orientation")),
+            str(fg.field(m, "frame_id", "")),
+            str(fg.field(m, "body_frame_id", "")),
+        )
     if mt == ODOMETRY:
         pose, child = m.pose.pose, m.child_frame_id
         pos, rot = _xyz(pose.position), _xyzw(pose.orientation)
@@ -182,6 +212,18 @@ def decode_transforms(de: Deserializer, msg: RawMessage, time_source: str) -> li
     m = de(msg)
     if msg.msgtype == TRANSFORM:
         return [PoseSample(msg.log_time_ns, _xyz(m.translation), _xyzw(m.rotation))]
+    if msg.msgtype in (fg.FRAME_TRANSFORM, fg.FRAME_TRANSFORMS):
+        edges = fg.field(m, "transforms", []) if msg.msgtype == fg.FRAME_TRANSFORMS else [m]
+        return [
+            PoseSample(
+                message_time(msg, fg.stamp_ns(e), time_source),
+                fg.vector3(fg.field(e, "translation")),
+                fg.quaternion(fg.field(e, "rotation")),
+                str(fg.field(e, "parent_frame_id", "")),
+                str(fg.field(e, "child_frame_id", "")),
+            )
+            for e in edges
+        ]
     out = []
     for tr in m.transforms:
         t = message_time(msg, stamp_ns(tr.header), time_source)
@@ -201,8 +243,14 @@ def decode_camera_info(de: Deserializer, msg: RawMessage) -> CameraIntrinsics:
     m = de(msg)
     if isinstance(m, NativeCameraInfo):
         return m.intrinsics
-    k = np.asarray(getattr(m, "k", None) if hasattr(m, "k") else m.K, dtype=np.float64)
-    d = np.asarray(getattr(m, "d", None) if hasattr(m, "d") else m.D, dtype=np.float64)
+    if msg.msgtype == fg.CAMERA_CALIBRATION:
+        k = np.asarray(list(fg.field(m, "K", [])), dtype=np.float64)
+        d = np.asarray(list(fg.field(m, "D", [])), dtype=np.float64)
+        width, height = int(fg.field(m, "width", 0)), int(fg.field(m, "height", 0))
+    else:
+        k = np.asarray(getattr(m, "k", None) if hasattr(m, "k") else m.K, dtype=np.float64)
+        d = np.asarray(getattr(m, "d", None) if hasattr(m, "d") else m.D, dtype=np.float64)
+        width, height = int(m.width), int(m.height)
     if k.shape != (9,) or k[0] <= 0 or k[4] <= 0:
         raise DecodeError(f"camera_info on {msg.topic!r} has no valid K matrix: {k.tolist()}")
     return CameraIntrinsics(
@@ -210,8 +258,8 @@ def decode_camera_info(de: Deserializer, msg: RawMessage) -> CameraIntrinsics:
         float(k[4]),
         float(k[2]),
         float(k[5]),
-        int(m.width),
-        int(m.height),
+        width,
+        height,
         tuple(float(v) for v in d),
     )
 
@@ -251,6 +299,8 @@ def _parse_image(
 
     With `header_only` the payload may be cut after the header (a peeked message) and the
     pixel bytes returned are whatever is there."""
+    if isinstance(msg.data, EncodedMessage):
+        return _parse_foxglove_image(msg, header_only)
     buf = memoryview(msg.data)
     compressed = msg.msgtype == COMPRESSED
     try:
@@ -298,9 +348,36 @@ def _parse_image(
     return ImageHeader(sec * 1_000_000_000 + nsec, frame_id, enc, False, h, w), step, big, pixels
 
 
+def _parse_foxglove_image(
+    msg: RawMessage, header_only: bool
+) -> tuple[ImageHeader, int, bool, memoryview]:
+    """A foxglove.RawImage (little-endian rows of `step` bytes) or CompressedImage."""
+    try:
+        m = msg.data.decode()
+    except DecodeError as exc:
+        raise DecodeError(f"malformed image message on {msg.topic!r}: {exc}") from None
+    t, frame_id = fg.stamp_ns(m), str(fg.field(m, "frame_id", ""))
+    pixels = memoryview(fg.payload(m))
+    if msg.msgtype == fg.COMPRESSED_IMAGE:
+        return ImageHeader(t, frame_id, str(fg.field(m, "format", "")), True), 0, False, pixels
+    h, w = int(fg.field(m, "height", 0)), int(fg.field(m, "width", 0))
+    step = int(fg.field(m, "step", 0))
+    if not header_only and (len(pixels) < step * h or step < w):
+        raise DecodeError(
+            f"image on {msg.topic!r} is cut short: {len(pixels)} bytes for {h} rows of {step}"
+        )
+    hdr = ImageHeader(t, frame_id, str(fg.field(m, "encoding", "")), False, h, w)
+    return hdr, step, False, pixels
+
+
+def _image_file(msg: RawMessage) -> NativeImage | None:
+    """The image file of a folder format's message; None for a message with a payload."""
+    return msg.data if isinstance(msg.data, NativeImage) else None
+
+
 def image_header(msg: RawMessage) -> ImageHeader:
-    if msg.encoding == "native":
-        img: NativeImage = msg.data
+    img = _image_file(msg)
+    if img is not None:
         return ImageHeader(msg.log_time_ns, "", img.path.suffix.lstrip("."), True)
     return _parse_image(msg, header_only=True)[0]
 
@@ -336,10 +413,11 @@ def _imdecode(data: bytes | memoryview, flags: int, topic: str) -> NDArray[Any]:
 
 def decode_color(msg: RawMessage) -> NDArray[np.uint8]:
     """(H, W, 3) uint8 RGB."""
-    if msg.encoding == "native":
-        bgr = cv2.imread(str(msg.data.path), cv2.IMREAD_COLOR)
+    file = _image_file(msg)
+    if file is not None:
+        bgr = cv2.imread(str(file.path), cv2.IMREAD_COLOR)
         if bgr is None:
-            raise DecodeError(f"image file {msg.data.path} cannot be read")
+            raise DecodeError(f"image file {file.path} cannot be read")
         return np.ascontiguousarray(bgr[:, :, ::-1])
     hdr, step, big, px = _parse_image(msg)
     if hdr.compressed:
@@ -358,8 +436,8 @@ def decode_color(msg: RawMessage) -> NDArray[np.uint8]:
 
 def decode_depth(msg: RawMessage, unit_m: float) -> NDArray[np.float32]:
     """(H, W) float32 depth in metres, 0 where invalid. `unit_m` scales 16-bit depth."""
-    if msg.encoding == "native":
-        img: NativeImage = msg.data
+    img = _image_file(msg)
+    if img is not None:
         raw = cv2.imread(str(img.path), cv2.IMREAD_UNCHANGED)
         if raw is None:
             raise DecodeError(f"depth file {img.path} cannot be read")
@@ -396,10 +474,11 @@ def decode_depth(msg: RawMessage, unit_m: float) -> NDArray[np.float32]:
 
 def decode_labels(msg: RawMessage) -> NDArray[np.uint8]:
     """(H, W) uint8 class ids from a mono8 semantic image."""
-    if msg.encoding == "native":
-        lab = cv2.imread(str(msg.data.path), cv2.IMREAD_UNCHANGED)
+    file = _image_file(msg)
+    if file is not None:
+        lab = cv2.imread(str(file.path), cv2.IMREAD_UNCHANGED)
         if lab is None or lab.ndim != 2:
-            raise DecodeError(f"semantic file {msg.data.path} is not a single-channel image")
+            raise DecodeError(f"semantic file {file.path} is not a single-channel image")
         return lab.astype(np.uint8)
     hdr, step, big, px = _parse_image(msg)
     if hdr.compressed:

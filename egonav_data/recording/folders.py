@@ -148,11 +148,17 @@ def _sniff_columns(path: Path) -> int:
 
 
 class TumTrajectoryRecording(_ListRecording):
-    """A TUM trajectory file: `timestamp tx ty tz qx qy qz qw` per line (s, m), read as T_W_B."""
+    """A TUM trajectory file: `timestamp tx ty tz qx qy qz qw` per line (s, m).
+
+    The format holds camera poses T_W_C in the optical frame (x right, y down, z forward), as
+    the TUM RGB-D ground truth and the SLAM systems that write it: each is turned into the
+    body's T_W_B (x forward, y left, z up) of a body carrying the camera looking straight
+    ahead, as the folder formats do. `camera_poses=False` reads a file of body poses as they
+    are. TUM RGB-D's world is its motion-capture frame, Z up (the default world_up)."""
 
     format = "tum-trajectory"
 
-    def __init__(self, path: Path, camera_poses: bool = False) -> None:
+    def __init__(self, path: Path, camera_poses: bool = True) -> None:
         super().__init__(path)
         rows = _read_rows(path, 8)
         self._msgs = self._poses(rows, camera_poses)
@@ -160,11 +166,14 @@ class TumTrajectoryRecording(_ListRecording):
 
     @staticmethod
     def _poses(rows: NDArray[np.float64], camera_poses: bool) -> list[RawMessage]:
+        """Native pose messages of the rows; camera poses turned into the body's (T_W_B =
+        T_W_C R_C_B), a non-finite or zero quaternion left for ingest to drop and count."""
         msgs = []
+        r_c_b = Rotation.from_matrix(R_B_C.T)
         for i, r in enumerate(rows):
             q = r[4:8]
             if camera_poses and np.all(np.isfinite(q)) and np.linalg.norm(q) > 0:
-                q = (Rotation.from_quat(q) * Rotation.from_matrix(R_B_C.T)).as_quat()
+                q = (Rotation.from_quat(q) * r_c_b).as_quat()
             pose = NativePose(r[1:4].copy(), q)
             msgs.append(_native("/pose", POSE_TYPE, round(r[0] * 1e9), pose, ("pose", i)))
         return msgs

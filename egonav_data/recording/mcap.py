@@ -1,8 +1,15 @@
-"""MCAP files (ROS 2 CDR or ROS 1 messages), read record by record.
+"""MCAP files (ROS 2 CDR, ROS 1, and Foxglove protobuf or JSON messages), read record by record.
 
-A sequential scan rather than the summary-driven reader, so that a file cut short (a recorder
+A scan of our own rather than the summary-driven reader, so that a file cut short (a recorder
 killed mid-write) still yields every message before the cut, and so that each message comes
 with the offset of its chunk: `fetch` later decompresses only the chunks it needs.
+
+MCAP does not require messages in time order. Messages come out in log-time order all the
+same: each chunk's messages are sorted, and where the chunks' time spans (from the chunk
+indexes, or from a scan where the file has none) overlap or lie out of file order, the chunks
+are read in the order of their start times and their messages merged. Messages outside
+chunks (a file written without chunking, which indexes no times) pass through a bounded
+reorder window.
 """
 
 from __future__ import annotations
@@ -19,7 +26,17 @@ import zstandard
 
 from ..errors import RecordingError
 from ..types import MessageEncoding, RawMessage, TopicInfo
-from .base import HashingFile, ScanningRecording, normalize_msgtype
+from .base import (
+    ChunkSpan,
+    HashingFile,
+    ReorderWindow,
+    ScanningRecording,
+    by_log_time,
+    chunks_in_time_order,
+    merge_chunks,
+    normalize_msgtype,
+)
+from .foxglove import READABLE_ENCODINGS, EncodedMessage, SchemaCodec, codec_for
 
 MAGIC = b"\x89MCAP0\r\n"
 OP_HEADER, OP_FOOTER, OP_SCHEMA, OP_CHANNEL, OP_MESSAGE, OP_CHUNK = (
@@ -30,12 +47,14 @@ OP_HEADER, OP_FOOTER, OP_SCHEMA, OP_CHANNEL, OP_MESSAGE, OP_CHUNK = (
     0x05,
     0x06,
 )
-OP_STATISTICS, OP_DATA_END = 0x0B, 0x0F
+OP_CHUNK_INDEX, OP_STATISTICS, OP_DATA_END = 0x08, 0x0B, 0x0F
 _U8_U64 = struct.Struct("<BQ")
 _MSG_HEAD = struct.Struct("<HIQQ")  # channel_id, sequence, log_time, publish_time
 _CHUNK_HEAD = struct.Struct("<QQQI")  # start, end, uncompressed size, crc
 _ENCODINGS: dict[str, MessageEncoding] = {"cdr": "cdr", "ros1": "ros1"}
 _MAX_RECORD = 1 << 34  # a length beyond 16 GiB is corruption, not data
+_Record = tuple[int, int, int, memoryview | bytes, int, int]
+"""(op, chunk_offset or -1, record_offset, buffer, start, end) of one record."""
 PEEK_BYTES = 4096
 """How much of a peeked message's payload `messages(peek=...)` gives: enough for any header."""
 
@@ -96,14 +115,31 @@ class _ChunkStream:
 
 
 class _Channel:
-    __slots__ = ("encoding", "msgtype", "topic")
+    """encoding: cdr or ros1, else None; codec: for protobuf and JSON channels (their messages
+    go on as `native` EncodedMessage payloads); neither: a channel we cannot read."""
 
-    def __init__(self, topic: str, msgtype: str, encoding: MessageEncoding | None) -> None:
-        self.topic, self.msgtype, self.encoding = topic, msgtype, encoding
+    __slots__ = ("codec", "encoding", "message_encoding", "msgtype", "schema_id", "topic")
+
+    def __init__(
+        self,
+        topic: str,
+        msgtype: str,
+        encoding: MessageEncoding | None,
+        codec: SchemaCodec | None,
+        message_encoding: str,
+        schema_id: int,
+    ) -> None:
+        self.topic, self.msgtype, self.encoding, self.codec = topic, msgtype, encoding, codec
+        self.message_encoding, self.schema_id = message_encoding, schema_id
+
+    @property
+    def readable(self) -> bool:
+        return self.encoding is not None or self.codec is not None
 
 
 class McapRecording(ScanningRecording):
-    """One `.mcap` file. Schemas named `pkg/msg/Type` (ROS 2) or `pkg/Type` (ROS 1)."""
+    """One `.mcap` file. Schemas named `pkg/msg/Type` (ROS 2) or `pkg/Type` (ROS 1), and
+    Foxglove schemas (`foxglove.PoseInFrame`, ...) in protobuf or JSON."""
 
     format = "mcap"
 
@@ -115,11 +151,18 @@ class McapRecording(ScanningRecording):
         if self._fh.read(8) != MAGIC:
             self._fh.close()
             raise RecordingError(f"{path} is not an MCAP file (bad magic bytes)")
-        self._schemas: dict[int, tuple[str, str]] = {}
+        self._schemas: dict[int, tuple[str, str, bytes]] = {}
         self._defs: dict[str, str] = {}
         self._channels: dict[int, _Channel] = {}
         self._topics: list[TopicInfo] | None = None
         self._zstd = zstandard.ZstdDecompressor()
+        self._spans: list[ChunkSpan] | None = None
+        """The chunks' time spans: from the chunk indexes, else from the scan for topics."""
+        self._loose = False
+        """Whether messages lie outside chunks (their times are indexed nowhere)."""
+        self._message_count: int | None = None
+        """All messages of the file, where its statistics say."""
+        self._bad_chunks = 0
 
     def close(self) -> None:
         self._fh.close()
@@ -133,17 +176,24 @@ class McapRecording(ScanningRecording):
             (sid,) = struct.unpack_from("<H", buf, off)
             name, o = _string(buf, off + 2)
             enc, o = _string(buf, o)
-            self._schemas[sid] = (name, enc)
             (n,) = struct.unpack_from("<I", buf, o)
+            data = bytes(buf[o + 4 : o + 4 + n])
+            self._schemas[sid] = (name, enc, data if enc not in ("ros2msg", "ros1msg") else b"")
             if enc in ("ros2msg", "ros1msg"):
-                text = bytes(buf[o + 4 : o + 4 + n]).decode("utf-8", "replace")
-                self._defs[normalize_msgtype(name)] = text
+                self._defs[normalize_msgtype(name)] = data.decode("utf-8", "replace")
         elif op == OP_CHANNEL:
             cid, sid = struct.unpack_from("<HH", buf, off)
+            prev = self._channels.get(cid)
+            if prev is not None and prev.schema_id == sid and (prev.msgtype or sid == 0):
+                return  # the same channel again (in the summary, in a later chunk)
             topic, o = _string(buf, off + 4)
             menc, _ = _string(buf, o)
-            name, _senc = self._schemas.get(sid, ("", ""))
-            self._channels[cid] = _Channel(topic, normalize_msgtype(name), _ENCODINGS.get(menc))
+            name, senc, data = self._schemas.get(sid, ("", "", b""))
+            encoding = _ENCODINGS.get(menc)
+            codec = None if encoding is not None else codec_for(menc, name, senc, data)
+            self._channels[cid] = _Channel(
+                topic, normalize_msgtype(name), encoding, codec, menc, sid
+            )
 
     def _decompress(self, compression: str, data: memoryview, size: int) -> bytes:
         if compression == "":
@@ -167,9 +217,7 @@ class McapRecording(ScanningRecording):
             raise ValueError("its CRC does not match its content")
         return records, 0
 
-    def _scan(
-        self, lazy: Callable[[int], bool] | None = None
-    ) -> Iterator[tuple[int, int, int, memoryview | bytes, int, int]]:
+    def _scan(self, lazy: Callable[[int], bool] | None = None) -> Iterator[_Record]:
         """Every record, chunks opened: (op, chunk_offset, record_offset, buffer, start, end).
 
         chunk_offset is -1 for records outside chunks. Stops with a warning at a cut or at
@@ -177,6 +225,11 @@ class McapRecording(ScanningRecording):
         which only the first PEEK_BYTES of payload are wanted: compressed chunks are then
         decompressed as a stream, and not at all past such a message that ends the chunk.
         """
+        for batch in self._batches(lazy):
+            yield from batch
+
+    def _batches(self, lazy: Callable[[int], bool] | None = None) -> Iterator[list[_Record]]:
+        """The records of `_scan` in file order: a chunk's all at once, others one by one."""
         fh, pos = self._fh, 8
         fh.seek(pos)
         while True:
@@ -192,27 +245,46 @@ class McapRecording(ScanningRecording):
                 self._cut(pos)
                 return
             if op == OP_CHUNK:
-                content = fh.read(length)
-                try:
-                    stream = self._chunk_stream(content) if lazy is not None else None
-                    if stream is None or lazy is None:
-                        records, _ = self._chunk_records(content)
-                        yield from self._inner(records, pos)
-                    else:
-                        # whole chunks or nothing: a chunk that breaks off midway is left out
-                        yield from list(self._inner_lazy(stream, pos, lazy))
-                except RecordingError:
-                    raise
-                except Exception as exc:
-                    self.warn(f"{self.path}: chunk at byte {pos} is corrupt ({exc}); skipped it")
+                batch = self._open_chunk(fh.read(length), pos, lazy)
+                if batch is not None:
+                    yield batch
             elif op in (OP_SCHEMA, OP_CHANNEL, OP_MESSAGE):
                 content = fh.read(length)
-                yield op, -1, pos, content, 0, length
+                yield [(op, -1, pos, content, 0, length)]
             elif op in (OP_DATA_END, OP_FOOTER):
                 return
             else:
                 fh.read(length)  # read, not seek: the file hashes itself as it is read
             pos += 9 + length
+
+    def _open_chunk(
+        self, content: bytes, pos: int, lazy: Callable[[int], bool] | None
+    ) -> list[_Record] | None:
+        """A chunk record's records; None (with a warning) for a chunk that cannot be read."""
+        try:
+            stream = self._chunk_stream(content) if lazy is not None else None
+            if stream is None or lazy is None:
+                records, _ = self._chunk_records(content)
+                return list(self._inner(records, pos))
+            # whole chunks or nothing: a chunk that breaks off midway is left out
+            return list(self._inner_lazy(stream, pos, lazy))
+        except RecordingError:
+            raise
+        except Exception as exc:
+            self._bad_chunks += 1
+            self.warn(f"{self.path}: chunk at byte {pos} is corrupt ({exc}); skipped it")
+            return None
+
+    def _chunk_at(self, span: ChunkSpan, lazy: Callable[[int], bool] | None) -> list[_Record]:
+        """The records of the chunk an index names, read from where it lies."""
+        fh, pos = self._fh, span.offset
+        fh.goto(pos)
+        head = fh.read(9)
+        op, length = _U8_U64.unpack(head) if len(head) == 9 else (0, 0)
+        if op != OP_CHUNK or length > _MAX_RECORD or pos + 9 + length > self._size:
+            self.warn(f"{self.path}: the index names a chunk at byte {pos}, but none is there")
+            return []
+        return self._open_chunk(fh.read(length), pos, lazy) or []
 
     def _inner(
         self, records: bytes, chunk_pos: int
@@ -292,13 +364,18 @@ class McapRecording(ScanningRecording):
         fh.seek(summary_start)
         summary = fh.read(size - 8 - 9 - 20 - summary_start)
         counts: dict[int, int] = {}
+        spans: list[ChunkSpan] = []
         has_stats = False
         o = 0
         while o + 9 <= len(summary):
             op, length = _U8_U64.unpack_from(summary, o)
             self._register(op, summary, o + 9)
-            if op == OP_STATISTICS:
+            if op == OP_CHUNK_INDEX:
+                start, end, offset = struct.unpack_from("<QQQ", summary, o + 9)
+                spans.append(ChunkSpan(offset, start, end))
+            elif op == OP_STATISTICS:
                 has_stats = True
+                (self._message_count,) = struct.unpack_from("<Q", summary, o + 9)
                 base = o + 9 + 8 + 2 + 4 * 4 + 16
                 (maplen,) = struct.unpack_from("<I", summary, base)
                 p = base + 4
@@ -307,54 +384,151 @@ class McapRecording(ScanningRecording):
                     counts[cid] = cnt
                     p += 10
             o += 9 + length
-        if not self._channels or any(ch.msgtype == "" for ch in self._channels.values()):
+        if not self._channels or any(
+            ch.schema_id != 0 and ch.schema_id not in self._schemas
+            for ch in self._channels.values()
+        ):
             return None  # a summary without its schemas (they are optional): scan instead
+        # without chunk indexes the chunks' times are known nowhere: read as the file lies
+        self._spans, self._loose = (spans, False) if spans else (None, True)
         return self._topic_list(counts, complete=has_stats)
 
     def _topics_by_scan(self) -> list[TopicInfo]:
         counts: dict[int, int] = defaultdict(int)
-        for op, _c, _r, buf, start, _end in self._scan():
-            if op == OP_MESSAGE:
-                counts[struct.unpack_from("<H", buf, start)[0]] += 1
-            else:
-                self._register(op, buf, start)
+        spans: list[ChunkSpan] = []
+        self._loose = False
+        for batch in self._batches():
+            first, last = None, None
+            for op, chunk_pos, _r, buf, start, _end in batch:
+                if op != OP_MESSAGE:
+                    self._register(op, buf, start)
+                    continue
+                cid, _seq, t, _pub = _MSG_HEAD.unpack_from(buf, start)
+                counts[cid] += 1
+                if chunk_pos < 0:
+                    self._loose = True
+                first = t if first is None else min(first, t)
+                last = t if last is None else max(last, t)
+            if batch and batch[0][1] >= 0 and first is not None and last is not None:
+                spans.append(ChunkSpan(batch[0][1], first, last))
+        self._spans = spans
+        self._message_count = sum(counts.values())
         return self._topic_list(counts, complete=True)
 
     def _topic_list(self, counts: dict[int, int], complete: bool) -> list[TopicInfo]:
-        """Topics with message counts; `complete`: a channel not counted has none."""
+        """Topics with message counts; `complete`: a channel not counted has none.
+
+        A channel in an encoding we cannot read is left out of the list and named in a
+        warning with its message count. Protobuf and JSON topics are `native`: their
+        payloads reach the decoder as `EncodedMessage` objects."""
         seen: dict[str, TopicInfo] = {}
         for cid, ch in sorted(self._channels.items()):
             n = counts.get(cid, 0 if complete else None)
+            if not ch.readable:
+                self._unreadable(ch, n)
+                continue
             prev = seen.get(ch.topic)
             if prev is not None and prev.count is not None and n is not None:
                 n += prev.count
             seen[ch.topic] = TopicInfo(ch.topic, ch.msgtype, ch.encoding or "native", n)
         return list(seen.values())
 
+    def _unreadable(self, ch: _Channel, count: int | None) -> None:
+        name, senc, _ = self._schemas.get(ch.schema_id, ("", "", b""))
+        schema = f"schema {name!r} ({senc})" if name else "no schema"
+        msgs = "an unknown number of messages" if count is None else f"{count} message(s)"
+        how = (
+            "a protobuf channel needs its schema as a protobuf FileDescriptorSet"
+            if ch.message_encoding == "protobuf"
+            else "convert it to one of those to use it"
+        )
+        self.warn(
+            f"{self.path}: topic {ch.topic!r} ({msgs}, {schema}) has message encoding "
+            f"{ch.message_encoding!r}, which cannot be read (readable: cdr, ros1, "
+            f"{', '.join(READABLE_ENCODINGS)}); it is left out: {how}"
+        )
+
     def messages(
         self, topics: Collection[str] | None = None, peek: Collection[str] = ()
     ) -> Iterator[RawMessage]:
+        self.topics()  # the channels, and where the file indexes them the chunks' times
         wanted = None if topics is None else set(topics)
         peeked = set(peek)
         channels = self._channels
 
         def lazy(cid: int) -> bool:
+            """Protobuf and JSON payloads are never cut: their headers need the whole."""
             ch = channels.get(cid)
             return ch is not None and (
-                ch.topic in peeked or (wanted is not None and ch.topic not in wanted)
+                (ch.topic in peeked and ch.codec is None)
+                or (wanted is not None and ch.topic not in wanted)
             )
 
-        for op, chunk_pos, rec_off, buf, start, end in self._scan(lazy if peeked else None):
+        use = lazy if peeked else None
+        if self._spans is None or self._loose:
+            yield from self._through_window(use, wanted)
+        elif chunks_in_time_order(self._spans):
+            for batch in self._batches(use):
+                yield from by_log_time(self._batch_messages(batch, wanted))
+        else:
+            seen = 0
+
+            def load(span: ChunkSpan) -> list[RawMessage]:
+                nonlocal seen
+                records = self._chunk_at(span, use)
+                seen += sum(1 for r in records if r[0] == OP_MESSAGE)
+                return self._batch_messages(records, wanted)
+
+            yield from merge_chunks(self._spans, load)
+            missing = (self._message_count or 0) - seen
+            if missing > 0 and not self._bad_chunks:
+                self.warn(
+                    f"{self.path}: {missing} message(s) lie outside the chunks its index "
+                    "names and were not read"
+                )
+
+    def _through_window(
+        self, lazy: Callable[[int], bool] | None, wanted: set[str] | None
+    ) -> Iterator[RawMessage]:
+        """A file whose times are indexed nowhere: read as it lies, through a reorder window."""
+        window = ReorderWindow()
+        for batch in self._batches(lazy):
+            for msg in by_log_time(self._batch_messages(batch, wanted)):
+                yield from window.push(msg)
+        yield from window.drain()
+        if window.late:
+            self.warn(
+                f"{self.path}: {window.late} message(s) lie more than "
+                f"{window.window_ns / 1e9:g} s out of time order in a file that indexes no "
+                "message times; they were read late. Rewrite it (messages "
+                "in chunks with chunk indexes, as the mcap writers do by default) to have "
+                "them in order"
+            )
+
+    def _batch_messages(self, batch: list[_Record], wanted: set[str] | None) -> list[RawMessage]:
+        """The wanted messages of a batch of records (the others registered)."""
+        out: list[RawMessage] = []
+        for op, chunk_pos, rec_off, buf, start, end in batch:
             if op != OP_MESSAGE:
                 self._register(op, buf, start)
                 continue
             cid, _seq, log_time, _pub = _MSG_HEAD.unpack_from(buf, start)
             ch = self._channels.get(cid)
-            if ch is None or ch.encoding is None or (wanted is not None and ch.topic not in wanted):
+            if ch is None or not ch.readable or (wanted is not None and ch.topic not in wanted):
                 continue
-            loc = (chunk_pos, rec_off) if chunk_pos >= 0 else (-1, rec_off)
             data = buf[start + _MSG_HEAD.size : end]
-            yield RawMessage(ch.topic, ch.msgtype, log_time, data, ch.encoding, loc)
+            out.append(self._raw(ch, log_time, data, (chunk_pos, rec_off)))
+        return out
+
+    @staticmethod
+    def _raw(
+        ch: _Channel, log_time: int, data: memoryview | bytes, loc: tuple[int, int]
+    ) -> RawMessage:
+        if ch.codec is not None:
+            return RawMessage(
+                ch.topic, ch.msgtype, log_time, EncodedMessage(data, ch.codec), "native", loc
+            )
+        return RawMessage(ch.topic, ch.msgtype, log_time, data, ch.encoding or "native", loc)
 
     def fetch(self, locators: Iterable[Hashable]) -> Iterator[RawMessage]:
         by_chunk: dict[int, list[int]] = defaultdict(list)
@@ -389,6 +563,6 @@ class McapRecording(ScanningRecording):
         self, buf: memoryview | bytes, start: int, end: int, loc: tuple[int, int]
     ) -> RawMessage:
         cid, _seq, log_time, _pub = _MSG_HEAD.unpack_from(buf, start)
-        ch = self._channels[cid]
-        data = memoryview(buf)[start + _MSG_HEAD.size : end]
-        return RawMessage(ch.topic, ch.msgtype, log_time, data, ch.encoding or "native", loc)
+        return self._raw(
+            self._channels[cid], log_time, memoryview(buf)[start + _MSG_HEAD.size : end], loc
+        )

@@ -8,10 +8,11 @@ from dataclasses import dataclass, field
 from ..config import IngestConfig
 from ..errors import RoleError
 from ..types import TopicInfo
+from . import foxglove as fg
 from .base import RecordingExtras
 from .decode import (
-    CAMERA_INFO,
-    COMPRESSED,
+    CAMERA_INFO_TYPES,
+    COMPRESSED_TYPES,
     FLOAT32,
     IMAGE_TYPES,
     JOINT_STATE,
@@ -20,12 +21,21 @@ from .decode import (
     POSE_STAMPED,
     POSE_TYPES,
     TF,
+    TF_TYPES,
     TRANSFORM,
     TRANSFORM_STAMPED,
 )
 from .native import INFO_TYPE
 
-POSE_PREFERENCE = (ODOMETRY, "egonav/msg/Pose", POSE_STAMPED, POSE_COV, TRANSFORM_STAMPED)
+POSE_PREFERENCE = (
+    ODOMETRY,
+    "egonav/msg/Pose",
+    POSE_STAMPED,
+    POSE_COV,
+    TRANSFORM_STAMPED,
+    fg.ODOMETRY,
+    fg.POSE_IN_FRAME,
+)
 
 
 @dataclass(frozen=True)
@@ -67,7 +77,7 @@ class Roles:
 
 def describe_topics(topics: list[TopicInfo], limit: int = 25) -> str:
     """The topics, those of pose, image and camera types first, at most `limit` of them."""
-    useful = (*POSE_TYPES, *IMAGE_TYPES, CAMERA_INFO, INFO_TYPE, TF, JOINT_STATE)
+    useful = (*POSE_TYPES, *IMAGE_TYPES, *CAMERA_INFO_TYPES, INFO_TYPE, *TF_TYPES, JOINT_STATE)
     ordered = sorted(topics, key=lambda t: t.msgtype not in useful)
     items = [f"{t.name} [{t.msgtype}]" for t in ordered]
     more = f", ... and {len(items) - limit} more of other types" if len(items) > limit else ""
@@ -90,7 +100,7 @@ def _pick_image(
 ) -> str | None:
     if not cands:
         return None
-    raw = [t for t in cands if t.msgtype != COMPRESSED] or cands
+    raw = [t for t in cands if t.msgtype not in COMPRESSED_TYPES] or cands
     for word in prefer:
         hit = [t for t in raw if word in _name(t)]
         if hit:
@@ -116,6 +126,25 @@ def _info_for(image: str | None, infos: list[TopicInfo]) -> str | None:
     return best.name
 
 
+def _tf_topics(topics: list[TopicInfo]) -> tuple[str | None, str | None]:
+    """The tf and tf_static topics: ROS TFMessage topics named `tf` and `tf_static`; failing
+    those, Foxglove FrameTransform(s) topics (named as their writer chose): one with `static`
+    in its name is tf_static, one without is tf (the first by name where there are more)."""
+    tf = next((t.name for t in topics if t.msgtype == TF and t.name.strip("/") == "tf"), None)
+    tf_static = next(
+        (t.name for t in topics if t.msgtype == TF and t.name.strip("/") == "tf_static"), None
+    )
+    fox = sorted(
+        (t for t in topics if t.msgtype in (fg.FRAME_TRANSFORM, fg.FRAME_TRANSFORMS)),
+        key=lambda t: t.name,
+    )
+    if tf is None:
+        tf = next((t.name for t in fox if "static" not in _name(t)), None)
+    if tf_static is None:
+        tf_static = next((t.name for t in fox if "static" in _name(t)), None)
+    return tf, tf_static
+
+
 def resolve_roles(
     topics: list[TopicInfo], config: IngestConfig, extras: RecordingExtras, path: str
 ) -> Roles:
@@ -129,23 +158,20 @@ def resolve_roles(
                 f"Topics found: {describe_topics(topics)}"
             )
     images = [t for t in topics if t.msgtype in IMAGE_TYPES]
-    infos = [t for t in topics if t.msgtype in (CAMERA_INFO, INFO_TYPE)]
-    tf = next((t.name for t in topics if t.msgtype == TF and t.name.strip("/") == "tf"), None)
-    tf_static = next(
-        (t.name for t in topics if t.msgtype == TF and t.name.strip("/") == "tf_static"), None
-    )
+    infos = [t for t in topics if t.msgtype in (*CAMERA_INFO_TYPES, INFO_TYPE)]
+    tf, tf_static = _tf_topics(topics)
 
     # pose
     pose_topic = config.topics.get("pose")
     pose_from_tf = False
     if pose_topic is not None:
         mt = by_name[pose_topic].msgtype
-        if mt == TF:
+        if mt in TF_TYPES:
             pose_from_tf = True
         elif mt not in POSE_TYPES:
             raise RoleError(
                 f"--topic pose={pose_topic}: its type {mt} is not a pose type; "
-                f"supported: {', '.join((*POSE_TYPES, TF))}"
+                f"supported: {', '.join((*POSE_TYPES, *TF_TYPES))}"
             )
         pose_tracks: tuple[str, ...] = (pose_topic,)
     elif extras.multi_track:
@@ -233,7 +259,8 @@ def require_roles(roles: Roles, config: IngestConfig, topics: list[TopicInfo], p
             "pose",
             f"no pose topic found in {path} (nav_msgs/Odometry, "
             "geometry_msgs/PoseStamped, PoseWithCovarianceStamped, "
-            "TransformStamped, or /tf)",
+            "TransformStamped, /tf, foxglove.PoseInFrame, foxglove.Odometry, or "
+            "foxglove.FrameTransform)",
             topics,
             "or pass --static-pose for a camera that stood still",
         )

@@ -1,7 +1,13 @@
 """ROS 1 bags (format 2.0), librealsense rs-record bags included, read record by record.
 
-Like the MCAP reader, a sequential scan: a bag whose recorder died (no index at the end) still
+Like the MCAP reader, a scan of our own: a bag whose recorder died (no index at the end) still
 gives every message before the cut, and `fetch` re-opens only the chunks it needs.
+
+Messages come out in time order whatever order the bag keeps them in (a writer may write them
+as they arrive): each chunk's messages are sorted, and where the chunks' time spans (from the
+index's chunk infos, or from the scan for topics where the bag has no index) overlap or lie
+out of file order, the chunks are read in the order of their start times and their messages
+merged.
 """
 
 from __future__ import annotations
@@ -17,12 +23,23 @@ import lz4.frame
 
 from ..errors import RecordingError
 from ..types import RawMessage, TopicInfo
-from .base import HashingFile, ScanningRecording, normalize_msgtype
+from .base import (
+    ChunkSpan,
+    HashingFile,
+    ReorderWindow,
+    ScanningRecording,
+    by_log_time,
+    chunks_in_time_order,
+    merge_chunks,
+    normalize_msgtype,
+)
 
 MAGIC = b"#ROSBAG V2.0\n"
 OP_MSG, OP_BAG_HEADER, OP_INDEX, OP_CHUNK, OP_CHUNK_INFO, OP_CONNECTION = 2, 3, 4, 5, 6, 7
 _U32 = struct.Struct("<I")
 _MAX_RECORD = 1 << 32
+_Record = tuple[int, int, int, dict[str, memoryview | bytes], memoryview]
+"""(op, chunk_pos or -1, record_offset, header, data) of one record."""
 
 
 def _fields(buf: memoryview | bytes, start: int, end: int) -> dict[str, memoryview | bytes]:
@@ -39,6 +56,12 @@ def _fields(buf: memoryview | bytes, start: int, end: int) -> dict[str, memoryvi
             raise ValueError("header field without '='")
         out[bytes(field[:eq]).decode()] = field[eq + 1 :]
     return out
+
+
+def _time(field: memoryview | bytes) -> int:
+    """A bag `time` field (sec, nsec) in ns."""
+    sec, nsec = struct.unpack("<II", bytes(field))
+    return int(sec) * 1_000_000_000 + int(nsec)
 
 
 def _pair(loc: Hashable) -> tuple[int, int]:
@@ -66,6 +89,10 @@ class Ros1BagRecording(ScanningRecording):
         self._conns: dict[int, tuple[str, str]] = {}
         self._defs: dict[str, str] = {}
         self._topics: list[TopicInfo] | None = None
+        self._spans: list[ChunkSpan] | None = None
+        """The chunks' time spans: from the index's chunk infos, else from the topics scan."""
+        self._loose = False
+        """Whether messages lie outside chunks (no writer does that; read then as they lie)."""
 
     def close(self) -> None:
         self._fh.close()
@@ -109,8 +136,13 @@ class Ros1BagRecording(ScanningRecording):
             return lz4.frame.decompress(data)
         raise RecordingError(f"bag chunk compression {kind!r} is not supported (none, bz2, lz4)")
 
-    def _scan(self) -> Iterator[tuple[int, int, int, dict[str, memoryview | bytes], memoryview]]:
+    def _scan(self) -> Iterator[_Record]:
         """Every record, chunks opened: (op, chunk_pos, record_offset, header, data)."""
+        for batch in self._batches():
+            yield from batch
+
+    def _batches(self) -> Iterator[list[_Record]]:
+        """The records of `_scan` in file order: a chunk's all at once, others one by one."""
         pos = len(MAGIC)
         while pos < self._size:
             try:
@@ -127,16 +159,38 @@ class Ros1BagRecording(ScanningRecording):
                 return
             size = 8 + sum(4 + len(k) + 1 + len(v) for k, v in h.items()) + len(data)
             if op == OP_CHUNK:
-                try:
-                    inner = self._decompress(h, data)
-                    yield from self._inner(inner, pos)
-                except RecordingError:
-                    raise
-                except Exception as exc:
-                    self.warn(f"{self.path}: chunk at byte {pos} is corrupt ({exc})")
+                batch = self._open_chunk(h, data, pos)
+                if batch is not None:
+                    yield batch
             elif op in (OP_CONNECTION, OP_MSG):
-                yield op, -1, pos, h, memoryview(data)
+                yield [(op, -1, pos, h, memoryview(data))]
             pos += size
+
+    def _open_chunk(
+        self, h: dict[str, memoryview | bytes], data: bytes, pos: int
+    ) -> list[_Record] | None:
+        """A chunk record's records; None (with a warning) for a chunk that cannot be read."""
+        try:
+            return list(self._inner(self._decompress(h, data), pos))
+        except RecordingError:
+            raise
+        except Exception as exc:
+            self.warn(f"{self.path}: chunk at byte {pos} is corrupt ({exc})")
+            return None
+
+    def _chunk_at(self, span: ChunkSpan) -> list[_Record]:
+        """The records of the chunk the index names, read from where it lies."""
+        self._fh.goto(span.offset)
+        try:
+            rec = self._read_record(span.offset)
+        except (ValueError, struct.error):
+            rec = None
+        if rec is None or bytes(rec[0].get("op", b"\0"))[0] != OP_CHUNK:
+            self.warn(
+                f"{self.path}: the index names a chunk at byte {span.offset}, but none is there"
+            )
+            return []
+        return self._open_chunk(rec[0], rec[1], span.offset) or []
 
     def _inner(
         self, buf: bytes, chunk_pos: int
@@ -168,6 +222,8 @@ class Ros1BagRecording(ScanningRecording):
         if index_pos == 0 or index_pos >= self._size:
             return None
         counts: dict[int, int] = defaultdict(int)
+        spans: list[ChunkSpan] = []
+        bad_info = False
         pos = index_pos
         while pos < self._size:
             rec = self._read_record(pos)
@@ -181,16 +237,35 @@ class Ros1BagRecording(ScanningRecording):
                 for i in range(0, len(data), 8):
                     conn, cnt = struct.unpack_from("<II", data, i)
                     counts[conn] += cnt
+                try:
+                    (chunk_pos,) = struct.unpack("<Q", bytes(h["chunk_pos"]))
+                    start, end = _time(h["start_time"]), _time(h["end_time"])
+                    spans.append(ChunkSpan(chunk_pos, start, end))
+                except (KeyError, struct.error):
+                    bad_info = True
             pos += 8 + sum(4 + len(k) + 1 + len(v) for k, v in h.items()) + len(data)
-        return self._topic_list(counts) if self._conns else None
+        if not self._conns:
+            return None
+        # chunk infos without their times: the chunks' order is known nowhere
+        self._spans, self._loose = (None, True) if bad_info else (spans, False)
+        return self._topic_list(counts)
 
     def _topics_by_scan(self) -> list[TopicInfo]:
         counts: dict[int, int] = defaultdict(int)
-        for op, _c, _r, h, data in self._scan():
-            if op == OP_CONNECTION:
-                self._register(h, data)
-            else:
+        spans: list[ChunkSpan] = []
+        self._loose = False
+        for batch in self._batches():
+            times = []
+            for op, chunk_pos, _r, h, data in batch:
+                if op == OP_CONNECTION:
+                    self._register(h, data)
+                    continue
                 counts[_U32.unpack(bytes(h["conn"]))[0]] += 1
+                times.append(_time(h["time"]))
+                self._loose = self._loose or chunk_pos < 0
+            if batch and batch[0][1] >= 0 and times:
+                spans.append(ChunkSpan(batch[0][1], min(times), max(times)))
+        self._spans = spans
         return self._topic_list(counts)
 
     def _topic_list(self, counts: dict[int, int]) -> list[TopicInfo]:
@@ -204,14 +279,39 @@ class Ros1BagRecording(ScanningRecording):
     def messages(
         self, topics: Collection[str] | None = None, peek: Collection[str] = ()
     ) -> Iterator[RawMessage]:
+        self.topics()  # the connections, and the chunks' time spans
         wanted = None if topics is None else set(topics)
-        for op, chunk_pos, rec_off, h, data in self._scan():
+        if self._spans is None or self._loose:
+            window = ReorderWindow()
+            for batch in self._batches():
+                for msg in by_log_time(self._batch_messages(batch, wanted)):
+                    yield from window.push(msg)
+            yield from window.drain()
+            if window.late:
+                self.warn(
+                    f"{self.path}: {window.late} message(s) lie more than "
+                    f"{window.window_ns / 1e9:g} s out of time order where the bag gives no "
+                    "chunk times; they were read late. `rosbag reindex` rebuilds its index"
+                )
+        elif chunks_in_time_order(self._spans):
+            for batch in self._batches():
+                yield from by_log_time(self._batch_messages(batch, wanted))
+        else:
+            yield from merge_chunks(
+                self._spans, lambda span: self._batch_messages(self._chunk_at(span), wanted)
+            )
+
+    def _batch_messages(self, batch: list[_Record], wanted: set[str] | None) -> list[RawMessage]:
+        """The wanted messages of a batch of records (connections registered)."""
+        out: list[RawMessage] = []
+        for op, chunk_pos, rec_off, h, data in batch:
             if op == OP_CONNECTION:
                 self._register(h, data)
                 continue
             msg = self._message(h, data, (chunk_pos, rec_off), wanted)
             if msg is not None:
-                yield msg
+                out.append(msg)
+        return out
 
     def _message(
         self,
@@ -224,8 +324,7 @@ class Ros1BagRecording(ScanningRecording):
         info = self._conns.get(conn)
         if info is None or (wanted is not None and info[0] not in wanted):
             return None
-        sec, nsec = struct.unpack("<II", bytes(h["time"]))
-        return RawMessage(info[0], info[1], sec * 1_000_000_000 + nsec, data, "ros1", loc)
+        return RawMessage(info[0], info[1], _time(h["time"]), data, "ros1", loc)
 
     def fetch(self, locators: Iterable[Hashable]) -> Iterator[RawMessage]:
         by_chunk: dict[int, list[int]] = defaultdict(list)

@@ -218,7 +218,13 @@ class RecordingWriter:
             self._bag2 = Bag2Writer(self._tmp, version=8, storage_plugin=StoragePlugin.SQLITE3)
             self._bag2.open()
 
-    def add(self, topic: str, msgtype: str, t_ns: int, msg: Any) -> None:
+    def add(
+        self, topic: str, msgtype: str, t_ns: int, msg: Any, log_time_ns: int | None = None
+    ) -> None:
+        """Write one message at log time `t_ns`, or at `log_time_ns` where given (a message
+        whose header stamp is not when it was logged)."""
+        if log_time_ns is not None:
+            t_ns = log_time_ns
         data = self.msgs.serialize(msg, msgtype)
         if self.format == "mcap":
             if topic not in self._conns:

@@ -21,7 +21,9 @@ def clean_track(
     reorder_window_ns: int,
     drops: DropCounts,
 ) -> PoseTrack:
-    """Arrival-ordered pose samples to a clean, time-ordered track.
+    """Pose samples in the order the reader gives them (log-time order: readers put messages
+    stored out of order back in time order) to a clean track, ordered by `t_ns`, which is
+    the header stamp by default and may still run backwards where the log time does not.
 
     Drops (and counts in `drops`): non-finite or zero quaternions; a sample more than
     `reorder_window_ns` ahead of the median of its ten neighbours (a stamp from the future,
