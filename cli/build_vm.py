@@ -37,7 +37,7 @@ from .common import EXIT_FAILED, handle_errors
     "--device",
     default="cpu",
     show_default=True,
-    help="Where the model runs: cpu, cuda, cuda:1, ...",
+    help="Where the model of --segmenter torchscript or onnx runs: cpu, cuda, cuda:1, ...",
 )
 @click.option(
     "--voxel",
@@ -95,7 +95,10 @@ def main(
     quiet: bool,
 ) -> None:
     """Label every keyframe of DATASET with the 8 classes and write a (5, 180, 360) panorama
-    for every 20 Hz frame into DATASET/vm/ (SPEC §3.4). Exit 1 when any recording failed."""
+    for every 20 Hz frame into DATASET/vm/ (layout and classes: docs/vm.md). Recordings
+    without keyframes (pose only) have nothing to build and are counted apart. Exit 0 when
+    every recording is done, skipped or has nothing to build, 1 when any failed, 130 when
+    interrupted (re-run to finish)."""
     report = build_vm(
         dataset,
         VmConfig(
@@ -116,7 +119,7 @@ def main(
         from egonav_data.pipeline.preview import write_previews
 
         for r in report.recordings:
-            if r.status != "failed":
+            if r.status in ("done", "skipped"):
                 files = write_previews(dataset, r.recording_id, preview, dataset / "previews")
                 click.echo(f"preview: {', '.join(str(f) for f in files)}")
     if not report.ok:

@@ -1,19 +1,26 @@
-"""What every command shares: one-line errors and the exit codes of SPEC §7."""
+"""What every command shares: one-line errors, the exit codes (0 done, 1 a failed job, 2 a bad
+invocation, 130 interrupted; docs/ingest.md), and how a command stops on Ctrl-C or SIGTERM."""
 
 from __future__ import annotations
 
+import contextlib
 import functools
+import signal
 import sys
-from collections.abc import Callable
+import threading
+from collections.abc import Callable, Iterator
+from types import FrameType
 from typing import Any, TypeVar
 
 import click
 
 from egonav_data.errors import ConfigError, DatasetError, EgonavDataError
-from egonav_model.errors import CheckpointError, EgonavModelError, ShapeError
-from egonav_model.errors import ConfigError as ModelConfigError
 
 EXIT_OK, EXIT_FAILED, EXIT_USAGE = 0, 1, 2
+EXIT_INTERRUPTED = 130
+"""128 + SIGINT, what a shell reports for Ctrl-C; also after SIGTERM (Slurm's stop)."""
+RESUME_HINT = "interrupted; re-run the same command to finish (finished work is kept)"
+STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM)
 F = TypeVar("F", bound=Callable[..., Any])
 
 
@@ -22,22 +29,77 @@ def fail(message: str, code: int = EXIT_FAILED) -> None:
     sys.exit(code)
 
 
+class _Interrupted(KeyboardInterrupt):
+    """What a stop signal raises in a command."""
+
+
+@contextlib.contextmanager
+def stop_on_signals() -> Iterator[None]:
+    """While a command runs, SIGINT (Ctrl-C) and SIGTERM (a scheduler's stop, `kill`) raise
+    KeyboardInterrupt, once: the command unwinds (atomic writes remove their temporaries,
+    worker processes are stopped) and later signals cannot cut that short. One that Python
+    swallowed on its way (raised in a finalizer) is raised again a moment later. Outside the
+    main thread (where no handler can be installed) it changes nothing."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    taken: list[int] = []
+    main = threading.get_ident()
+
+    def interrupt(signum: int, frame: FrameType | None) -> None:
+        if not taken:
+            taken.append(signum)
+            raise _Interrupted(signal.Signals(signum).name)
+
+    unraisable = sys.unraisablehook
+
+    def rearm(u: Any) -> None:
+        if not isinstance(u.exc_value, _Interrupted):
+            unraisable(u)
+            return
+        signum = taken.pop() if taken else signal.SIGINT
+        threading.Timer(0.01, signal.pthread_kill, (main, signum)).start()
+
+    previous = {s: signal.signal(s, interrupt) for s in STOP_SIGNALS}
+    sys.unraisablehook = rearm
+    try:
+        yield
+    finally:
+        sys.unraisablehook = unraisable
+        for s, handler in previous.items():
+            signal.signal(s, handler)
+
+
+def _usage_errors() -> tuple[type[BaseException], ...]:
+    """Errors of a bad invocation (exit 2). The model package's count only where it was
+    imported (it brings torch: a data command neither loads it nor pays its exit)."""
+    model = sys.modules.get("egonav_model.errors")
+    if model is None:
+        return (ConfigError, DatasetError)
+    return (ConfigError, DatasetError, model.ConfigError, model.CheckpointError, model.ShapeError)
+
+
+def _job_errors() -> tuple[type[BaseException], ...]:
+    """Errors of a failed job (exit 1)."""
+    model = sys.modules.get("egonav_model.errors")
+    return (EgonavDataError,) if model is None else (EgonavDataError, model.EgonavModelError)
+
+
 def handle_errors(fn: F) -> F:
-    """Library errors become one line on stderr and an exit code, never a traceback."""
+    """Library errors become one line on stderr and an exit code, never a traceback; an
+    interrupt (Ctrl-C, SIGTERM) becomes the resume hint and exit 130."""
 
     @functools.wraps(fn)
     def wrapper(*args: Any, **kwargs: Any) -> Any:
         try:
-            return fn(*args, **kwargs)
-        except (ConfigError, DatasetError, ModelConfigError, CheckpointError, ShapeError) as exc:
+            with stop_on_signals():
+                return fn(*args, **kwargs)
+        except _usage_errors() as exc:
             fail(str(exc), EXIT_USAGE)
-        except (EgonavDataError, EgonavModelError) as exc:
+        except _job_errors() as exc:
             fail(str(exc), EXIT_FAILED)
         except KeyboardInterrupt:
-            fail(
-                "interrupted; re-run the same command to finish (finished work is kept)",
-                EXIT_FAILED,
-            )
+            fail(RESUME_HINT, EXIT_INTERRUPTED)
         return None
 
     return wrapper  # type: ignore[return-value]

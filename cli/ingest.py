@@ -11,7 +11,7 @@ import click
 from egonav_data.config import WORLD_UP_AXES, IngestConfig
 from egonav_data.pipeline.ingest import ingest
 
-from .common import EXIT_FAILED, handle_errors, parse_topics
+from .common import EXIT_FAILED, EXIT_USAGE, fail, handle_errors, parse_topics
 
 
 @click.command(context_settings={"help_option_names": ["-h", "--help"]})
@@ -40,7 +40,7 @@ from .common import EXIT_FAILED, handle_errors, parse_topics
 @click.option(
     "--world-up",
     type=click.Choice([*WORLD_UP_AXES, "x", "y", "z"]),
-    help="Axis of the pose source's world that points up, e.g. -y for 7-Scenes/TUM.",
+    help="Axis of the pose source's world that points up, e.g. -y for 7-Scenes (TUM is +z).",
 )
 @click.option(
     "--workers",
@@ -75,7 +75,8 @@ from .common import EXIT_FAILED, handle_errors, parse_topics
 @click.option(
     "--verify-checksums",
     is_flag=True,
-    help="Check every MCAP chunk's CRC (decompresses all images; slower).",
+    help="Check every MCAP chunk's CRC (decompresses all images; slower). A check only: "
+    "recordings already done are skipped (--force checks them again).",
 )
 @click.option(
     "--report",
@@ -105,8 +106,18 @@ def main(
 
     Reads MCAP, ROS 1 bags (rs-record too), ROS 2 bag folders, TUM RGB-D and 7-Scenes folders,
     TUM trajectories and ETH/UCY tracks. Recordings already ingested with the same source and
-    config are skipped. Exit 0 when every recording is done, 1 when any failed.
+    config are skipped. Exit 0 when every recording is done, 1 when any failed, 2 on a bad
+    invocation (a source that does not exist, among others: nothing is written), 130 when
+    interrupted (Ctrl-C, SIGTERM; re-run to finish). See docs/ingest.md.
     """
+    missing = [s for s in sources if not s.exists()]
+    if missing:
+        more = f" (and {len(missing) - 1} more)" if len(missing) > 1 else ""
+        fail(
+            f"source {str(missing[0])!r}{more} does not exist; check the path (nothing was "
+            "written)",
+            EXIT_USAGE,
+        )
     cfg = IngestConfig.from_toml(config_file) if config_file else IngestConfig()
     changes: dict[str, object] = {}
     if topics:

@@ -41,7 +41,8 @@ def check_split(split: str | None) -> str | None:
 
 @dataclass(frozen=True)
 class IngestConfig:
-    """Everything that decides what ingest writes. Defaults follow SPEC §1 and §3."""
+    """Everything that decides what ingest writes, and how it checks what it reads. The
+    defaults are the reference pipeline's (docs/ingest.md)."""
 
     fps: float = 20.0
     """State grid rate, Hz."""
@@ -67,7 +68,8 @@ class IngestConfig:
     world_frame: str = ""
     """For tf poses: the fixed frame (default: the root of the tree)."""
     camera_extrinsic: tuple[float, ...] | None = None
-    """T_B_C as x y z qx qy qz qw (m, unit quaternion), used when no tf gives it."""
+    """T_B_C as x y z qx qy qz qw (m, unit quaternion); when set it is used instead of any tf
+    that gives the camera (a measured calibration overrides the recording's)."""
     intrinsics: tuple[float, ...] | None = None
     """fx fy cx cy in pixels, used when the recording has no camera_info."""
     depth_unit_m: float | None = None
@@ -84,7 +86,7 @@ class IngestConfig:
     verify_checksums: bool = False
     """Decompress every MCAP chunk in full and check its CRC on the first pass (slower: by
     default image payloads past their header are not decompressed, and only the chunks of
-    keyframe images are checked)."""
+    keyframe images are checked). A check only: no part of the config hash."""
 
     def __post_init__(self) -> None:
         def positive(name: str) -> None:
@@ -168,8 +170,11 @@ class IngestConfig:
         return d
 
     def hash(self) -> str:
-        """A stable hash of every setting (16 hex digits)."""
-        blob = json.dumps(self.to_dict(), sort_keys=True, separators=(",", ":"))
+        """A stable hash (16 hex digits) of every setting that decides what is written: the
+        checks of `CHECKS_ONLY` are hashed at their defaults, so that a re-run with them
+        skips the recordings already done and hashes stay those of earlier versions."""
+        settings = {**self.to_dict(), **_CHECK_DEFAULTS}
+        blob = json.dumps(settings, sort_keys=True, separators=(",", ":"))
         return hashlib.sha256(blob.encode()).hexdigest()[:16]
 
     def replace(self, **changes: Any) -> IngestConfig:
@@ -202,3 +207,10 @@ class IngestConfig:
         if not isinstance(section, dict):
             raise ConfigError(f"[ingest] in {str(p)!r} must be a table")
         return cls.from_dict(section)
+
+
+CHECKS_ONLY = ("verify_checksums",)
+"""Settings that only check what is read: they change no byte of what ingest writes."""
+_CHECK_DEFAULTS = {
+    f.name: f.default for f in dataclasses.fields(IngestConfig) if f.name in CHECKS_ONLY
+}

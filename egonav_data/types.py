@@ -89,26 +89,58 @@ class ImageStamp:
 
 @dataclass
 class DropCounts:
-    """Messages left out of a dataset, by reason. Every one is counted and reported."""
+    """Messages left out of a dataset, by reason. Every one is counted and reported.
+
+    `short_stretch`: pose samples in a stretch between two gaps (pauses over `max_gap_s`) too
+    short to hold a grid time, so no frame was made of them; `short_stretch_s`, in seconds, the
+    pose time those stretches span (from the first to the last sample of each run of them).
+    `keyframe_without_images`: keyframe candidates without images within tolerance, whose
+    keyframe moved to the next frame with images (not messages)."""
 
     duplicate: int = 0
     out_of_order: int = 0
     invalid_pose: int = 0
     undecodable: int = 0
+    short_stretch: int = 0
+    short_stretch_s: float = 0.0
     keyframe_without_images: int = 0
 
     def total(self) -> int:
         """Messages dropped (keyframe candidates that had no images are not messages)."""
-        return self.duplicate + self.out_of_order + self.invalid_pose + self.undecodable
+        return (
+            self.duplicate
+            + self.out_of_order
+            + self.invalid_pose
+            + self.undecodable
+            + self.short_stretch
+        )
 
-    def as_dict(self) -> dict[str, int]:
+    def as_dict(self) -> dict[str, int | float]:
         return {
             "duplicate": self.duplicate,
             "out_of_order": self.out_of_order,
             "invalid_pose": self.invalid_pose,
             "undecodable": self.undecodable,
+            "short_stretch": self.short_stretch,
+            "short_stretch_s": round(self.short_stretch_s, 3),
             "keyframe_without_images": self.keyframe_without_images,
         }
+
+    def left_out(self) -> list[str]:
+        """The messages left out, as phrases (`3 duplicate`, ...); empty when none were."""
+        words = {
+            "duplicate": "duplicate",
+            "out_of_order": "out of order",
+            "invalid_pose": "invalid pose",
+            "undecodable": "undecodable",
+        }
+        out = [f"{getattr(self, k)} {w}" for k, w in words.items() if getattr(self, k)]
+        if self.short_stretch:
+            out.append(
+                f"{self.short_stretch} pose sample(s) ({self.short_stretch_s:.1f} s) in "
+                "stretches between gaps too short to make a frame"
+            )
+        return out
 
 
 RecordingStatus = Literal["done", "skipped", "failed"]
@@ -116,7 +148,7 @@ RecordingStatus = Literal["done", "skipped", "failed"]
 
 @dataclass
 class RecordingReport:
-    """What ingest did with one recording."""
+    """What ingest did with one recording (for a skipped one: what its marker records)."""
 
     source: str
     recording_id: str
@@ -126,6 +158,9 @@ class RecordingReport:
     keyframes: int = 0
     segments: int = 0
     gaps: int = 0
+    """Pauses over `max_gap_s` between two segments of a track: segments = tracks + gaps."""
+    tracks: int = 0
+    """Tracks with frames: 1, or one a person in a multi-track file."""
     dropped: DropCounts = field(default_factory=DropCounts)
     warnings: list[str] = field(default_factory=list)
     seconds: float = 0.0
@@ -147,10 +182,15 @@ class RecordingReport:
             "keyframes": self.keyframes,
             "segments": self.segments,
             "gaps": self.gaps,
+            "tracks": self.tracks,
             "dropped": self.dropped.as_dict(),
             "warnings": list(self.warnings),
             "seconds": round(self.seconds, 3),
         }
+
+
+def _plural(n: int, word: str) -> str:
+    return f"{n} {word}" if n == 1 else f"{n} {word}s"
 
 
 @dataclass
@@ -167,36 +207,75 @@ class IngestReport:
     def ok(self) -> bool:
         return not self.by_status("failed")
 
-    def totals(self) -> dict[str, int]:
-        done = self.by_status("done")
+    @staticmethod
+    def _counts(reports: list[RecordingReport]) -> dict[str, int]:
         return {
-            "done": len(done),
-            "skipped": len(self.by_status("skipped")),
-            "failed": len(self.by_status("failed")),
-            "frames": sum(r.frames for r in done),
-            "keyframes": sum(r.keyframes for r in done),
-            "segments": sum(r.segments for r in done),
-            "gaps": sum(r.gaps for r in done),
-            "dropped": sum(r.dropped.total() for r in done),
+            "frames": sum(r.frames for r in reports),
+            "keyframes": sum(r.keyframes for r in reports),
+            "segments": sum(r.segments for r in reports),
+            "gaps": sum(r.gaps for r in reports),
+            "tracks": sum(r.tracks for r in reports),
+            "dropped": sum(r.dropped.total() for r in reports),
         }
 
+    def totals(self) -> dict[str, int]:
+        """Recordings by status; the counts of those done (written by this call), and as
+        `skipped_<count>` those of the ones skipped (already in the dataset, not read again)."""
+        skipped = self._counts(self.by_status("skipped"))
+        return {
+            "done": len(self.by_status("done")),
+            "skipped": len(self.by_status("skipped")),
+            "failed": len(self.by_status("failed")),
+            **self._counts(self.by_status("done")),
+            **{f"skipped_{k}": v for k, v in skipped.items()},
+        }
+
+    @staticmethod
+    def _frames_line(c: dict[str, int]) -> str:
+        split = f"{_plural(c['gaps'], 'gap')}: pauses over max_gap_s" if c["gaps"] else "no gaps"
+        return (
+            f"{_plural(c['frames'], 'frame')} in {_plural(c['segments'], 'segment')} "
+            f"({_plural(c['tracks'], 'track')}, {split}), {_plural(c['keyframes'], 'keyframe')}"
+        )
+
     def summary(self) -> str:
-        """A few human-readable lines: totals, then one line per failed recording."""
+        """A few human-readable lines: recordings by status, what was written and what was
+        already there, then per recording what was left out, warnings, and failures."""
         t = self.totals()
         lines = [
             f"recordings: {t['done']} done, {t['skipped']} skipped (already done), "
-            f"{t['failed']} failed",
-            f"frames: {t['frames']}  keyframes: {t['keyframes']}  segments: {t['segments']}  "
-            f"gaps: {t['gaps']}  dropped messages: {t['dropped']}",
+            f"{t['failed']} failed"
         ]
-        for r in self.by_status("done"):
-            d = [f"{v} {k.replace('_', ' ')}" for k, v in r.dropped.as_dict().items() if v]
+        done, skipped = self.by_status("done"), self.by_status("skipped")
+        if done:
+            lines.append(
+                f"written: {self._frames_line(self._counts(done))}; "
+                f"dropped messages: {t['dropped']}"
+            )
+        if skipped:
+            lines.append(
+                "already in the dataset (not read again): "
+                + self._frames_line(self._counts(skipped))
+            )
+        if not done and not skipped:
+            lines.append("written: nothing")
+        for r in done:
+            d = r.dropped.left_out()
             if r.unpaired_depth:
                 d.append(f"{r.unpaired_depth} depth images without a colour image")
             if d:
                 lines.append(f"  {r.recording_id}: left out: {', '.join(d)}")
+            moved = r.dropped.keyframe_without_images
+            if moved:
+                lines.append(
+                    f"  {r.recording_id}: {_plural(moved, 'keyframe')} moved to the next frame "
+                    "with images (none within image_tolerance_s of the frame)"
+                    if r.keyframes
+                    else f"  {r.recording_id}: {_plural(moved, 'keyframe candidate')} without "
+                    "images within image_tolerance_s, and no later frame with images to take it"
+                )
             lines.extend(f"  {r.recording_id}: warning: {w}" for w in r.warnings)
-        for r in self.by_status("skipped"):  # e.g. a split changed in the marker alone
+        for r in skipped:  # e.g. a split changed in the marker alone
             lines.extend(f"  {r.recording_id}: {w}" for w in r.warnings)
         lines.extend(f"  FAILED {r.source}: {r.reason}" for r in self.by_status("failed"))
         return "\n".join(lines)

@@ -57,3 +57,20 @@ def ingested_walk(folder: Path, name: str = "walk", **synth: object) -> Path:
     report = ingest([rec], folder / "ds")
     assert report.ok, report.summary()
     return folder / "ds"
+
+
+def children(pid: int) -> list[int]:
+    """The process ids of `pid`'s children (psutil where installed, else /proc)."""
+    try:
+        import psutil
+    except ImportError:
+        kids = []
+        for stat in Path("/proc").glob("[0-9]*/stat"):
+            try:
+                fields = stat.read_text().rsplit(")", 1)[1].split()
+            except OSError:
+                continue
+            if int(fields[1]) == pid:
+                kids.append(int(stat.parent.name))
+        return kids
+    return [c.pid for c in psutil.Process(pid).children()]

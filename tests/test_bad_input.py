@@ -120,16 +120,18 @@ def write_rig(
                     m.image(t, OPTICAL_FRAME, pixels(enc), enc),
                 )
         zero = np.zeros(3)
+        logged = 0  # poses are logged as they arrive: a stamp that runs back is logged late
         for t, p, q in poses:
+            logged = max(logged, t)
             for topic in pose_topics:
                 if pose_type == "odometry":
                     msg = m.odometry(
                         t, WORLD_FRAME, BODY_FRAME, np.array(p), np.array(q), zero, zero
                     )
-                    w.add(topic, "nav_msgs/msg/Odometry", t, msg)
+                    w.add(topic, "nav_msgs/msg/Odometry", t, msg, log_time_ns=logged)
                 else:
                     msg = m.pose_stamped(t, WORLD_FRAME, np.array(p), np.array(q))
-                    w.add(topic, "geometry_msgs/msg/PoseStamped", t, msg)
+                    w.add(topic, "geometry_msgs/msg/PoseStamped", t, msg, log_time_ns=logged)
     return path
 
 
@@ -202,10 +204,10 @@ def test_missing_path_fails_with_does_not_exist(tmp_path: Path) -> None:
     assert r.frames == 0
 
 
-def test_missing_path_cli_exits_1_with_one_line(tmp_path: Path) -> None:
+def test_missing_path_cli_exits_2_with_one_line(tmp_path: Path) -> None:
     missing = tmp_path / "walk.mcap"
     result = CliRunner().invoke(main, [str(missing), "-o", str(tmp_path / "ds")])
-    assert result.exit_code == 1
+    assert result.exit_code == 2
     assert isinstance(result.exception, SystemExit)
     assert "Traceback" not in result.output
     problem = [line for line in result.output.splitlines() if "does not exist" in line]
@@ -515,6 +517,8 @@ def test_small_jitter_is_reordered_without_drops(
         "out_of_order": 0,
         "invalid_pose": 0,
         "undecodable": 0,
+        "short_stretch": 0,
+        "short_stretch_s": 0.0,
         "keyframe_without_images": 0,
     }
     f = frames_of(tmp_path / "ds")

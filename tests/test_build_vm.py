@@ -13,7 +13,14 @@ import pytest
 from click.testing import CliRunner
 from egonav_cli.build_vm import main as build_main
 
-from egonav_data import IngestConfig, ingest, load_frames, load_keyframes, load_panoramas
+from egonav_data import (
+    DatasetError,
+    IngestConfig,
+    ingest,
+    load_frames,
+    load_keyframes,
+    load_panoramas,
+)
 from egonav_data.pipeline.build_vm import VmConfig, _keyframe_at, build_vm
 from egonav_data.stages.semantics import GeometricSegmenter
 from egonav_data.synth import SynthConfig, write_synthetic_recording
@@ -87,8 +94,8 @@ def test_bad_input_is_refused_and_the_dataset_untouched(tmp_path: Path) -> None:
     src = real("evo_pose_bags", "freiburg1_xyz-groundtruth.txt")
     ingest([src], tmp_path / "poses")
     before = snapshot(tmp_path / "poses")
-    r = build_vm(tmp_path / "poses")
-    assert not r.ok and "no keyframes" in r.recordings[0].reason
+    with pytest.raises(DatasetError, match="no keyframes"):
+        build_vm(tmp_path / "poses")
     assert snapshot(tmp_path / "poses") == before
     # groundtruth classes asked of a recording that has none
     kitchen = real("sevenscenes_redkitchen")

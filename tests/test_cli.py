@@ -73,10 +73,11 @@ def test_ingest_cli_usage_errors_exit_2(tiny_mcap: Path, tmp_path: Path) -> None
     assert r.exit_code == 0 and "--workers" in r.output
 
 
-def test_ingest_cli_failed_recording_exits_1_in_one_line(tmp_path: Path) -> None:
+def test_ingest_cli_missing_source_exits_2_in_one_line(tmp_path: Path) -> None:
     r = CliRunner().invoke(ingest_main, [str(tmp_path / "nope.mcap"), "-o", str(tmp_path / "d")])
-    assert r.exit_code == 1
+    assert r.exit_code == 2
     assert "does not exist" in r.output and "Traceback" not in r.output
+    assert not (tmp_path / "d").exists()
 
 
 def test_demo_runs_end_to_end(tmp_path: Path) -> None:

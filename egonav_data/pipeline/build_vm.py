@@ -1,4 +1,4 @@
-"""Visual memory: segment the keyframes and render a panorama for every 20 Hz frame (SPEC §3.4).
+"""Visual memory: segment the keyframes and render a panorama for every 20 Hz frame (docs/vm.md).
 
 Per recording, in time order: each keyframe is decoded, labelled by the segmenter, every valid
 depth pixel lifted to a point cloud in the world frame and thinned once, with cells that grow
@@ -63,7 +63,7 @@ VM_BATCH = 16  # rows a row group: a random read decodes at most 16 panoramas
 
 @dataclass(frozen=True)
 class VmConfig:
-    """How the visual memory is made; defaults as SPEC §3.4."""
+    """How the visual memory is made; the defaults are the reference pipeline's (docs/vm.md)."""
 
     segmenter: str = "geometric"
     model: str = ""
@@ -85,6 +85,12 @@ class VmConfig:
 
     def __post_init__(self) -> None:
         check_segmenter(self.segmenter, self.model, self.label_map)
+        if self.segmenter not in MODEL_SEGMENTERS and self.device != "cpu":
+            raise ConfigError(
+                f"--device {self.device} was given, but segmenter {self.segmenter!r} runs no "
+                f"model (it works on the CPU); leave --device out, or use --segmenter "
+                f"{' or '.join(MODEL_SEGMENTERS)} with --model"
+            )
         for name in ("window_s", "max_range_m"):
             if not (0 < getattr(self, name) < math.inf):
                 raise ConfigError(f"{name} must be positive and finite, got {getattr(self, name)}")
@@ -113,10 +119,15 @@ class VmConfig:
         return key
 
 
+NOTHING_TO_BUILD = "nothing_to_build"
+"""The status of a recording without keyframes (pose only): no visual memory to make."""
+
+
 @dataclass
 class VmRecordingReport:
     recording_id: str
     status: str
+    """done, skipped (built before with the same settings), failed, or nothing_to_build."""
     reason: str = ""
     panoramas: int = 0
     keyframes: int = 0
@@ -139,10 +150,12 @@ class VmReport:
 
     def summary(self) -> str:
         done = [r for r in self.recordings if r.status == "done"]
+        n = sum(r.status == NOTHING_TO_BUILD for r in self.recordings)
         lines = [
             f"recordings: {len(done)} done, "
             f"{sum(r.status == 'skipped' for r in self.recordings)} skipped (already done), "
-            f"{sum(r.status == 'failed' for r in self.recordings)} failed",
+            f"{sum(r.status == 'failed' for r in self.recordings)} failed"
+            + (f", {n} with nothing to build (no keyframes: pose only)" if n else ""),
             f"panoramas: {sum(r.panoramas for r in done)}  keyframes segmented: "
             f"{sum(r.keyframes for r in done)}",
         ]
@@ -247,7 +260,7 @@ def _segment(segmenter: Segmenter, k: Keyframe) -> NDArray[np.uint8]:
     if labels.size and (labels.min() < 0 or labels.max() > OTHER):
         raise EgonavDataError(
             f"segmenter {segmenter.name!r} gave class ids {labels.min()}..{labels.max()} "
-            f"for keyframe {k.index}; the classes are 0..{OTHER} (SPEC §3.3)"
+            f"for keyframe {k.index}; the classes are 0..{OTHER} (docs/vm.md, Segmenters)"
         )
     labels = labels.astype(np.uint8, copy=False)
     return labels
@@ -383,7 +396,7 @@ def build_recording(
         laps.lap("write")
         kf = _with_column(kf, "semantic_png", pa.array(labels_png, pa.binary()))
         kf = _with_column(kf, "segmenter", pa.array([segmenter.name] * kf.num_rows, pa.string()))
-        # columns this toolkit does not know are kept as they are (SPEC §4)
+        # columns this toolkit does not know are kept as they are (docs/dataset.md)
         pq.write_table(kf, kf_tmp, **parquet_options(kf.schema))
     laps.lap("write")
     return VmRecordingReport(
@@ -424,6 +437,17 @@ def _keyframe_size(ds: Dataset, ids: list[str]) -> tuple[int, int] | None:
     return None
 
 
+def _keyframe_rows(ds: Dataset, rid: str) -> int:
+    """Rows of a recording's keyframes table (0 where it has none: a pose-only recording)."""
+    path = ds.table_path("keyframes", rid)
+    try:
+        return int(pq.ParquetFile(path).metadata.num_rows)
+    except FileNotFoundError:
+        return 0
+    except (OSError, pa.ArrowException):
+        return -1  # unreadable: building it reports why
+
+
 def _vm_rows(ds: Dataset, rid: str) -> int | None:
     """Rows of a recording's vm table, or None where there is none (or it is unreadable)."""
     try:
@@ -443,6 +467,10 @@ def _build_one(
     """One recording, start to finish (also in a worker process); never raises for it."""
     cfg = VmConfig(**cfg_dict)
     ds = Dataset.open(root)
+    if _keyframe_rows(ds, rid) == 0:
+        return VmRecordingReport(
+            rid, NOTHING_TO_BUILD, "no keyframes (a pose-only recording): nothing to build"
+        )
     marker = ds.marker(rid) or {}
     done = marker.get("vm", {})
     frames_path = ds.table_path("frames", rid)
@@ -491,8 +519,10 @@ def build_vm(
 
     A recording is skipped when its json already records a visual memory made with the same
     settings (`force` redoes it). A bad recording is reported and the rest go on; the
-    dataset as a whole (not a dataset, another format) raises DatasetError. `workers`
-    recordings are built at once in separate processes.
+    dataset as a whole (not a dataset, another format, nothing but pose-only recordings)
+    raises DatasetError; a pose-only recording among others has nothing to build
+    (`NOTHING_TO_BUILD`). `workers` recordings are built at once in separate processes. An
+    interrupt stops them (their temporaries removed) and propagates; a re-run finishes.
     """
     cfg = config or VmConfig()
     if workers < 1:
@@ -502,6 +532,12 @@ def build_vm(
     if not ids:
         raise DatasetError(
             f"dataset {str(dataset)!r} holds no ingested recording; run egonav-ingest first"
+        )
+    if all(_keyframe_rows(ds, rid) == 0 for rid in ids):
+        raise DatasetError(
+            f"dataset {str(dataset)!r} holds no keyframes: its {len(ids)} recording(s) are "
+            "pose only (ingested without colour and depth), and a visual memory is made "
+            "from keyframes; ingest recordings with colour and depth"
         )
     # a model that is not one, or does not fit, is refused before any recording is touched;
     # it is probed at the size of the first keyframes

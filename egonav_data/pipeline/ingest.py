@@ -11,6 +11,7 @@ from __future__ import annotations
 import contextlib
 import dataclasses
 import json
+import math
 import os
 import re
 import shutil
@@ -55,7 +56,16 @@ from ..recording.roles import Roles, require_roles, resolve_roles
 from ..recording.tf import TfTree
 from ..stages.depth import clean_depth, encode_depth_png, register_depth
 from ..stages.keyframes import latest_keyframe_index, select_keyframes
-from ..stages.sync import Grid, clean_track, empty_grid, interpolate_pose, segment_around, to_grid
+from ..stages.sanity import UpEstimate, check_walk, check_world_up, estimate_up
+from ..stages.sync import (
+    Grid,
+    clean_track,
+    empty_grid,
+    interpolate_pose,
+    segment_around,
+    span_ids,
+    to_grid,
+)
 from ..store import (
     FRAMES_SCHEMA,
     KEYFRAMES_SCHEMA,
@@ -203,9 +213,10 @@ def _header_ns(m: Any) -> int | None:
 
 # --------------------------------------------------------------------------- poses
 def _tracks(
-    s: _Scan, roles: Roles, cfg: IngestConfig, drops: DropCounts, path: str
+    s: _Scan, roles: Roles, cfg: IngestConfig, drops: DropCounts, rec: Recording
 ) -> tuple[list[PoseTrack], str]:
     """Clean pose tracks in the Z-up world, and the body frame's name (for the extrinsic)."""
+    path = str(rec.path)
     window = round(cfg.reorder_window_s * 1e9)
     raw: list[tuple[NDArray[np.int64], NDArray[np.float64], NDArray[np.float64]]] = []
     body = cfg.pose_frame
@@ -215,6 +226,12 @@ def _tracks(
             raise RoleError(f"{path}: --static-pose needs images to set the time span; none found")
         t = np.arange(min(t_all), max(t_all) + cfg.grid_step_ns, cfg.grid_step_ns, dtype=np.int64)
         raw.append((t, np.zeros((t.size, 3)), np.tile([0.0, 0.0, 0.0, 1.0], (t.size, 1))))
+        unused = _unused_poses(s, roles)
+        if unused:
+            rec.warn(
+                "--static-pose holds the camera still at the origin, but the recording has "
+                f"poses: {unused} went unused; leave out --static-pose to follow them"
+            )
     elif roles.pose_from_tf:
         world = cfg.world_frame or _single(s.tf.roots(), "world_frame", "root", s.tf)
         body = cfg.pose_frame or _single(s.tf.leaves(), "pose_frame", "leaf", s.tf)
@@ -225,24 +242,58 @@ def _tracks(
             cols = s.poses.get(topic, _PoseColumns())
             body = body or cols.child_frame_id
             raw.append(cols.arrays())
-    r_up = world_up_rotation(cfg.world_up)
-    up = Rotation.from_matrix(r_up)
-    tracks = []
-    for t, pos, quat in raw:
-        tr = clean_track(t, pos, quat, window, drops)
-        if len(tr):
-            tr = PoseTrack(
-                tr.t_ns,
-                tr.position_m @ r_up.T,
-                (up * Rotation.from_quat(tr.orientation_xyzw)).as_quat(),
-            )
-        tracks.append(tr)
-    if sum(len(t) for t in tracks) == 0:
+    cleaned = [clean_track(t, pos, quat, window, drops) for t, pos, quat in raw]
+    if sum(len(t) for t in cleaned) == 0:
         raise RecordingError(
             f"{path}: the pose topic(s) {', '.join(roles.pose_tracks)} hold no valid pose "
             f"({drops.invalid_pose} invalid, {drops.out_of_order} out of order)"
         )
+    if not cfg.static_pose:
+        told = check_world_up(cfg.world_up, _up_estimate(cleaned))
+        if told:
+            rec.warn(told)
+    r_up = world_up_rotation(cfg.world_up)
+    up = Rotation.from_matrix(r_up)
+    tracks = [
+        PoseTrack(
+            tr.t_ns,
+            tr.position_m @ r_up.T,
+            (up * Rotation.from_quat(tr.orientation_xyzw)).as_quat(),
+        )
+        if len(tr)
+        else tr
+        for tr in cleaned
+    ]
     return tracks, body.lstrip("/")
+
+
+UP_SAMPLES = 100_000
+"""At most this many poses (evenly spaced) go into the up estimate."""
+
+
+def _up_estimate(tracks: list[PoseTrack]) -> UpEstimate | None:
+    """Up in the source world from every track's poses together (every person of a track
+    file walks on the same ground)."""
+    pos = np.concatenate([t.position_m for t in tracks])
+    quat = np.concatenate([t.orientation_xyzw for t in tracks])
+    every = max(1, pos.shape[0] // UP_SAMPLES)
+    return estimate_up(pos[::every], quat[::every])
+
+
+def _unused_poses(s: _Scan, roles: Roles) -> str:
+    """The pose streams a --static-pose ingest leaves unused, with their message counts."""
+    if roles.pose_from_tf:
+        moving = {edge: len(v) for edge, v in s.tf.dynamic.items() if len(v) > 1}
+        if not moving:
+            return ""
+        edges = ", ".join(f"{p} -> {c}" for p, c in list(moving)[:3])
+        return f"{roles.tf} ({sum(moving.values())} transforms of {edges})"
+    told = [
+        f"{t} ({len(s.poses[t].t)} messages)"
+        for t in roles.pose_tracks
+        if t in s.poses and len(s.poses[t].t)
+    ]
+    return ", ".join(told[:3]) + (f" and {len(told) - 3} more" if len(told) > 3 else "")
 
 
 def _single(names: list[str], key: str, what: str, tf: TfTree) -> str:
@@ -321,6 +372,69 @@ def _grid(
         gaps=sum(g.gaps for g in grids),
     )
     return cat, np.concatenate(track_ids)
+
+
+def _unframed(t_ns: NDArray[np.int64], step_ns: int, gap_ns: int) -> tuple[int, float]:
+    """The samples of a track that no frame is made of: those of its gap-free stretches
+    (split where samples lie over `gap_ns` apart, as `to_grid` splits them) that hold no
+    grid time. Returns their count and the seconds the runs of such stretches span."""
+    t = np.asarray(t_ns, np.int64)
+    if t.size == 0:
+        return 0, 0.0
+    breaks = np.flatnonzero(np.diff(t) > gap_ns) + 1
+    first, last = np.r_[0, breaks], np.r_[breaks, t.size] - 1
+    short = np.flatnonzero(-(-t[first] // step_ns) * step_ns > t[last])
+    if short.size == 0:
+        return 0, 0.0
+    samples = int((last[short] - first[short] + 1).sum())
+    new_run = np.r_[True, np.diff(short) > 1]
+    run_first = short[new_run]
+    run_last = short[np.r_[new_run[1:], True]]
+    return samples, float((t[last[run_last]] - t[first[run_first]]).sum()) / 1e9
+
+
+def _count_unframed(
+    tracks: list[PoseTrack], roles: Roles, cfg: IngestConfig, rec: Recording, drops: DropCounts
+) -> str:
+    """Count in `drops` the pose samples that made no frame, and warn of pose streams too
+    slow for the gap rule, naming their rate and the `max_gap_s` that would keep them.
+    Returns that warning ("" if none)."""
+    gap = _gap_ns(cfg, rec)
+    names = roles.pose_tracks if len(roles.pose_tracks) == len(tracks) else ("pose",) * len(tracks)
+    lost = 0
+    slow: list[tuple[str, int, float]] = []  # topic, its samples, its median period (s)
+    for name, tr in zip(names, tracks, strict=True):
+        n, seconds = _unframed(tr.t_ns, cfg.grid_step_ns, gap)
+        lost += n
+        drops.short_stretch += n
+        drops.short_stretch_s += seconds
+        if n and len(tr) > 1:
+            period_ns = float(np.median(np.diff(tr.t_ns)))
+            if period_ns > gap:
+                slow.append((name, len(tr), period_ns / 1e9))
+    if not slow:
+        return ""
+    slowest_s = max(p for *_, p in slow)
+    keep_gap_s = math.ceil(1.5 * slowest_s / 0.05 - 1e-9) * 0.05
+    still = sum(
+        _unframed(tr.t_ns, cfg.grid_step_ns, max(gap, round(keep_gap_s * 1e9)))[0] for tr in tracks
+    )
+    name, total, period = slow[0]
+    who = (
+        f"{name}: poses come at {1 / period:.2g} Hz (a median {period:.2f} s apart, "
+        f"{total} samples)"
+        if len(slow) == 1
+        else f"{len(slow)} pose tracks come slower than {1 / slowest_s:.2g} Hz (e.g. {name}, "
+        f"a median {period:.2f} s apart)"
+    )
+    warning = (
+        f"{who}, slower than the grid can use: a pause over max_gap_s={cfg.max_gap_s:g} s "
+        f"ends a segment, so {lost} pose sample(s) made no frame. max_gap_s = {keep_gap_s:g} "
+        f"in a --config file would keep {lost - still} of them (poses are then interpolated "
+        "across pauses up to that long)"
+    )
+    rec.warn(warning)
+    return warning
 
 
 # --------------------------------------------------------------------------- cameras
@@ -704,13 +818,18 @@ def _process(
     roles = resolve_roles(topics, cfg, extras, path)
     require_roles(roles, cfg, topics, path)
     scan = _scan(rec, roles, cfg, drops, progress)
-    tracks, body = _tracks(scan, roles, cfg, drops, path)
+    tracks, body = _tracks(scan, roles, cfg, drops, rec)
     grid, track_id = _grid(tracks, cfg, rec)
+    too_slow = _count_unframed(tracks, roles, cfg, rec, drops)
     if len(grid) == 0:
         raise RecordingError(
             f"{path}: the poses span less than one {1 / cfg.fps:.3f} s grid step between gaps; "
-            "no frame can be made"
+            "no frame can be made" + (f" ({too_slow})" if too_slow else "")
         )
+    if not cfg.static_pose:  # a still camera is what --static-pose asks for
+        spans = span_ids(grid.segment_id, track_id)
+        for w in check_walk(grid.t_ns, spans, grid.position_m, grid.orientation_xyzw):
+            rec.warn(w)
     stamps = {role: _sorted_unique(lst, drops) for role, lst in scan.stamps.items()}
     is_kf = np.zeros(len(grid), dtype=bool)
     jobs: list[_KeyframeJob] = []
@@ -781,7 +900,10 @@ def _process(
         ds.marker_path(recording_id).unlink(missing_ok=True)
         _remove_vm(ds, recording_id)
     report.frames, report.keyframes = len(grid), n_kf
-    report.segments, report.gaps = grid.segments, grid.gaps
+    # segments = tracks + gaps: a gap is a pause between two segments of one track (pauses
+    # around stretches that made no frame are counted with those, as short_stretch)
+    report.tracks = int(np.unique(track_id).size)
+    report.segments, report.gaps = grid.segments, grid.segments - report.tracks
     report.warnings.extend(rec.warnings)
     return {
         "roles": {
@@ -875,10 +997,12 @@ def ingest_recording(
             report.keyframes = int(counts.get("keyframes", 0))
             report.segments = int(counts.get("segments", 0))
             report.gaps = int(counts.get("gaps", 0))
+            report.tracks = int(counts.get("tracks", old.get("tracks", 1)))
             report.unpaired_depth = int(counts.get("unpaired_depth", 0))
             for k, v in dict(counts.get("dropped_messages", {})).items():
                 if hasattr(report.dropped, k):
-                    setattr(report.dropped, k, int(v))
+                    kind = type(getattr(report.dropped, k))
+                    setattr(report.dropped, k, kind(v))
             if (old.get("split"), old.get("split_from")) != (report.split, split_from):
                 if old.get("split") != report.split:  # only the marker changes, not the frames
                     report.warnings.append(
@@ -911,6 +1035,7 @@ def ingest_recording(
                     "keyframes": report.keyframes,
                     "segments": report.segments,
                     "gaps": report.gaps,
+                    "tracks": report.tracks,
                     "unpaired_depth": report.unpaired_depth,
                     "dropped_messages": report.dropped.as_dict(),
                 },
@@ -1072,7 +1197,10 @@ def ingest(
     `split` (`train`, `val`, `test`; `none` clears it) is recorded for every recording, over
     their sidecars' (see `ingest_recording`). Bad recordings are reported as failed and the
     rest go on. Raises only for a bad call: an output folder that is not a dataset
-    (DatasetError), a bad `shard` or an unknown `split` (ConfigError).
+    (DatasetError), a bad `shard` or an unknown `split` (ConfigError). An interrupt
+    (KeyboardInterrupt) abandons the recordings at hand, their temporaries removed and the
+    worker processes stopped, and propagates; the recordings done stay, and a re-run
+    finishes the rest.
     """
     cfg = config or IngestConfig()
     if workers < 1:
@@ -1096,7 +1224,7 @@ def ingest(
     if workers == 1 or len(todo) <= 1:
         with tqdm(
             total=len(todo), unit="rec", disable=not progress, desc="recordings", position=0
-        ) as bar:
+        ) as bar:  # an interrupt unwinds the recording at hand: its temporaries go with it
             for p, rid in todo:
                 with tqdm(
                     unit="msg", disable=not progress, desc=rid[:30], leave=False, position=1
@@ -1113,6 +1241,7 @@ def ingest(
                     )
                 report.recordings.append(r)
                 bar.update(1)
+        _record_config(ds, cfg, report)
         return report
     calls = [
         (str(p), str(ds.root), cfg.to_dict(), rid, force, threaded_hash, split) for p, rid in todo
@@ -1128,5 +1257,22 @@ def ingest(
             ),
             progress,
         )
-    )
+    )  # an interrupt stops every worker (each unwinds its recording) before it gets here
+    _record_config(ds, cfg, report)
     return report
+
+
+def _record_config(ds: Dataset, cfg: IngestConfig, report: IngestReport) -> None:
+    """`meta/info.json` holds the config (and fps) of a run that made recordings: the first
+    such run's while a recording made with it remains. A run that made the folder but no
+    recording (all failed, or stopped before any was done) leaves its config there only
+    until a run makes one (docs/dataset.md)."""
+    if not any(r.status in ("done", "skipped") for r in report.recordings):
+        return
+    try:
+        held = IngestConfig.from_dict(ds.info.get("config") or {}).hash()
+    except ConfigError:
+        held = None  # written by another version: any done recording's config replaces it
+    hashes = {m.get("config_hash") for m in ds.markers().values() if m.get("status") == "done"}
+    if held not in hashes and cfg.hash() in hashes:
+        ds.update_info({"config": cfg.to_dict(), "fps": cfg.fps})

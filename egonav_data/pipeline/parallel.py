@@ -1,18 +1,50 @@
-"""Worker processes for the batch commands (ingest, build-vm)."""
+"""Worker processes for the batch commands (ingest, build-vm, the ETH/UCY benchmark).
+
+`map_in_processes` runs calls in a few worker processes of its own. A call whose process dies
+(killed, out of memory) is reported alone, and a new process takes the rest.
+
+Interrupts. Ctrl-C (SIGINT) or SIGTERM (a scheduler's stop; the commands turn it into
+KeyboardInterrupt) in the caller stops every worker within `STOP_GRACE_S` and a little: each
+worker unwinds its call as Ctrl-C would, so that the atomic writes remove their temporaries,
+and exits; one still running after the grace is killed. A worker takes SIGINT and SIGTERM sent
+to it directly (a terminal's Ctrl-C reaches the whole process group) the same way, without a
+traceback. In a worker the two signals stay blocked in every thread it starts but one, which
+waits for them and passes them on to the main thread (`_WAKE`): the main thread is woken even
+from a blocking call, whichever thread the kernel would have picked. (Threads that were there
+before, as a forkserver's child has, take them through the same handler; the caller sends
+SIGTERM again every 50 ms until the worker is gone, so that one reaches the waiting thread.)
+An interrupt swallowed on its way (raised in a finalizer, which Python only reports) is raised
+again.
+"""
 
 from __future__ import annotations
 
-import concurrent.futures as cf
+import contextlib
 import multiprocessing as mp
 import os
+import pickle
+import signal
+import socket
 import sys
 import threading
-from collections.abc import Callable, Sequence
+import time
+from collections import deque
+from collections.abc import Callable, Iterator, Sequence
+from dataclasses import dataclass
+from multiprocessing.connection import Connection, wait
+from types import FrameType
 from typing import Any, TypeVar
 
 from tqdm import tqdm
 
 from ..errors import ConfigError
+
+STOP_GRACE_S = 1.5
+"""How long stopped workers get to unwind their call before they are killed."""
+STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM)
+_WAKE = signal.SIGUSR1
+"""What a worker's watcher thread sends its main thread for a stop signal."""
+_INTERRUPTED_EXIT = 130  # a worker's exit status after it unwound an interrupt
 
 
 def pool_context(
@@ -39,6 +71,169 @@ def pool_context(
     return mp.get_context("spawn")
 
 
+class WorkerDied(RuntimeError):
+    """A worker process ended while it ran a call (killed, out of memory, a crash)."""
+
+
+class _Stop(KeyboardInterrupt):
+    """Raised in a worker's main thread by a stop signal: its call unwinds as under Ctrl-C."""
+
+
+_stopping = False
+"""Whether this worker is stopping (or done): later signals then do nothing."""
+
+
+def _on_wake(signum: int, frame: FrameType | None) -> None:
+    """The first stop unwinds the call; later ones do nothing, so that they cannot cut the
+    unwinding (the removal of a temporary) short."""
+    global _stopping
+    if not _stopping:
+        _stopping = True
+        raise _Stop("interrupted")
+
+
+def _watch(main: int) -> None:
+    """The one thread that takes the stop signals: each wakes the main thread."""
+    while True:
+        signal.sigwait(STOP_SIGNALS)
+        signal.pthread_kill(main, _WAKE)
+
+
+def _rearm(previous: Callable[[Any], object]) -> Callable[[Any], object]:
+    """An unraisable hook that raises a swallowed stop again, from a timer thread a moment
+    later (it cannot be raised from within the hook)."""
+
+    def hook(unraisable: Any) -> None:
+        global _stopping
+        if not isinstance(unraisable.exc_value, _Stop):
+            previous(unraisable)
+            return
+        _stopping = False
+        main = threading.main_thread().ident or 0
+        threading.Timer(0.01, signal.pthread_kill, (main, _WAKE)).start()
+
+    return hook
+
+
+def _serve(fn: Callable[..., Any], conn: Connection) -> None:
+    """A worker's life: calls from `conn` until it is closed or sends None."""
+    global _stopping
+    # blocked here, and so in every thread started from here (forked children start with
+    # them blocked already: `_start`)
+    signal.pthread_sigmask(signal.SIG_BLOCK, STOP_SIGNALS)
+    for s in (_WAKE, *STOP_SIGNALS):  # the stop signals too, for threads that started
+        signal.signal(s, _on_wake)  # before (a forkserver's child has some): never a kill
+    sys.unraisablehook = _rearm(sys.unraisablehook)
+    threading.Thread(target=_watch, args=(threading.get_ident(),), daemon=True).start()
+    try:
+        while True:
+            try:
+                job = conn.recv()
+            except EOFError:
+                break
+            if job is None:
+                break
+            k, args = job
+            try:
+                reply: tuple[int, bool, Any] = (k, True, fn(*args))
+            except Exception as exc:
+                reply = (k, False, _portable(exc))
+            try:
+                conn.send(reply)
+            except Exception as exc:  # a result that does not pickle
+                conn.send((k, False, _portable(exc)))
+        _stopping = True  # done: a signal now has nothing to stop
+    except KeyboardInterrupt:
+        os._exit(_INTERRUPTED_EXIT)  # unwound; no traceback, no atexit work
+
+
+def _portable(exc: Exception) -> Exception:
+    """The exception itself where it survives pickling, else its text in a RuntimeError."""
+    try:
+        pickle.loads(pickle.dumps(exc))
+    except Exception:
+        return RuntimeError(f"{type(exc).__name__}: {exc}")
+    return exc
+
+
+@contextlib.contextmanager
+def _signals_blocked() -> Iterator[None]:
+    """SIGINT and SIGTERM held back while a worker starts: a forked child inherits the mask
+    and takes the signals only once its watcher is in place; the caller gets any that came
+    meanwhile right after."""
+    old = signal.pthread_sigmask(signal.SIG_BLOCK, STOP_SIGNALS)
+    try:
+        yield
+    finally:
+        signal.pthread_sigmask(signal.SIG_SETMASK, old)
+
+
+@dataclass
+class _Worker:
+    process: mp.process.BaseProcess
+    conn: Connection
+    call: int | None = None
+    """The index of the call it runs, None while idle."""
+
+
+def _start(ctx: mp.context.BaseContext, fn: Callable[..., Any]) -> _Worker:
+    ours, theirs = ctx.Pipe()
+    with _signals_blocked():
+        proc = ctx.Process(target=_serve, args=(fn, theirs))  # type: ignore[attr-defined]
+        proc.start()
+    theirs.close()
+    return _Worker(proc, ours)
+
+
+def _ignore(signum: int, frame: FrameType | None) -> None:
+    """Signals while the workers are stopped: the stop is under way."""
+
+
+def _stop_all(workers: list[_Worker]) -> None:
+    """Stop every worker: SIGTERM (each unwinds its call), then SIGKILL after the grace."""
+    ignored = {}
+    if threading.current_thread() is threading.main_thread():
+        ignored = {s: signal.signal(s, _ignore) for s in STOP_SIGNALS}
+    try:
+        deadline = time.monotonic() + STOP_GRACE_S
+        while time.monotonic() < deadline:
+            alive = [w for w in workers if w.process.is_alive()]
+            if not alive:
+                break
+            for w in alive:  # again and again: one may reach a thread that cannot wake it
+                with contextlib.suppress(ProcessLookupError):
+                    os.kill(w.process.pid or 0, signal.SIGTERM)
+            wait([w.process.sentinel for w in alive], timeout=0.05)
+        for w in workers:
+            if w.process.is_alive():
+                w.process.kill()
+                w.process.join()
+            w.conn.close()
+    finally:
+        for s, handler in ignored.items():
+            signal.signal(s, handler)
+
+
+@contextlib.contextmanager
+def _signal_wakeup() -> Iterator[list[socket.socket]]:
+    """A socket that any signal makes readable, whichever thread the kernel gave it to: the
+    pool's wait includes it, so that the caller's handler runs at once (outside the main
+    thread, where no handler runs, there is none)."""
+    if threading.current_thread() is not threading.main_thread():
+        yield []
+        return
+    r, w = socket.socketpair()
+    r.setblocking(False)
+    w.setblocking(False)
+    old = signal.set_wakeup_fd(w.fileno(), warn_on_full_buffer=False)
+    try:
+        yield [r]
+    finally:
+        signal.set_wakeup_fd(old)
+        r.close()
+        w.close()
+
+
 R = TypeVar("R")
 
 
@@ -53,22 +248,82 @@ def map_in_processes(
 ) -> list[R]:
     """`fn(*call)` for every call, `workers` at a time in processes, results in call order.
 
-    A call whose process died (killed, out of memory) gets `failed(index, exception)`.
+    A call that raised, or whose process died (killed, out of memory: a `WorkerDied`), gets
+    `failed(index, exception)`; the other calls go on in a new process. An interrupt
+    (KeyboardInterrupt in the caller) stops every worker before it propagates (see the
+    module's docstring).
     """
-    results: dict[int, R] = {}
+    if not calls:
+        return []
     ctx = pool_context(preload, fork_ok)
-    with cf.ProcessPoolExecutor(min(workers, len(calls)), mp_context=ctx) as pool:
-        futs = {pool.submit(fn, *call): k for k, call in enumerate(calls)}
-        for fut in tqdm(
-            cf.as_completed(futs),
-            total=len(futs),
-            disable=not progress,
-            desc="recordings",
-            unit="rec",
+    pending = deque(range(len(calls)))
+    results: dict[int, R] = {}
+    pool: list[_Worker] = []
+
+    def give(w: _Worker) -> None:
+        w.call = pending.popleft() if pending else None
+        with contextlib.suppress(OSError):  # a dead worker: its sentinel tells
+            w.conn.send(None if w.call is None else (w.call, calls[w.call]))
+
+    try:
+        with (
+            _signal_wakeup() as woken,
+            tqdm(total=len(calls), disable=not progress, desc="recordings", unit="rec") as bar,
         ):
-            k = futs[fut]
-            try:
-                results[k] = fut.result()
-            except Exception as exc:
-                results[k] = failed(k, exc)
+            for _ in range(min(workers, len(calls))):
+                pool.append(_start(ctx, fn))
+                give(pool[-1])
+            while len(results) < len(calls):
+                busy = [w for w in pool if w.call is not None]
+                ready = wait([*woken, *(x for w in busy for x in (w.conn, w.process.sentinel))])
+                for sock in woken:  # a signal: its handler runs now, in this thread
+                    with contextlib.suppress(BlockingIOError):
+                        sock.recv(4096)
+                for w in busy:
+                    if w.conn not in ready and w.process.sentinel not in ready:
+                        continue
+                    reply = _receive(w.conn) if w.conn in ready else None
+                    if reply is not None:
+                        k, ok, value = reply
+                        results[k] = value if ok else failed(k, value)
+                    else:  # it died in its call
+                        assert w.call is not None
+                        w.process.join()
+                        if w.process.exitcode == _INTERRUPTED_EXIT:  # Ctrl-C reached it first
+                            raise KeyboardInterrupt("a worker was interrupted")
+                        why = _died(w.process.pid, w.process.exitcode)
+                        results[w.call] = failed(w.call, WorkerDied(why))
+                    bar.update(1)
+                    if reply is None or w.process.sentinel in ready:  # another takes over
+                        w.process.join()
+                        w.conn.close()
+                        pool.remove(w)
+                        if pending:
+                            pool.append(_start(ctx, fn))
+                            give(pool[-1])
+                    else:
+                        give(w)
+        for w in pool:  # each was sent None: it ends
+            w.process.join()
+            w.conn.close()
+    except BaseException:
+        _stop_all(pool)
+        raise
     return [results[k] for k in range(len(calls))]
+
+
+def _receive(conn: Connection) -> tuple[int, bool, Any] | None:
+    """A worker's reply, or None where its end closed (it died)."""
+    try:
+        reply: tuple[int, bool, Any] = conn.recv()
+    except (EOFError, OSError):
+        return None
+    return reply
+
+
+def _died(pid: int | None, code: int | None) -> str:
+    if code is not None and code < 0:
+        name = signal.Signals(-code).name
+        why = " (out of memory?)" if -code == signal.SIGKILL else ""
+        return f"worker process {pid} was killed by {name}{why}"
+    return f"worker process {pid} ended with exit status {code}"

@@ -1,4 +1,4 @@
-"""The store: the dataset on disk (SPEC §4), its atomic writes, and its reads."""
+"""The store: the dataset on disk (docs/dataset.md), its atomic writes, and its reads."""
 
 from __future__ import annotations
 
@@ -12,8 +12,10 @@ from ..atomic import (
 from .layout import (
     FORMAT_VERSION,
     FRAMES_SCHEMA,
+    IMAGE_COLUMNS,
     INFO_PATH,
     KEYFRAMES_SCHEMA,
+    NO_LABEL,
     PANORAMA_BYTES,
     PANORAMA_SHAPE,
     PART_NAME,
@@ -35,8 +37,10 @@ from .layout import (
 __all__ = [
     "FORMAT_VERSION",
     "FRAMES_SCHEMA",
+    "IMAGE_COLUMNS",
     "INFO_PATH",
     "KEYFRAMES_SCHEMA",
+    "NO_LABEL",
     "PANORAMA_BYTES",
     "PANORAMA_SHAPE",
     "PART_NAME",

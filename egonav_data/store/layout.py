@@ -1,4 +1,4 @@
-"""The dataset on disk (SPEC §4, format version 1): layout, atomic writes, loaders.
+"""The dataset on disk (format version 1, docs/dataset.md): layout, atomic writes, loaders.
 
 Every file is written under a hidden temporary name in its final folder and renamed into
 place, so a reader (ours, pyarrow, DuckDB, ...) never sees half a file: Parquet readers skip
@@ -27,6 +27,7 @@ from ..atomic import (
     TMP_PREFIX,
     remove_stale_temporaries,
     temporary_path,
+    write_json_atomic,
 )
 from ..classes import CLASS_NAMES
 from ..errors import DatasetError
@@ -220,6 +221,13 @@ class Dataset:
             tmp.unlink()
         return cls.open(r)
 
+    def update_info(self, changes: dict[str, Any]) -> None:
+        """Set top-level entries of `meta/info.json` (rewritten whole, atomically)."""
+        path = self.root / INFO_PATH
+        info = {**json.loads(path.read_text()), **changes}
+        write_json_atomic(path, info)
+        self.info = info
+
     # ------------------------------------------------------------ layout
     def table_path(self, table: str, recording_id: str) -> Path:
         return self.root / table / f"recording_id={recording_id}" / PART_NAME
@@ -301,18 +309,93 @@ def load_frames(
     return {name: column_array(table, name) for name in table.column_names}
 
 
+IMAGE_COLUMNS = ("color_jpeg", "depth_png_mm", "semantic_png", "semantic_groundtruth_png")
+"""The keyframes' encoded images: JPEG, 16-bit PNG in mm, 8-bit PNGs of class ids."""
+NO_LABEL = 255
+"""The class id `load_keyframes(decode=True)` gives the pixels of a keyframe not labelled."""
+
+
 def load_keyframes(
-    dataset: str | Path | Dataset, recording_ids: Sequence[str] | None = None, images: bool = False
+    dataset: str | Path | Dataset,
+    recording_ids: Sequence[str] | None = None,
+    images: bool = False,
+    decode: bool = False,
 ) -> dict[str, NDArray[Any]]:
-    """The keyframes table as numpy; `T_world_camera` (K, 4, 4). Image bytes only if `images`."""
+    """The keyframes table as numpy: `t_ns` (K,), `T_world_camera` (K, 4, 4), `fx` (K,), ...
+
+    `images`: also the image columns as stored, encoded: `color_jpeg` (JPEG bytes),
+    `depth_png_mm` (16-bit PNG bytes, mm), `semantic_png` and `semantic_groundtruth_png`
+    (8-bit PNG bytes of class ids, None where absent), each a (K,) object array of `bytes`.
+    `decode` (implies `images`): instead of those, the images decoded and stacked:
+    `rgb` (K, H, W, 3) uint8 (zeros for a recording without colour), `depth_m` (K, H, W)
+    float32 (0 invalid), `labels` and `groundtruth` (K, H, W) uint8 class ids (`NO_LABEL`,
+    255, for a keyframe without them). Decoded keyframes must share one size: load the
+    recordings of one camera at a time (`recording_ids`) where they differ.
+    """
     ds = dataset if isinstance(dataset, Dataset) else Dataset.open(dataset)
-    cols = [
-        f.name for f in KEYFRAMES_SCHEMA if images or not f.name.endswith(("_jpeg", "_png", "_mm"))
-    ]
+    images = images or decode
+    cols = [f.name for f in KEYFRAMES_SCHEMA if images or f.name not in IMAGE_COLUMNS]
     table = ds.read_table("keyframes", recording_ids, columns=cols)
     out = {name: column_array(table, name) for name in table.column_names}
     out["T_world_camera"] = out["T_world_camera"].reshape(-1, 4, 4)
+    if decode:
+        out.update(_decode_images(out, [out.pop(c) for c in IMAGE_COLUMNS]))
     return out
+
+
+def _decode_images(
+    keyframes: dict[str, NDArray[Any]], encoded: list[NDArray[Any]]
+) -> dict[str, NDArray[Any]]:
+    """`rgb`, `depth_m`, `labels`, `groundtruth` of `load_keyframes(decode=True)`."""
+    color, depth, labels, truth = encoded
+    sizes = {(int(h), int(w)) for h, w in zip(keyframes["height"], keyframes["width"], strict=True)}
+    if len(sizes) > 1:
+        ids = sorted(set(keyframes["recording_id"].tolist()))
+        raise DatasetError(
+            f"keyframes of {len(sizes)} sizes ({', '.join(f'{w}x{h}' for h, w in sorted(sizes))}"
+            f") cannot be stacked; load the recordings of one camera at a time with "
+            f"recording_ids (these are {', '.join(ids)})"
+        )
+    h, w = sizes.pop() if sizes else (0, 0)
+    k = len(depth)
+    out: dict[str, NDArray[Any]] = {
+        "rgb": np.zeros((k, h, w, 3), np.uint8),
+        "depth_m": np.zeros((k, h, w), np.float32),
+        "labels": np.full((k, h, w), NO_LABEL, np.uint8),
+        "groundtruth": np.full((k, h, w), NO_LABEL, np.uint8),
+    }
+    for i in range(k):
+        rid, index = keyframes["recording_id"][i], int(keyframes["keyframe_index"][i])
+        where = f"keyframe {index} of {rid!r}"
+        if color[i]:
+            out["rgb"][i] = _fit(decode_color_jpeg(color[i]), (h, w), where)
+        if not depth[i]:
+            raise DatasetError(f"{where} has no depth_png_mm; re-ingest the recording")
+        mm = _fit(_decode_png(depth[i], np.uint16, where), (h, w), where)
+        out["depth_m"][i] = mm.astype(np.float32) / np.float32(1000.0)
+        for name, data in (("labels", labels[i]), ("groundtruth", truth[i])):
+            if data:
+                out[name][i] = _fit(_decode_png(data, np.uint8, where), (h, w), where)
+    return out
+
+
+def _decode_png(data: bytes, dtype: type[np.generic], where: str) -> NDArray[Any]:
+    img = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED)
+    if img is None or img.dtype != dtype or img.ndim != 2:
+        raise DatasetError(
+            f"{where}: a PNG column holds no readable {np.dtype(dtype).name} image; re-ingest "
+            "the recording"
+        )
+    return np.asarray(img)
+
+
+def _fit(img: NDArray[Any], size: tuple[int, int], where: str) -> NDArray[Any]:
+    if img.shape[:2] != size:
+        raise DatasetError(
+            f"{where}: an image of {img.shape[1]}x{img.shape[0]} where the table says "
+            f"{size[1]}x{size[0]}; re-ingest the recording"
+        )
+    return img
 
 
 def decode_color_jpeg(data: bytes) -> NDArray[np.uint8]:

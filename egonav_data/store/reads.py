@@ -30,6 +30,7 @@ from ..errors import DatasetError
 from ..stages.depth import decode_depth_png
 from ..types import CameraIntrinsics
 from .layout import (
+    IMAGE_COLUMNS,
     KEYFRAMES_SCHEMA,
     PANORAMA_BYTES,
     PANORAMA_SHAPE,
@@ -40,7 +41,6 @@ from .layout import (
 )
 
 ANY_SPLIT = "any"
-_IMAGE_COLUMNS = ("color_jpeg", "depth_png_mm", "semantic_png", "semantic_groundtruth_png")
 
 
 def file_sha256(path: Path) -> str:
@@ -249,18 +249,19 @@ class DatasetReader:
     def keyframes(self, recording_id: str, images: bool = False) -> dict[str, NDArray[Any]]:
         """The keyframes of one recording as numpy; `T_world_camera` (K, 4, 4). With
         `images`, the columns `color_jpeg`, `depth_png_mm`, `semantic_png` hold the encoded
-        bytes (JPEG, 16-bit PNG in mm, 8-bit PNG); `keyframe()` decodes one."""
+        bytes (JPEG, 16-bit PNG in mm, 8-bit PNG); `keyframe()` decodes one, and
+        `load_keyframes(..., decode=True)` all of them."""
         self.marker(recording_id)
         path = self.dataset.table_path("keyframes", recording_id)
         if not path.exists():
-            cols = [f.name for f in KEYFRAMES_SCHEMA if images or f.name not in _IMAGE_COLUMNS]
+            cols = [f.name for f in KEYFRAMES_SCHEMA if images or f.name not in IMAGE_COLUMNS]
             return {
                 c: np.zeros((0, 4, 4) if c == "T_world_camera" else 0)
                 for c in cols
                 if c != "recording_id"
             }
         names = pq.ParquetFile(path).schema_arrow.names
-        cols = [c for c in names if images or c not in _IMAGE_COLUMNS]
+        cols = [c for c in names if images or c not in IMAGE_COLUMNS]
         table = read_part(path, cols)
         out = {n: column_array(table, n) for n in table.column_names}
         out["T_world_camera"] = out["T_world_camera"].reshape(-1, 4, 4)

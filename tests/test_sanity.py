@@ -1,0 +1,232 @@
+"""Axes and plausibility: the up axis the poses suggest against the configured one, TUM camera
+poses turned into the body's, and warnings where a recording is implausible for a walk."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation, Slerp
+
+from egonav_data import IngestConfig, ingest, load_frames
+from egonav_data.recording.folders import TumTrajectoryRecording
+from egonav_data.stages.sanity import check_walk, check_world_up, estimate_up
+
+from .conftest import real
+from .rigs import T0, add_odom, camera_rig
+
+HZ = 20
+Z_TO_MINUS_Y = Rotation.from_euler("x", 90, degrees=True)
+"""Maps a Z-up world's vectors into a Y-down one (+z -> -y): a 7-Scenes-like source."""
+
+
+def loop_walk(seconds: float = 20.0, speed_mps: float = 1.3, hz: float = HZ):
+    """A walk around a 4 m circle with a 2 cm gait bob, heading along the path, Z up:
+    (t_ns (N,), position_m (N, 3), orientation_xyzw (N, 4))."""
+    t = np.arange(0.0, seconds, 1.0 / hz)
+    a = speed_mps * t / 4.0
+    pos = np.stack([4 * np.cos(a), 4 * np.sin(a), 1.3 + 0.02 * np.sin(2 * np.pi * 1.8 * t)], 1)
+    quat = Rotation.from_euler("z", (a + np.pi / 2)[:, None]).as_quat()
+    return T0 + np.round(t * 1e9).astype(np.int64), pos, quat
+
+
+def _in_source(rot: Rotation, pos: np.ndarray, quat: np.ndarray):
+    return rot.apply(pos), (rot * Rotation.from_quat(quat)).as_quat()
+
+
+def _angle_deg(a: np.ndarray, b: np.ndarray) -> float:
+    return float(
+        np.degrees(np.arccos(np.clip(a @ b / np.linalg.norm(a) / np.linalg.norm(b), -1, 1)))
+    )
+
+
+# --------------------------------------------------------------------------- world up
+def test_up_is_the_normal_of_the_plane_a_walk_keeps_to() -> None:
+    _, pos, quat = loop_walk()
+    est = estimate_up(*_in_source(Z_TO_MINUS_Y, pos, quat))
+    assert est is not None and est.signed and "plane" in est.how
+    assert _angle_deg(est.up, np.array([0.0, -1.0, 0.0])) < 1.0
+    told = check_world_up("+z", est)
+    assert told is not None
+    assert told.startswith("world_up +z is 90 degrees from the up the poses suggest, -y")
+    assert "Pass --world-up -y" in told
+    assert check_world_up("-y", est) is None
+    # the same walk in a Z-up world: nothing to say
+    assert check_world_up("+z", estimate_up(pos, quat)) is None
+
+
+def test_up_along_the_plane_normal_with_the_side_unknown() -> None:
+    """Optical camera poses (z forward) over a plane: the body's z axes say nothing about
+    which side is up, so both signs are offered."""
+    _, pos, quat = loop_walk()
+    optical = (Rotation.from_quat(quat) * Rotation.from_euler("y", 90, degrees=True)).as_quat()
+    est = estimate_up(*_in_source(Z_TO_MINUS_Y, pos, optical))
+    assert est is not None and not est.signed
+    told = check_world_up("+z", est)
+    assert told is not None and "--world-up +y or -y" in told and "do not tell" in told
+    assert check_world_up("+y", est) is None and check_world_up("-y", est) is None
+
+
+def test_a_short_handheld_trajectory_takes_up_from_the_body() -> None:
+    """Under 2 m of ground the plane says nothing; the body's mean z axis (10 degrees off
+    -y here) does."""
+    t = np.linspace(0, 10, 200)
+    pos = np.stack([0.3 * np.sin(t), 0.1 * np.cos(t), 0.2 * np.sin(0.5 * t)], 1)
+    sway = Rotation.from_euler("z", 0.3 * np.sin(t)[:, None])
+    tilt = sway * Rotation.from_euler("x", 10, degrees=True)
+    src_pos, src_quat = _in_source(Z_TO_MINUS_Y, pos, tilt.as_quat())
+    est = estimate_up(src_pos, src_quat)
+    assert est is not None and "body" in est.how
+    mean_z = Rotation.from_quat(src_quat).as_matrix()[:, :, 2].mean(0)
+    assert _angle_deg(est.up, mean_z) < 1e-6
+    assert 9.0 < _angle_deg(est.up, np.array([0.0, -1.0, 0.0])) < 11.0
+    told = check_world_up("+z", est)
+    assert told is not None and "Pass --world-up -y" in told
+
+
+@pytest.mark.parametrize(("pitch_deg", "warns"), [(20, False), (43, False), (70, True)])
+def test_a_pitched_camera_warns_only_when_another_axis_fits(pitch_deg: int, warns: bool) -> None:
+    """A camera looking down at a desk tilts the body's z axis: within 30 degrees of +z it
+    agrees; at 43 degrees +z still fits best (no other value would help); at 70 degrees
+    another axis fits better."""
+    t = np.linspace(0, 10, 200)
+    pos = np.stack([0.2 * np.sin(t), 0.2 * np.cos(t), np.zeros_like(t)], 1)
+    quat = Rotation.from_euler("y", np.full((t.size, 1), pitch_deg), degrees=True).as_quat()
+    told = check_world_up("+z", estimate_up(pos, quat))
+    assert (told is not None) == warns, told
+
+
+def test_no_estimate_from_poses_that_say_nothing() -> None:
+    rng = np.random.default_rng(0)
+    pos = rng.normal(0, 0.1, (300, 3))
+    assert estimate_up(pos, Rotation.random(300, random_state=1).as_quat()) is None
+    assert check_world_up("+z", None) is None
+
+
+def test_sevenscenes_without_world_up_is_told_y_down(tmp_path: Path) -> None:
+    src = real("sevenscenes_redkitchen")
+    plain = ingest([src], tmp_path / "plain", IngestConfig(pose_only=True)).recordings[0]
+    assert plain.status == "done", plain.reason
+    (told,) = [w for w in plain.warnings if w.startswith("world_up")]
+    assert "world_up +z is 9" in told and "Pass --world-up -y" in told
+    fixed = ingest([src], tmp_path / "fixed", IngestConfig(pose_only=True, world_up="-y"))
+    assert not [w for w in fixed.recordings[0].warnings if "world_up" in w]
+
+
+def test_tum_trajectory_is_turned_from_the_camera_into_the_body(tmp_path: Path) -> None:
+    """TUM RGB-D ground truth: camera poses in the optical frame in a Z-up world. The body
+    is x forward (the optical z), z up (the optical -y); the world stays as it is."""
+    src = real("evo_pose_bags", "freiburg1_xyz-groundtruth.txt")
+    r = ingest([src], tmp_path / "ds").recordings[0]
+    assert r.status == "done", r.reason
+    assert not [w for w in r.warnings if "world_up" in w]
+    f = load_frames(tmp_path / "ds")
+    raw = np.loadtxt(src, comments="#")
+    cam = Slerp(raw[:, 0], Rotation.from_quat(raw[:, 4:8]))(f["t_ns"] / 1e9)
+    body = Rotation.from_quat(f["orientation_xyzw"]).as_matrix()
+    c = cam.as_matrix()
+    np.testing.assert_allclose(body[:, :, 0], c[:, :, 2], atol=1e-6)  # forward = optical z
+    np.testing.assert_allclose(body[:, :, 1], -c[:, :, 0], atol=1e-6)  # left = -optical x
+    np.testing.assert_allclose(body[:, :, 2], -c[:, :, 1], atol=1e-6)  # up = -optical y
+    assert body[:, 2, 2].mean() > 0.5  # the body stands up in the motion-capture world
+    as_is = TumTrajectoryRecording(src, camera_poses=False)
+    first = next(iter(as_is.messages())).data
+    np.testing.assert_allclose(first.orientation_xyzw, raw[0, 4:8])
+
+
+# --------------------------------------------------------------------------- walking
+def _spans(n: int) -> np.ndarray:
+    return np.zeros(n, np.int64)
+
+
+def line_walk(speed_mps: float, seconds: float = 20.0):
+    """A straight walk at `speed_mps` with a 3 cm gait bob at 1.8 Hz, 20 Hz, Z up."""
+    t = np.arange(0.0, seconds, 1.0 / HZ)
+    pos = np.stack([speed_mps * t, np.zeros_like(t), 1.3 + 0.03 * np.sin(2 * np.pi * 1.8 * t)], 1)
+    quat = np.tile([0.0, 0.0, 0.0, 1.0], (t.size, 1))
+    return T0 + np.round(t * 1e9).astype(np.int64), pos, quat
+
+
+@pytest.mark.parametrize(
+    ("speed_mps", "expect"),
+    [
+        (1.3, None),
+        (0.6, None),
+        (2.45, "2.45 m/s, faster than a walk (0.5-2 m/s), 1.8x"),
+        (0.25, "0.25 m/s, slower than a walk"),
+        (130.0, "positions in centimetres"),
+        (1300.0, "positions in millimetres"),
+    ],
+)
+def test_speed_outside_a_walk_is_named(speed_mps: float, expect: str | None) -> None:
+    t, pos, quat = line_walk(speed_mps)
+    said = [w for w in check_walk(t, _spans(t.size), pos, quat) if "speed" in w]
+    if expect is None:
+        assert said == []
+    else:
+        assert len(said) == 1 and expect in said[0], said
+
+
+def test_pauses_do_not_slow_the_median_speed() -> None:
+    """A 1.3 m/s walk that stands still 60% of the time is still a walk."""
+    t, pos, quat = loop_walk(seconds=30.0)
+    stand = (np.arange(t.size) % 100) < 60
+    held = pos.copy()
+    for i in range(1, t.size):
+        held[i] = held[i - 1] if stand[i] else held[i - 1] + (pos[i] - pos[i - 1])
+    assert check_walk(t, _spans(t.size), held, quat) == []
+
+
+def test_ethucy_sample_is_faster_than_a_walk(tmp_path: Path) -> None:
+    src = real("ethucy", "eth", "test", "biwi_eth.txt")
+    r = ingest([src], tmp_path / "ds").recordings[0]
+    assert r.status == "done", r.reason
+    (said,) = [w for w in r.warnings if "speed" in w]
+    assert "2.48 m/s, faster than a walk" in said and "wrong rate" in said
+
+
+def test_heading_flips_are_named_at_a_walks_rate_only() -> None:
+    t, pos, quat = loop_walk()
+    flipped = Rotation.from_quat(quat)
+    turn = np.arange(t.size) >= 150  # the tracker comes back facing the other way
+    flipped = np.where(turn[:, None], (Rotation.from_euler("z", np.pi) * flipped).as_quat(), quat)
+    said = [w for w in check_walk(t, _spans(t.size), pos, flipped) if "heading" in w]
+    assert len(said) == 1 and said[0].startswith("1 heading flip(s)")
+    assert "degrees in 0.05 s, at 7.50 s" in said[0]
+    # across a gap (another span) it is no flip
+    spans = turn.astype(np.int64)
+    assert not [w for w in check_walk(t, spans, pos, flipped) if "heading" in w]
+    # at 2.5 Hz a person may turn that far between frames: not judged
+    t4, pos4, quat4 = loop_walk(hz=2.5)
+    flip4 = (Rotation.from_euler("z", np.pi) * Rotation.from_quat(quat4[20:])).as_quat()
+    quat4 = np.concatenate([quat4[:20], flip4])
+    assert not [w for w in check_walk(t4, _spans(t4.size), pos4, quat4) if "heading" in w]
+    # a quick but real turn (90 degrees in 0.5 s) is no flip either
+    yaw = np.where(np.arange(t.size) < 100, 0.0, np.minimum((np.arange(t.size) - 100) / 10, 1))
+    turning = Rotation.from_euler("z", yaw[:, None] * np.pi / 2).as_quat()
+    assert not [w for w in check_walk(t, _spans(t.size), pos, turning) if "heading" in w]
+
+
+def test_a_pose_that_never_moves_is_named(tmp_path: Path) -> None:
+    t = T0 + np.arange(201, dtype=np.int64) * 50_000_000
+    quat = np.tile([0.0, 0.0, 0.0, 1.0], (t.size, 1))
+    rng = np.random.default_rng(3)
+    jitter = np.array([1.0, 2.0, 1.2]) + rng.uniform(-0.004, 0.004, (t.size, 3))
+    said = [w for w in check_walk(t, _spans(t.size), jitter, quat) if "never moves" in w]
+    assert len(said) == 1 and "in 10.0 s it stays within 0.00" in said[0]
+    assert "--static-pose" in said[0]
+    # through ingest: odometry that stays put for 3 s
+    path = tmp_path / "still.mcap"
+    with camera_rig(path) as w:
+        for i in range(301):
+            add_odom(w, T0 + i * 10_000_000, np.array([2.0, 1.0, 1.2]))
+    r = ingest([path], tmp_path / "ds", IngestConfig(pose_only=True)).recordings[0]
+    assert r.status == "done", r.reason
+    assert [w for w in r.warnings if w.startswith("the pose never moves: in 3.0 s")]
+
+
+def test_a_synthetic_walk_raises_no_warning(tiny_mcap: Path, tmp_path: Path) -> None:
+    r = ingest([tiny_mcap], tmp_path / "ds").recordings[0]
+    assert r.status == "done", r.reason
+    assert r.warnings == []
