@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 import numpy as np
@@ -9,15 +10,70 @@ import pytest
 
 from egonav_data.synth import SynthConfig, write_synthetic_recording
 
-REAL = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "real"
+REAL_DATA_ENV = "EGONAV_REAL_DATA"
+"""Names the folder of the real sample recordings. Where it is set the data is required: a
+test that finds its sample missing fails instead of skipping (CI sets it, `.ci/run`)."""
+DEFAULT_REAL = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "real"
+
+
+def _real_root() -> tuple[Path, bool]:
+    """The sample folder and whether it is required (named by EGONAV_REAL_DATA)."""
+    named = os.environ.get(REAL_DATA_ENV, "").strip()
+    if named:
+        return Path(named).expanduser().resolve(), True
+    return DEFAULT_REAL, False
+
+
+REAL, REAL_REQUIRED = _real_root()
+_skipped_for_real_data: list[str] = []
+"""The tests skipped because a real sample was missing: reported at the session's end."""
 
 
 def real(*parts: str) -> Path:
-    """A path under ../shared/data/real; the test is skipped if the samples are absent."""
+    """A path under the real sample folder (EGONAV_REAL_DATA, else ../shared/data/real).
+
+    A missing sample skips the test, loudly (listed at the end of the run); where
+    EGONAV_REAL_DATA names the folder, it fails the test instead."""
     p = REAL.joinpath(*parts)
-    if not p.exists():
-        pytest.skip(f"real sample data not found at {p}")
-    return p
+    if p.exists():
+        return p
+    if REAL_REQUIRED:
+        pytest.fail(
+            f"{REAL_DATA_ENV}={REAL} is set, but the real sample {p} does not exist; point "
+            f"{REAL_DATA_ENV} at the sample recordings (../shared/data/real) or unset it to "
+            "skip the tests that need them",
+            pytrace=False,
+        )
+    test = os.environ.get("PYTEST_CURRENT_TEST", "").split(" (")[0]
+    _skipped_for_real_data.append(test or str(p))
+    pytest.skip(
+        f"real sample data not found at {p}; set {REAL_DATA_ENV} to the folder of the "
+        "sample recordings to run this test"
+    )
+
+
+def pytest_configure(config: pytest.Config) -> None:
+    """Skipped tests are listed with their reasons (as `-rs` does)."""
+    chars = config.option.reportchars or ""
+    if not any(c in chars for c in "saAN"):  # N: the user asked for no summary
+        config.option.reportchars = chars + "s"
+
+
+def pytest_terminal_summary(terminalreporter: pytest.TerminalReporter) -> None:
+    """Say at the end, in a line of its own, how many tests the absent real data skipped."""
+    if not _skipped_for_real_data:
+        return
+    n = len(_skipped_for_real_data)
+    terminalreporter.write_sep(
+        "!", f"{n} test(s) skipped: no real sample data at {REAL}", yellow=True, bold=True
+    )
+    for name in _skipped_for_real_data:
+        terminalreporter.write_line(f"  {name}")
+    terminalreporter.write_line(
+        f"They alone cover the 7-Scenes, TUM-trajectory and ETH/UCY readers, tf-chain poses and "
+        f"the RealSense bag. Set {REAL_DATA_ENV}=/path/to/shared/data/real to run them "
+        "(`.ci/run` requires them)."
+    )
 
 
 TINY = SynthConfig(duration_s=4.0, width=96, height=64, rgbd_hz=10.0, pose_hz=100.0)

@@ -157,8 +157,8 @@ def _recompress(src: Path, dst: Path, compression: str) -> None:
 
 
 def test_chunk_compressions_give_the_same_dataset(tiny_mcap: Path, tmp_path: Path) -> None:
-    """zstd and lz4 chunks are streamed (images past their header never decompressed on the
-    first pass), uncompressed ones sliced: the dataset is the same byte for byte."""
+    """Chunks in zstd or lz4 (the reader streams them) or uncompressed (it slices them), of
+    50 kB as the mcap library writes them: the same dataset, byte for byte."""
     paths = []
     for kind in ("none", "lz4", "zstd"):
         p = tmp_path / f"walk_{kind}.mcap"

@@ -6,7 +6,6 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
-import pytest
 from mcap.writer import Writer as McapWriter
 
 from egonav_data import Dataset, IngestConfig, ingest, load_frames, load_keyframes
@@ -192,35 +191,106 @@ def test_a_file_of_the_same_name_from_elsewhere_does_not_replace_silently(
     assert ingest([other], tmp_path / "ds", force=True).ok
 
 
-@pytest.mark.parametrize("fmt", ["mcap"])
-def test_damaged_keyframe_chunk_leaves_that_keyframe_out(fmt: str, tmp_path: Path) -> None:
+def _noise_rgb(t_s: float) -> np.ndarray:
+    """A 64x48 colour image of noise, the same for the same time (incompressible: its pixels
+    lie in the MCAP chunk as they are, where a flipped byte is found)."""
+    rng = np.random.default_rng(round(t_s * 1000))
+    return rng.integers(0, 256, (48, 64, 3), dtype=np.uint8)
+
+
+def _textured_rig(path: Path, seconds: float) -> Path:
+    """Walking 1 m/s along x for `seconds`: odometry at 100 Hz, 64x48 noise colour and flat
+    depth at 10 Hz, written by our writer (one 1 MiB chunk)."""
+    with camera_rig(path) as w:
+        m = w.msgs
+        for i in range(round(seconds * 100)):
+            t_s = i / 100
+            t = T0 + round(t_s * 1e9)
+            add_odom(w, t, np.array([t_s, 0, 1.2]))
+            if i % 10:
+                continue
+            w.add(
+                "/camera/color/camera_info",
+                "sensor_msgs/msg/CameraInfo",
+                t,
+                m.camera_info(t, "cam", 64, 48, 60.0, 60.0, 32.0, 24.0),
+            )
+            w.add("/camera/color/image_raw", "sensor_msgs/msg/Image", t,
+                  m.image(t, "cam", _noise_rgb(t_s), "rgb8"))  # fmt: skip
+            w.add("/camera/depth/image_rect_raw", "sensor_msgs/msg/Image", t,
+                  m.image(t, "cam", np.full((48, 64), 2000, np.uint16), "16UC1"))  # fmt: skip
+    return path
+
+
+def _rechunk(src: Path, dst: Path, chunk_size: int) -> None:
+    """`src`'s messages rewritten by the mcap library's writer in small zstd chunks."""
+    from mcap.reader import make_reader
+    from mcap.writer import CompressionType
+
+    with src.open("rb") as fi, dst.open("wb") as fo:
+        w = McapWriter(fo, chunk_size=chunk_size, compression=CompressionType.ZSTD)
+        w.start(profile="ros2", library="test")
+        schemas: dict[int, int] = {}
+        channels: dict[int, int] = {}
+        for schema, channel, message in make_reader(fi).iter_messages():
+            assert schema is not None
+            if schema.id not in schemas:
+                schemas[schema.id] = w.register_schema(schema.name, schema.encoding, schema.data)
+            if channel.id not in channels:
+                channels[channel.id] = w.register_channel(
+                    channel.topic, channel.message_encoding, schemas[channel.schema_id]
+                )
+            w.add_message(
+                channels[channel.id], message.log_time, message.data, message.publish_time
+            )
+        w.finish()
+
+
+def test_damaged_keyframe_chunk_leaves_only_its_keyframes_out(tmp_path: Path) -> None:
+    """Images spread over many small chunks; one byte of the pixels of the second keyframe's
+    colour image is flipped. The first pass reads only image headers and never notices; the
+    second finds that chunk's CRC wrong. Exactly the keyframes whose images lie in that chunk
+    are left out; every other keyframe is written as from the sound file, and the frames are
+    the same but for those keyframes' flags."""
     from egonav_data.recording.mcap import McapRecording
 
-    path = _rig(
-        tmp_path / "d.mcap", [i / 100 for i in range(300)], lambda t: t, [i / 10 for i in range(30)]
-    )
+    path = tmp_path / "d.mcap"
+    _rechunk(_textured_rig(tmp_path / "src.mcap", 4.0), path, chunk_size=24_000)
     clean = ingest([path], tmp_path / "clean").recordings[0]
-    assert clean.keyframes == 3
-    # find the chunk of the second keyframe's depth image and spoil a byte of its payload
-    k = load_keyframes(tmp_path / "clean")
-    t_img = int(k["image_t_ns"][1])
+    assert clean.status == "done" and clean.keyframes == 4, clean.reason
+    k = load_keyframes(tmp_path / "clean", images=True)
+    image_topics = ["/camera/color/image_raw", "/camera/depth/image_rect_raw"]
     with McapRecording(path) as rec:
-        loc = next(
-            m.locator
-            for m in rec.messages(["/camera/depth/image_rect_raw"])
-            if int.from_bytes(bytes(m.data[4:8]), "little") == (t_img // 10**9) % 2**32
-            and int.from_bytes(bytes(m.data[8:12]), "little") == t_img % 10**9
-        )
+        chunk_of = {(m.topic, m.log_time_ns): m.locator[0] for m in rec.messages(image_topics)}
+    assert len(set(chunk_of.values())) > 10  # the images lie in many chunks
+    kf_chunks = [{chunk_of[(tp, int(t))] for tp in image_topics} for t in k["image_t_ns"]]
+    damaged = chunk_of[(image_topics[0], int(k["image_t_ns"][1]))]
+    lost = [i for i, chunks in enumerate(kf_chunks) if damaged in chunks]
+    assert lost == [1]
+    # flip a byte of that colour image's pixels, where they lie in the file
     data = bytearray(path.read_bytes())
-    data[loc[0] + 200] ^= 0xFF  # inside that chunk's compressed records
+    pixels = _noise_rgb((int(k["image_t_ns"][1]) - T0) / 1e9).tobytes()
+    at = data.find(pixels[1000:1032])
+    assert at > damaged and data.find(pixels[1000:1032], at + 1) == -1
+    data[at + 10] ^= 0xFF
     bad = tmp_path / "bad.mcap"
     bad.write_bytes(bytes(data))
+
     r = ingest([bad], tmp_path / "ds").recordings[0]
     assert r.status == "done", r.reason
     assert any("corrupt" in w for w in r.warnings)
-    if r.keyframes < clean.keyframes:
-        assert any("left out" in w for w in r.warnings)
-        f = load_frames(tmp_path / "ds")
-        kk = load_keyframes(tmp_path / "ds")
-        assert kk["keyframe_index"].tolist() == list(range(r.keyframes))
-        assert f["is_keyframe"].sum() == r.keyframes
+    assert any("1 keyframe(s) left out" in w for w in r.warnings), r.warnings
+    assert r.keyframes == clean.keyframes - len(lost)
+    kk = load_keyframes(tmp_path / "ds", images=True)
+    keep = [i for i in range(len(k["frame_index"])) if i not in lost]
+    assert kk["frame_index"].tolist() == [int(k["frame_index"][i]) for i in keep]
+    assert kk["keyframe_index"].tolist() == list(range(len(keep)))
+    np.testing.assert_array_equal(kk["image_t_ns"], k["image_t_ns"][keep])
+    np.testing.assert_array_equal(kk["T_world_camera"], k["T_world_camera"][keep])
+    for col in ("color_jpeg", "depth_png_mm"):
+        assert list(kk[col]) == [k[col][i] for i in keep], col
+    f, fc = load_frames(tmp_path / "ds"), load_frames(tmp_path / "clean")
+    np.testing.assert_array_equal(f["position_m"], fc["position_m"])
+    assert np.flatnonzero(f["is_keyframe"]).tolist() == kk["frame_index"].tolist()
+    assert f["keyframe_index"].tolist() == (np.cumsum(f["is_keyframe"]) - 1).tolist()
+    assert fc["keyframe_index"].tolist() == (np.cumsum(fc["is_keyframe"]) - 1).tolist()

@@ -3,14 +3,17 @@
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
-from scipy.spatial.transform import Rotation
+from rosbags.highlevel import AnyReader
+from rosbags.rosbag1 import Reader as Bag1Reader
+from rosbags.rosbag1 import Writer as Bag1Writer
+from rosbags.typesys import Stores, get_typestore
+from scipy.spatial.transform import Rotation, Slerp
 
 from egonav_data import Dataset, IngestConfig, ingest, load_frames, load_keyframes, open_recording
-from egonav_data.recording.decode import Deserializer, decode_transforms
-from egonav_data.recording.writers import RecordingWriter
 from egonav_data.stages.depth import decode_depth_png
 from egonav_data.store.layout import decode_color_jpeg
 
@@ -61,11 +64,74 @@ def test_sevenscenes_frames_path_and_keyframe_rule(tmp_path: Path) -> None:
     assert 0.3 < np.median(valid) < 6.0  # a kitchen, in metres
 
 
+RS_BAG = ("realsense_d435_single", "single_depth_color_640x480.bag")
+RS_DEPTH = "/device_0/sensor_0/Depth_0/image/data"
+RS_UNITS = "/device_0/sensor_0/option/Depth Units/value"
+
+
+def _rs_bag(src: Path) -> dict[str, Any]:
+    """What the rs-record bag holds, read with rosbags (not our reader): the depth unit, both
+    camera matrices K, each stream's tf/0 extrinsic, the depth images' raw 16-bit values."""
+    out: dict[str, Any] = {"depth": []}
+    with AnyReader([src]) as r:
+        for c, _t, raw in r.messages():
+            kind = "depth" if "/Depth_0/" in c.topic else "color"
+            if c.topic == RS_UNITS:
+                out["unit"] = float(r.deserialize(raw, c.msgtype).data)
+            elif c.topic.endswith("/info/camera_info"):
+                m = r.deserialize(raw, c.msgtype)
+                out[f"K_{kind}"] = np.asarray(m.K, np.float64).reshape(3, 3)
+                out[f"size_{kind}"] = (int(m.width), int(m.height))
+            elif c.topic.endswith("/tf/0"):
+                tr = r.deserialize(raw, c.msgtype)
+                q = tr.rotation
+                t = np.eye(4)
+                t[:3, :3] = Rotation.from_quat([q.x, q.y, q.z, q.w]).as_matrix()
+                t[:3, 3] = [tr.translation.x, tr.translation.y, tr.translation.z]
+                out[f"tf_{kind}"] = t
+            elif c.topic == RS_DEPTH:
+                m = r.deserialize(raw, c.msgtype)
+                out["depth"].append(np.frombuffer(m.data, np.uint16).reshape(m.height, m.width))
+    # librealsense writes each stream's tf/0 as the extrinsic from the reference stream to it
+    # (p_stream = R p_reference + t; rs2_extrinsics, column-major R as a quaternion): depth
+    # into colour is colour's extrinsic after the inverse of depth's
+    out["T_color_depth"] = out["tf_color"] @ np.linalg.inv(out["tf_depth"])
+    return out
+
+
+def _registered(
+    depth_m: np.ndarray, k_depth: np.ndarray, k_color: np.ndarray, t_cd: np.ndarray, size
+) -> np.ndarray:
+    """Depth seen from the colour camera, by plain forward projection of each depth pixel's
+    centre (nearest depth wins; 0 where none lands): the reference a registration must meet
+    wherever both have a value."""
+    w, h = size
+    v, u = np.nonzero(depth_m > 0)
+    z = depth_m[v, u]
+    xyz = np.linalg.inv(k_depth) @ np.stack([u, v, np.ones_like(u)]).astype(np.float64) * z
+    p = t_cd[:3, :3] @ xyz + t_cd[:3, 3:4]
+    uvw = k_color @ p
+    uc = np.round(uvw[0] / uvw[2]).astype(np.int64)
+    vc = np.round(uvw[1] / uvw[2]).astype(np.int64)
+    ok = (p[2] > 0) & (uc >= 0) & (uc < w) & (vc >= 0) & (vc < h)
+    out = np.full(h * w, np.inf)
+    np.minimum.at(out, vc[ok] * w + uc[ok], p[2][ok])
+    out[np.isinf(out)] = 0.0
+    return out.reshape(h, w)
+
+
+def _agreement(got: np.ndarray, want: np.ndarray, tol_m: float) -> tuple[float, float]:
+    """The share of pixels valid in both, and the share of those within `tol_m`."""
+    both = (got > 0) & (want > 0)
+    return float(both.mean()), float((np.abs(got - want)[both] <= tol_m).mean())
+
+
 def test_rs_record_bag_intrinsics_depth_units_and_extrinsic(tmp_path: Path) -> None:
-    src = real("realsense_d435_single", "single_depth_color_640x480.bag")
+    src = real(*RS_BAG)
+    bag = _rs_bag(src)
     with open_recording(src) as r:
         names = {t.name: t for t in r.topics()}
-        assert names["/device_0/sensor_0/Depth_0/image/data"].count == 2
+        assert names[RS_DEPTH].count == 2
         assert names["/device_0/sensor_1/Color_0/image/data"].count == 1
     # its colour and depth are 0.1 s apart: with the default pairing bound no keyframe, and why
     near = _one(ingest([src], tmp_path / "tight", IngestConfig(static_pose=True)))
@@ -77,30 +143,86 @@ def test_rs_record_bag_intrinsics_depth_units_and_extrinsic(tmp_path: Path) -> N
     marker = Dataset.open(tmp_path / "ds").marker(rec.recording_id)
     assert marker is not None
     cam = marker["camera"]
-    # keyframes are in the colour camera: its intrinsics, depth registered into it
-    assert cam["fx"] == pytest.approx(613.2037, abs=1e-3)
-    assert cam["fy"] == pytest.approx(613.4193, abs=1e-3)
-    assert cam["cx"] == pytest.approx(319.9388, abs=1e-3)
-    assert (cam["width"], cam["height"]) == (640, 480)
+    # keyframes are in the colour camera: its intrinsics (as rosbags reads them)
+    k_color = bag["K_color"]
+    assert (cam["fx"], cam["fy"], cam["cx"], cam["cy"]) == pytest.approx(
+        (k_color[0, 0], k_color[1, 1], k_color[0, 2], k_color[1, 2]), abs=1e-9
+    )
+    assert (cam["width"], cam["height"]) == bag["size_color"]
     assert cam["depth_registered"] is True
-    assert cam["depth_unit_m"] == pytest.approx(0.001, rel=1e-6)
-    # depth in metres: the raw 16-bit image times the bag's depth unit, then registered into
-    # the colour camera and cleaned, is what the keyframe holds (to the PNG's millimetre)
-    raw = _raw_depth_m(src)
-    assert np.median(raw[raw > 0]) == pytest.approx(1.471, abs=1e-6)
+    # the unit is the bag's float32 option (0.0010000000474974513), not the 0.001 fallback
+    assert bag["unit"] != 0.001
+    assert cam["depth_unit_m"] == pytest.approx(bag["unit"], rel=1e-12, abs=0)
+    # the keyframe's depth is the first (paired) depth image in metres, registered into the
+    # colour camera through the bag's extrinsic, and cleaned: where both have a value it is
+    # the plain forward projection (to the PNG's millimetre); the unregistered image, or one
+    # registered through the inverse or no extrinsic, misses that by centimetres
     k = load_keyframes(tmp_path / "ds", images=True)
-    depth = decode_depth_png(k["depth_png_mm"][0])
+    depth = decode_depth_png(k["depth_png_mm"][0]).astype(np.float64)
     assert depth.shape == (480, 640)
     assert (depth > 0).mean() > 0.7  # registration leaves no cracks between samples
-    assert 1.0 < np.median(depth[depth > 0]) < 2.0
+    raw_m = bag["depth"][0] * bag["unit"]
+    want = _registered(raw_m, bag["K_depth"], k_color, bag["T_color_depth"], bag["size_color"])
+    both, close = _agreement(depth, want, 0.002)
+    assert both > 0.25 and close > 0.99, (both, close)
+    for wrong in (np.linalg.inv(bag["T_color_depth"]), np.eye(4)):
+        other = _registered(raw_m, bag["K_depth"], k_color, wrong, bag["size_color"])
+        assert _agreement(depth, other, 0.002)[1] < 0.5
+    assert _agreement(depth, raw_m, 0.002)[1] < 0.5
 
 
-def _raw_depth_m(src: Path) -> np.ndarray:
-    from egonav_data.recording.decode import decode_depth
+def _copy_rs_bag_with_depth_unit(src: Path, dst: Path, unit: float) -> None:
+    """The rs-record bag rewritten by rosbags' writer (lz4 chunks of 64 KiB), every message
+    unchanged but the Depth Units option, set to `unit`."""
+    store = get_typestore(Stores.ROS1_NOETIC)
+    float32 = store.types["std_msgs/msg/Float32"]
+    writer = Bag1Writer(dst)
+    writer.chunk_threshold = 64 * 1024
+    writer.set_compression(Bag1Writer.CompressionFormat.LZ4)
+    with Bag1Reader(src) as reader, writer:
+        conns = {
+            c.id: writer.add_connection(
+                c.topic,
+                c.msgtype,
+                msgdef=c.msgdef.data,
+                md5sum=c.digest,
+                callerid=c.ext.callerid,
+                latching=c.ext.latching,
+            )
+            for c in reader.connections
+        }
+        for c, t, data in reader.messages():
+            if c.topic == RS_UNITS:
+                data = store.serialize_ros1(float32(data=unit), "std_msgs/msg/Float32")
+            writer.write(conns[c.id], t, bytes(data))
 
-    with open_recording(src) as r:
-        msg = next(r.messages(["/device_0/sensor_0/Depth_0/image/data"]))
-        return decode_depth(msg, 0.001)
+
+def test_rs_record_depth_unit_is_the_bags_own(tmp_path: Path) -> None:
+    """A bag whose Depth Units option says 0.1 mm (as a D405 records): its depth is read in
+    that unit, ten times finer than the 0.001 m a bag without the option gets; a unit in the
+    config overrides the bag's."""
+    src = tmp_path / "d405_units.bag"
+    _copy_rs_bag_with_depth_unit(real(*RS_BAG), src, 0.0001)
+    bag = _rs_bag(src)
+    assert bag["unit"] == pytest.approx(1e-4, rel=1e-6)
+    cfg = IngestConfig(static_pose=True, color_depth_tolerance_s=0.11)
+    raw = bag["depth"][0]
+    # the bag's unit (to the PNG's 0.5 mm); then one in the config, which wins over the bag's
+    for name, c, unit, tol_m in (
+        ("ds", cfg, bag["unit"], 0.0011),
+        ("ds2", cfg.replace(depth_unit_m=0.002), 0.002, 0.002),
+    ):
+        rec = _one(ingest([src], tmp_path / name, c))
+        marker = Dataset.open(tmp_path / name).marker(rec.recording_id)
+        assert marker is not None
+        assert marker["camera"]["depth_unit_m"] == pytest.approx(unit, rel=1e-12, abs=0)
+        depth = decode_depth_png(load_keyframes(tmp_path / name, images=True)["depth_png_mm"][0])
+        # the raw values in that unit: 0.1 mm makes the 1.5 m of the original bag 15 cm
+        assert 1.0 < np.median(depth[depth > 0]) / (np.median(raw[raw > 0]) * unit) < 1.3
+        want = _registered(raw * unit, bag["K_depth"], bag["K_color"], bag["T_color_depth"],
+                           bag["size_color"])  # fmt: skip
+        both, close = _agreement(depth.astype(np.float64), want, tol_m)
+        assert both > 0.2 and close > 0.99, (name, both, close)
 
 
 def test_rs_record_depth_to_color_extrinsic() -> None:
@@ -108,22 +230,28 @@ def test_rs_record_depth_to_color_extrinsic() -> None:
     from egonav_data.recording.roles import resolve_roles
     from egonav_data.types import DropCounts
 
-    src = real("realsense_d435_single", "single_depth_color_640x480.bag")
+    src = real(*RS_BAG)
+    bag = _rs_bag(src)
     cfg = IngestConfig(static_pose=True)
     with open_recording(src) as r:
         roles = resolve_roles(r.topics(), cfg, r.extras(), str(src))
-        assert roles.depth == "/device_0/sensor_0/Depth_0/image/data"
+        assert roles.depth == RS_DEPTH
         assert roles.color == "/device_0/sensor_1/Color_0/image/data"
-        assert roles.depth_units == "/device_0/sensor_0/option/Depth Units/value"
+        assert roles.depth_units == RS_UNITS
         scan = _scan(r, roles, cfg, DropCounts(), None)
         cams = _cameras(scan, roles, cfg, r, "", str(src))
-    assert cams.depth.fx == pytest.approx(390.4315, abs=1e-3)
-    assert cams.camera.fx == pytest.approx(613.2037, abs=1e-3)
+    for got, k in ((cams.depth, bag["K_depth"]), (cams.camera, bag["K_color"])):
+        assert (got.fx, got.fy, got.cx, got.cy) == pytest.approx(
+            (k[0, 0], k[1, 1], k[0, 2], k[1, 2]), abs=1e-9
+        )
     t_cd = cams.t_camera_depth
     assert t_cd is not None
-    np.testing.assert_allclose(t_cd[:3, 3], [0.014311, 0.000602, 0.000611], atol=1e-5)
+    # depth -> colour exactly as librealsense defines it, and not the identity: the factory
+    # calibration's 14 mm baseline and its small rotation
+    np.testing.assert_allclose(t_cd, bag["T_color_depth"], atol=1e-9)
+    assert np.linalg.norm(t_cd[:3, 3]) > 0.01
     angle = np.degrees(np.linalg.norm(Rotation.from_matrix(t_cd[:3, :3]).as_rotvec()))
-    assert 0.5 < angle < 1.5  # the factory calibration's small rotation
+    assert angle > 0.5
 
 
 def test_pose_bags_same_trajectory_ros1_ros2_and_mcap(tmp_path: Path) -> None:
@@ -152,17 +280,108 @@ def test_pose_bags_same_trajectory_ros1_ros2_and_mcap(tmp_path: Path) -> None:
 
 
 def _ros1_tf_bag_to_mcap(bag: Path, out: Path) -> None:
-    """Rewrite a ROS 1 tf bag as ROS 2 CDR in MCAP with our writer."""
-    de = Deserializer()
-    with open_recording(bag) as r, RecordingWriter(out, "mcap") as w:
-        de.definitions = r.definitions()
-        for msg in r.messages():
-            edges = [
-                (s.frame_id, s.child_frame_id, np.array(s.position_m), np.array(s.orientation_xyzw))
-                for s in decode_transforms(de, msg, "header")
+    """The ROS 1 tf bag as ROS 2 CDR in MCAP, decoded by rosbags and written by the
+    mcap-ros2-support writer (lz4 chunks of 4 KiB, unlike our writer's zstd MiB)."""
+    from mcap.writer import CompressionType
+    from mcap_ros2.writer import Writer as McapRos2Writer
+
+    msgdef, _ = get_typestore(Stores.ROS2_HUMBLE).generate_msgdef(
+        "tf2_msgs/msg/TFMessage", ros_version=2
+    )
+    with out.open("wb") as fh, AnyReader([bag]) as r:
+        w = McapRos2Writer(fh, chunk_size=4096, compression=CompressionType.LZ4)
+        schema = w.register_msgdef("tf2_msgs/msg/TFMessage", msgdef)
+        for c, t, raw in r.messages():
+            m = r.deserialize(raw, c.msgtype)
+            transforms = [
+                {
+                    "header": {
+                        "stamp": {"sec": s.header.stamp.sec, "nanosec": s.header.stamp.nanosec},
+                        "frame_id": s.header.frame_id,
+                    },
+                    "child_frame_id": s.child_frame_id,
+                    "transform": {
+                        "translation": {k: getattr(s.transform.translation, k) for k in "xyz"},
+                        "rotation": {k: getattr(s.transform.rotation, k) for k in "xyzw"},
+                    },
+                }
+                for s in m.transforms
             ]
-            stamp = decode_transforms(de, msg, "header")[0].t_ns
-            w.add(msg.topic, "tf2_msgs/msg/TFMessage", msg.log_time_ns, w.msgs.tf(stamp, edges))
+            w.write_message(c.topic, schema, {"transforms": transforms}, log_time=t)
+        w.finish()
+
+
+def _tf_edges(src: Path, topics: tuple[str, str]) -> tuple[dict, dict]:
+    """Every tf edge of a recording, read with rosbags (a bag) or the mcap library (an MCAP):
+    static ones as 4x4 matrices, moving ones as (header stamps ns, positions, quaternions)."""
+    static: dict[tuple[str, str], np.ndarray] = {}
+    samples: dict[tuple[str, str], list] = {}
+
+    def add(topic: str, msg: Any) -> None:
+        for s in msg.transforms:
+            edge = (s.header.frame_id.lstrip("/"), s.child_frame_id.lstrip("/"))
+            tr, q = s.transform.translation, s.transform.rotation
+            row = (s.header.stamp.sec * 10**9 + s.header.stamp.nanosec, tr.x, tr.y, tr.z,
+                   q.x, q.y, q.z, q.w)  # fmt: skip
+            if topic == topics[1]:
+                t = np.eye(4)
+                t[:3, :3] = Rotation.from_quat(row[4:]).as_matrix()
+                t[:3, 3] = row[1:4]
+                static[edge] = t
+            else:
+                samples.setdefault(edge, []).append(row)
+
+    if src.suffix == ".mcap":
+        from mcap.reader import make_reader
+        from mcap_ros2.decoder import DecoderFactory
+
+        with src.open("rb") as fh:
+            reader = make_reader(fh, decoder_factories=[DecoderFactory()])
+            for _s, ch, _m, msg in reader.iter_decoded_messages(topics=list(topics)):
+                add(ch.topic, msg)
+    else:
+        with AnyReader([src]) as r:
+            for c, _t, raw in r.messages([c for c in r.connections if c.topic in topics]):
+                add(c.topic, r.deserialize(raw, c.msgtype))
+    dynamic = {}
+    for edge, rows in samples.items():
+        a = np.array(sorted(rows))
+        dynamic[edge] = (a[:, 0].astype(np.int64), a[:, 1:4], a[:, 4:8])
+    return static, dynamic
+
+
+def _compose_chain(
+    static: dict, dynamic: dict, chain: list[tuple[str, str]], grid_t_ns: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """T_first_last of a parent -> child chain at the grid times, composed here with scipy:
+    as a tf pose is defined (docs/ingest.md, TfTree.track), the densest moving edge sets the
+    sample times, every other moving edge holds its latest sample, and the composed samples
+    are interpolated onto the grid (linear in position, slerp in rotation)."""
+    moving = [e for e in chain if e in dynamic]
+    lead = max(moving, key=lambda e: dynamic[e][0].size)
+    t = dynamic[lead][0]
+    rot = Rotation.identity(t.size)
+    pos = np.zeros((t.size, 3))
+    for edge in chain:
+        if edge in static:
+            r_e = Rotation.from_matrix(np.repeat(static[edge][None, :3, :3], t.size, axis=0))
+            p_e = np.repeat(static[edge][None, :3, 3], t.size, axis=0)
+        else:
+            te, pe, qe = dynamic[edge]
+            i = np.clip(np.searchsorted(te, t, side="right") - 1, 0, te.size - 1)
+            r_e, p_e = Rotation.from_quat(qe[i]), pe[i]
+        pos = pos + rot.apply(p_e)
+        rot = rot * r_e
+    rel = (t - t[0]).astype(np.float64)
+    g = np.clip((grid_t_ns - t[0]).astype(np.float64), 0.0, rel[-1])  # held past the ends
+    grid_pos = np.stack([np.interp(g, rel, pos[:, k]) for k in range(3)], axis=1)
+    return grid_pos, Slerp(rel, rot)(g).as_quat()
+
+
+def _assert_same_poses(f: dict, pos: np.ndarray, quat: np.ndarray, atol_m: float) -> None:
+    np.testing.assert_allclose(f["position_m"], pos, atol=atol_m)
+    dots = np.abs(np.sum(f["orientation_xyzw"] * quat, axis=1))
+    assert np.degrees(2 * np.arccos(np.clip(dots, 0, 1))).max() < 1e-4
 
 
 def test_tf_chain_matches_composed_transforms(tmp_path: Path) -> None:
@@ -171,10 +390,43 @@ def test_tf_chain_matches_composed_transforms(tmp_path: Path) -> None:
     marker = Dataset.open(tmp_path / "ds").markers()["tf_example"]
     assert marker["roles"]["pose"] == "/tf"
     f = load_frames(tmp_path / "ds")
+    # odom (the root) -> base_footprint (moving) -> base_link (static): the tree's leaf
+    static, dynamic = _tf_edges(bag, ("/tf", "/tf_static"))
+    chain = [("odom", "base_footprint"), ("base_footprint", "base_link")]
+    assert set(static) == {chain[1]} and set(dynamic) == {chain[0]}
+    pos, quat = _compose_chain(static, dynamic, chain, f["t_ns"])
+    _assert_same_poses(f, pos, quat, 1e-9)
     # planar robot: odom -> base_link keeps a constant height and stays level
     z_axes = Rotation.from_quat(f["orientation_xyzw"]).as_matrix()[:, :, 2]
     assert np.all(z_axes[:, 2] > 0.99)
     assert np.ptp(f["position_m"][:, 2]) < 0.05
+
+
+def test_tf_chain_of_four_edges_two_moving(tmp_path: Path) -> None:
+    """nav2's tree: map -> odom (localisation) -> base_link (odometry) -> shell_link ->
+    rplidar_link (static: 9.4 cm up, then 4 cm back, 9.9 cm up and turned 90 degrees). The
+    lidar's pose is the chain composed; leaving out any edge moves it by centimetres or more."""
+    src = real("evo_pose_bags", "nav2_turtlebot.mcap")
+    cfg = IngestConfig(
+        pose_only=True, topics={"pose": "/tf"}, world_frame="map", pose_frame="rplidar_link"
+    )
+    _one(ingest([src], tmp_path / "ds", cfg))
+    f = load_frames(tmp_path / "ds")
+    static, dynamic = _tf_edges(src, ("/tf", "/tf_static"))
+    chain = [
+        ("map", "odom"),
+        ("odom", "base_link"),
+        ("base_link", "shell_link"),
+        ("shell_link", "rplidar_link"),
+    ]
+    assert all(e in dynamic for e in chain[:2]) and all(e in static for e in chain[2:])
+    assert len(f["t_ns"]) > 1000
+    pos, quat = _compose_chain(static, dynamic, chain, f["t_ns"])
+    _assert_same_poses(f, pos, quat, 1e-6)
+    # each edge counts: the chain without one of them is elsewhere
+    for k in range(len(chain)):
+        part_pos, _ = _compose_chain(static, dynamic, chain[:k] + chain[k + 1 :], f["t_ns"])
+        assert np.abs(f["position_m"] - part_pos).max() > 0.03, chain[k]
 
 
 def test_ros_example_bag_needs_a_pose_topic_and_then_reads_it(tmp_path: Path) -> None:
