@@ -419,7 +419,7 @@ def _summary(
         "dt_s": dt_s,
         "seed": req.seed,
         "metrics": {
-            "collision_free": f"steps 0..{future_steps - 1}, higher is better (SPEC §6)",
+            "collision_free": f"steps 0..{future_steps - 1}, higher is better (docs/evaluation.md)",
             "smoothness": "1 / (speed + acceleration error), higher is better",
             "best_of_1": "ADE of the first sample, m",
             f"best_of_{k}": f"min ADE over {k} samples, m",

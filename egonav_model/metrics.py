@@ -118,7 +118,7 @@ def _check_panorama(panorama: ArrayLike) -> NDArray[np.uint8]:
     pano = np.asarray(panorama)
     if pano.shape != (5, _ROWS, _COLS) or pano.dtype != np.uint8:
         raise ShapeError(
-            f"a panorama is (5, 180, 360) uint8 (R, G, B, D, S channel-first, SPEC §3.4), got "
+            f"a panorama is (5, 180, 360) uint8 (R, G, B, D, S channel-first, docs/vm.md), got "
             f"{pano.shape} {pano.dtype}; decode the vm table's bytes with "
             "np.frombuffer(b, np.uint8).reshape(5, 180, 360)"
         )
@@ -129,7 +129,7 @@ def _check_classes(classes: Collection[int]) -> NDArray[np.uint8]:
     ids = np.asarray(sorted({int(c) for c in classes}), np.int64)
     if ids.size and (ids.min() < 0 or ids.max() > 7):
         raise ConfigError(
-            f"classes must be ids 0..7 of SPEC §3.3 ({CLASS_IDS}), got {sorted(classes)}"
+            f"classes must be the ids 0..7 of docs/vm.md ({CLASS_IDS}), got {sorted(classes)}"
         )
     return ids.astype(np.uint8)
 
