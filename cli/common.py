@@ -4,10 +4,12 @@ invocation, 130 interrupted; docs/ingest.md), and how a command stops on Ctrl-C 
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import functools
 import signal
 import sys
 import threading
+import typing
 from collections.abc import Callable, Iterator
 from types import FrameType
 from typing import Any, TypeVar
@@ -131,3 +133,73 @@ def parse_resolution(value: str) -> tuple[int, int]:
             f"{value!r} is not WIDTHxHEIGHT, e.g. 848x480", param_hint="--resolution"
         )
     return int(w), int(h)
+
+
+_TRUE = ("true", "yes", "on", "1")
+_FALSE = ("false", "no", "off", "0")
+
+
+def _parse_value(raw: str, kind: Any) -> Any:
+    """`raw` as a value of the annotated type `kind`; ValueError (naming the type) otherwise."""
+    args = typing.get_args(kind)
+    if type(None) in args:  # X | None: `none` (or nothing) for None
+        if raw.strip().lower() in ("", "none", "null"):
+            return None
+        rest = [a for a in args if a is not type(None)]
+        return _parse_value(raw, rest[0])
+    origin = typing.get_origin(kind) or kind
+    text = raw.strip()
+    if kind is bool:
+        if text.lower() in _TRUE:
+            return True
+        if text.lower() in _FALSE:
+            return False
+        raise ValueError("true or false")
+    if kind is int:
+        try:
+            return int(text)
+        except ValueError:
+            raise ValueError("an integer") from None
+    if kind is float:
+        try:
+            return float(text)
+        except ValueError:
+            raise ValueError("a number") from None
+    if kind is str:
+        return raw
+    if origin is tuple:
+        try:
+            return tuple(float(v) for v in text.replace(" ", "").split(","))
+        except ValueError:
+            raise ValueError("comma-separated numbers, e.g. 1,2,3") from None
+    raise ValueError(f"a {kind}, which --set cannot give")
+
+
+def parse_settings(
+    values: tuple[str, ...], cls: type[Any], flags: dict[str, str]
+) -> dict[str, Any]:
+    """`KEY=VALUE` pairs (`--set`) to a dict of a dataclass's fields, each value parsed to its
+    field's type: bool (true/false, yes/no, on/off, 1/0), int, float, str, a tuple as
+    comma-separated numbers, `none` for an optional field. `flags` names the fields that have
+    an option of their own (`--topic` for topics): --set refuses those that only it can give.
+    A bad pair fails the command with exit 2 and one line."""
+    hints = typing.get_type_hints(cls)
+    names = [f.name for f in dataclasses.fields(cls)]
+    out: dict[str, Any] = {}
+    for v in values:
+        key, sep, raw = v.partition("=")
+        key = key.strip()
+        if not sep or not key:
+            fail(f"--set {v!r} is not KEY=VALUE (e.g. --set max_gap_s=0.5)", EXIT_USAGE)
+        if key not in hints or key not in names:
+            fail(
+                f"--set {v!r}: unknown key {key!r}; valid keys are {', '.join(names)}",
+                EXIT_USAGE,
+            )
+        if key in flags:
+            fail(f"--set {v!r}: give {key} with {flags[key]} instead", EXIT_USAGE)
+        try:
+            out[key] = _parse_value(raw, hints[key])
+        except ValueError as exc:
+            fail(f"--set {v!r}: {key} must be {exc}, got {raw!r}", EXIT_USAGE)
+    return out

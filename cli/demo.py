@@ -65,7 +65,7 @@ def plot_trajectory(
 @click.option("--duration", default=40.0, show_default=True, type=float, help="Seconds a walk.")
 @click.option("--resolution", default="160x120", show_default=True, help="WIDTHxHEIGHT.")
 @click.option("--vae-steps", default=120, show_default=True, type=int, help="VAE steps.")
-@click.option("--steps", default=400, show_default=True, type=int, help="Diffusion steps.")
+@click.option("--steps", default=1500, show_default=True, type=int, help="Diffusion steps.")
 @click.option("-q", "--quiet", is_flag=True, help="No progress bars.")
 @handle_errors
 def main(

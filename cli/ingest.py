@@ -11,7 +11,7 @@ import click
 from egonav_data.config import WORLD_UP_AXES, IngestConfig
 from egonav_data.pipeline.ingest import ingest
 
-from .common import EXIT_FAILED, EXIT_USAGE, fail, handle_errors, parse_topics
+from .common import EXIT_FAILED, EXIT_USAGE, fail, handle_errors, parse_settings, parse_topics
 
 
 @click.command(context_settings={"help_option_names": ["-h", "--help"]})
@@ -36,6 +36,33 @@ from .common import EXIT_FAILED, EXIT_USAGE, fail, handle_errors, parse_topics
     metavar="ROLE=TOPIC",
     help="Use TOPIC for ROLE (pose, color, depth, color_info, depth_info, semantic, "
     "joints). Repeatable.",
+)
+@click.option(
+    "--max-gap",
+    type=float,
+    metavar="SECONDS",
+    help="A pause in the pose stream longer than this ends a segment (max_gap_s; 0.25).",
+)
+@click.option(
+    "--image-tolerance",
+    type=float,
+    metavar="SECONDS",
+    help="A keyframe takes the depth image nearest its time if within this "
+    "(image_tolerance_s; 0.05).",
+)
+@click.option(
+    "--pose-frame",
+    metavar="FRAME",
+    help="For tf poses: the child frame that is the wearer's body (pose_frame; default: the "
+    "leaf of the tf tree).",
+)
+@click.option(
+    "--set",
+    "settings",
+    multiple=True,
+    metavar="KEY=VALUE",
+    help="Any [ingest] setting, e.g. --set color_depth_tolerance_s=0.04, --set "
+    "intrinsics=525,525,319.5,239.5, --set pose_only=true. Repeatable; over --config.",
 )
 @click.option(
     "--world-up",
@@ -90,6 +117,10 @@ def main(
     output: Path,
     config_file: Path | None,
     topics: tuple[str, ...],
+    max_gap: float | None,
+    image_tolerance: float | None,
+    pose_frame: str | None,
+    settings: tuple[str, ...],
     world_up: str | None,
     workers: int,
     shard: str | None,
@@ -119,7 +150,16 @@ def main(
             EXIT_USAGE,
         )
     cfg = IngestConfig.from_toml(config_file) if config_file else IngestConfig()
-    changes: dict[str, object] = {}
+    # over the file: --set, then the options of their own
+    changes: dict[str, object] = parse_settings(
+        settings, IngestConfig, {"topics": "--topic ROLE=TOPIC"}
+    )
+    if max_gap is not None:
+        changes["max_gap_s"] = max_gap
+    if image_tolerance is not None:
+        changes["image_tolerance_s"] = image_tolerance
+    if pose_frame is not None:
+        changes["pose_frame"] = pose_frame
     if topics:
         changes["topics"] = {**cfg.topics, **parse_topics(topics)}
     if world_up:

@@ -66,7 +66,7 @@ def test_a_slow_pose_stream_counts_what_made_no_frame_and_names_the_setting(
     assert f"114 pose sample(s) ({r.dropped.short_stretch_s:.1f} s)" in summary
     (slow,) = [w for w in r.warnings if "slower than the grid can use" in w]
     assert slow.startswith("/amcl_pose: poses come at 1.7 Hz (a median 0.60 s apart")
-    assert "max_gap_s=0.25 s" in slow and "max_gap_s = 0.9 in a --config file" in slow
+    assert "max_gap_s=0.25 s" in slow and "--max-gap 0.9 (max_gap_s in a config)" in slow
     promised = int(slow.split("would keep ")[1].split()[0])
     # the setting it names keeps what it says it keeps
     again = ingest([src], tmp_path / "wide", cfg.replace(max_gap_s=0.9)).recordings[0]

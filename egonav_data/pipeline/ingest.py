@@ -429,8 +429,8 @@ def _count_unframed(
     )
     warning = (
         f"{who}, slower than the grid can use: a pause over max_gap_s={cfg.max_gap_s:g} s "
-        f"ends a segment, so {lost} pose sample(s) made no frame. max_gap_s = {keep_gap_s:g} "
-        f"in a --config file would keep {lost - still} of them (poses are then interpolated "
+        f"ends a segment, so {lost} pose sample(s) made no frame. --max-gap {keep_gap_s:g} "
+        f"(max_gap_s in a config) would keep {lost - still} of them (poses are then interpolated "
         "across pauses up to that long)"
     )
     rec.warn(warning)
@@ -516,7 +516,7 @@ def _cameras(
                 body = roots[0]
                 rec.warn(
                     f"the pose topic names no body frame; taking the tf root {body!r} "
-                    "(set pose_frame to choose another)"
+                    "(--pose-frame FRAME chooses another)"
                 )
         found = s.tf.static_transform(body, cam_frame) if body and cam_frame else None
         if found is None:
@@ -524,7 +524,7 @@ def _cameras(
                 f"{path}: no camera extrinsic: tf has no chain from the body frame "
                 f"{body or '(unknown)'!r} to the camera frame {cam_frame or '(unknown)'!r} "
                 f"(tf frames: {', '.join(sorted(s.tf.frames())) or 'none'}). Record /tf_static, "
-                "set pose_frame, or set camera_extrinsic = [x, y, z, qx, qy, qz, qw] in the config"
+                "pass --pose-frame FRAME, or --set camera_extrinsic=x,y,z,qx,qy,qz,qw"
             )
         t_bc = found
 
@@ -808,6 +808,7 @@ def _process(
     recording_id: str,
     report: RecordingReport,
     progress: ProgressFn | None,
+    strict_topics: bool = True,
 ) -> dict[str, Any]:
     path = str(rec.path)
     drops = report.dropped
@@ -815,7 +816,9 @@ def _process(
     extras = rec.extras()
     if extras.pose_only and not cfg.pose_only:
         cfg = cfg.replace(pose_only=True)
-    roles = resolve_roles(topics, cfg, extras, path)
+    roles = resolve_roles(topics, cfg, extras, path, strict=strict_topics)
+    for note in roles.notes:
+        rec.warn(note)
     require_roles(roles, cfg, topics, path)
     scan = _scan(rec, roles, cfg, drops, progress)
     tracks, body = _tracks(scan, roles, cfg, drops, rec)
@@ -950,6 +953,7 @@ def ingest_recording(
     progress: ProgressFn | None = None,
     threaded_hash: bool = True,
     split: str | None = None,
+    topic_fallback: bool = False,
 ) -> RecordingReport:
     """Ingest one recording into a dataset; never raises for a bad recording (see `.status`).
 
@@ -1014,7 +1018,7 @@ def ingest_recording(
             return report
         with open_recording(src, threaded_hash=threaded_hash) as rec:
             opened = rec
-            details = _process(rec, ds, cfg, rid, report, progress)
+            details = _process(rec, ds, cfg, rid, report, progress, not topic_fallback)
             digest = rec.sha256()
         report.status = "done"
         report.seconds = time.perf_counter() - t0
@@ -1169,6 +1173,7 @@ def _worker(
     force: bool,
     threaded_hash: bool,
     split: str | None = None,
+    topic_fallback: bool = False,
 ) -> RecordingReport:
     return ingest_recording(
         source,
@@ -1178,6 +1183,7 @@ def _worker(
         force,
         threaded_hash=threaded_hash,
         split=split,
+        topic_fallback=topic_fallback,
     )
 
 
@@ -1215,6 +1221,7 @@ def ingest(
         RecordingReport(str(p), recording_id_for(p), "failed", reason) for p, reason in bad
     )
     ids = assign_ids(paths)
+    fallback = len(paths) > 1  # a batch: a --topic that fits some recordings only
     todo = list(zip(paths, ids, strict=True))
     if sh is not None:
         todo = [item for k, item in enumerate(todo) if k % sh[1] == sh[0]]
@@ -1238,13 +1245,15 @@ def ingest(
                         msgs.update,
                         threaded_hash=threaded_hash,
                         split=split,
+                        topic_fallback=fallback,
                     )
                 report.recordings.append(r)
                 bar.update(1)
         _record_config(ds, cfg, report)
         return report
     calls = [
-        (str(p), str(ds.root), cfg.to_dict(), rid, force, threaded_hash, split) for p, rid in todo
+        (str(p), str(ds.root), cfg.to_dict(), rid, force, threaded_hash, split, fallback)
+        for p, rid in todo
     ]
     report.recordings.extend(
         map_in_processes(

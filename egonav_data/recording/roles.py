@@ -56,6 +56,9 @@ class Roles:
     """rs-record: the `Depth Units` option topic (std_msgs/Float32, m per unit)."""
     stream_tf: dict[str, str] = field(default_factory=dict)
     """rs-record: image topic -> its `geometry_msgs/Transform` extrinsic topic."""
+    notes: tuple[str, ...] = ()
+    """Warnings of the resolution: the `--topic` mappings a batch's recording lacked (each
+    naming the recording, the topic asked for and the one found instead)."""
 
     def topics(self) -> set[str]:
         names = {*self.pose_tracks, *self.stream_tf.values()}
@@ -146,23 +149,35 @@ def _tf_topics(topics: list[TopicInfo]) -> tuple[str | None, str | None]:
 
 
 def resolve_roles(
-    topics: list[TopicInfo], config: IngestConfig, extras: RecordingExtras, path: str
+    topics: list[TopicInfo],
+    config: IngestConfig,
+    extras: RecordingExtras,
+    path: str,
+    *,
+    strict: bool = True,
 ) -> Roles:
-    """Find every role; raise RoleError naming the topics seen and the `--topic` fix."""
+    """Find every role; raise RoleError naming the topics seen and the `--topic` fix.
+
+    A topic that `config.topics` maps but the recording lacks fails it where `strict` (a
+    recording asked for by itself); otherwise (one of a batch, where the mapping fits some
+    recordings only) that role is found as if unmapped, and `Roles.notes` says so."""
     by_name = {t.name: t for t in topics}
     topics = [t for t in topics if t.count != 0]  # a topic without messages plays no role
-    for role, topic in config.topics.items():
-        if topic not in by_name:
+    mapped = dict(config.topics)
+    missing = {role: topic for role, topic in mapped.items() if topic not in by_name}
+    for role, topic in missing.items():
+        if strict:
             raise RoleError(
                 f"--topic {role}={topic}: {path} has no topic {topic!r}. "
                 f"Topics found: {describe_topics(topics)}"
             )
+        del mapped[role]
     images = [t for t in topics if t.msgtype in IMAGE_TYPES]
     infos = [t for t in topics if t.msgtype in (*CAMERA_INFO_TYPES, INFO_TYPE)]
     tf, tf_static = _tf_topics(topics)
 
     # pose
-    pose_topic = config.topics.get("pose")
+    pose_topic = mapped.get("pose")
     pose_from_tf = False
     if pose_topic is not None:
         mt = by_name[pose_topic].msgtype
@@ -194,8 +209,8 @@ def resolve_roles(
             pose_tracks, pose_from_tf = (tf,), True
 
     # images
-    color = config.topics.get("color")
-    depth = config.topics.get("depth")
+    color = mapped.get("color")
+    depth = mapped.get("depth")
     if depth is None:
         cands = [t for t in images if "depth" in _name(t) and "colorized" not in _name(t)]
         depth = _pick_image("depth", cands, topics, ("aligned", "image_raw", "image/data"))
@@ -211,14 +226,14 @@ def resolve_roles(
         ]
         named = [t for t in cands if "color" in _name(t) or "rgb" in _name(t)]
         color = _pick_image("color", named or cands, topics, ("image_raw", "image/data", "rect"))
-    semantic = config.topics.get("semantic")
+    semantic = mapped.get("semantic")
     if semantic is None:
         cands = [t for t in images if any(w in _name(t) for w in ("semantic", "label", "segment"))]
         semantic = _pick_image("semantic", cands, topics, ("image",))
 
-    color_info = config.topics.get("color_info") or _info_for(color, infos)
-    depth_info = config.topics.get("depth_info") or _info_for(depth, infos)
-    joints = config.topics.get("joints") or next(
+    color_info = mapped.get("color_info") or _info_for(color, infos)
+    depth_info = mapped.get("depth_info") or _info_for(depth, infos)
+    joints = mapped.get("joints") or next(
         (t.name for t in topics if t.msgtype == JOINT_STATE), None
     )
     depth_units = next(
@@ -236,6 +251,25 @@ def resolve_roles(
             if cand in by_name and by_name[cand].msgtype == TRANSFORM:
                 stream_tf[img] = cand
 
+    found = {
+        "pose": ", ".join(pose_tracks),
+        "color": color,
+        "depth": depth,
+        "color_info": color_info,
+        "depth_info": depth_info,
+        "semantic": semantic,
+        "joints": joints,
+    }
+    notes = tuple(
+        f"{path} has no topic {topic!r} (asked for by --topic {role}={topic}): {role} "
+        + (
+            f"is {found[role]!r} instead, found by type and name"
+            + (" (a tf chain)" if role == "pose" and pose_from_tf else "")
+            if found.get(role)
+            else "is found by type and name instead: none fits"
+        )
+        for role, topic in missing.items()
+    )
     return Roles(
         pose_tracks=pose_tracks,
         pose_from_tf=pose_from_tf,
@@ -249,6 +283,7 @@ def resolve_roles(
         tf_static=tf_static,
         depth_units=depth_units,
         stream_tf=stream_tf,
+        notes=notes,
     )
 
 
