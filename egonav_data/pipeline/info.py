@@ -23,7 +23,7 @@ import pyarrow.parquet as pq
 from ..config import IngestConfig
 from ..errors import DatasetError, EgonavDataError, RoleError
 from ..recording import SUPPORTED, Recording, detect_format, discover_sources, open_recording
-from ..recording.roles import Roles, require_roles, resolve_roles
+from ..recording.roles import Roles, config_for, recording_roles, require_roles
 from ..stages.panorama import EMPTY_DEPTH, PIXELS
 from ..store import INFO_PATH
 from ..store.reads import DatasetReader
@@ -182,18 +182,13 @@ def dry_run_roles(
 
     Returns (roles, why ingest would refuse the recording or None, the config used). Roles
     are None only where the choice itself failed (an ambiguous or missing mapped topic)."""
-    cfg = config or IngestConfig()
-    extras = rec.extras()
-    if extras.pose_only and not cfg.pose_only:
-        cfg = cfg.replace(pose_only=True)
-    seen = rec.topics()
-    path = str(rec.path)
+    cfg = config_for(rec, config or IngestConfig())
     try:
-        roles = resolve_roles(seen, cfg, extras, path)
+        roles = recording_roles(rec, cfg)
     except RoleError as exc:
         return None, str(exc), cfg
     try:
-        require_roles(roles, cfg, seen, path)
+        require_roles(roles, cfg, rec.topics(), str(rec.path))
     except RoleError as exc:
         return roles, str(exc), cfg
     return roles, None, cfg

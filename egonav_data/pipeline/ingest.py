@@ -52,7 +52,7 @@ from ..recording.decode import (
     message_time,
 )
 from ..recording.native import optical_extrinsic
-from ..recording.roles import Roles, require_roles, resolve_roles
+from ..recording.roles import Roles, config_for, recording_roles, require_roles
 from ..recording.tf import TfTree
 from ..stages.depth import clean_depth, encode_depth_png, register_depth
 from ..stages.keyframes import latest_keyframe_index, select_keyframes
@@ -813,10 +813,8 @@ def _process(
     path = str(rec.path)
     drops = report.dropped
     topics = rec.topics()
-    extras = rec.extras()
-    if extras.pose_only and not cfg.pose_only:
-        cfg = cfg.replace(pose_only=True)
-    roles = resolve_roles(topics, cfg, extras, path, strict=strict_topics)
+    cfg = config_for(rec, cfg)
+    roles = recording_roles(rec, cfg, strict=strict_topics)
     for note in roles.notes:
         rec.warn(note)
     require_roles(roles, cfg, topics, path)

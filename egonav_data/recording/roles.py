@@ -9,7 +9,7 @@ from ..config import IngestConfig
 from ..errors import RoleError
 from ..types import TopicInfo
 from . import foxglove as fg
-from .base import RecordingExtras
+from .base import Recording, RecordingExtras
 from .decode import (
     CAMERA_INFO_TYPES,
     COMPRESSED_TYPES,
@@ -146,6 +146,20 @@ def _tf_topics(topics: list[TopicInfo]) -> tuple[str | None, str | None]:
     if tf_static is None:
         tf_static = next((t.name for t in fox if "static" in _name(t)), None)
     return tf, tf_static
+
+
+def config_for(rec: Recording, config: IngestConfig) -> IngestConfig:
+    """`config` as ingest applies it to `rec`: a format without images (pose-only by nature)
+    sets `pose_only`."""
+    if rec.extras().pose_only and not config.pose_only:
+        return config.replace(pose_only=True)
+    return config
+
+
+def recording_roles(rec: Recording, config: IngestConfig, *, strict: bool = True) -> Roles:
+    """`resolve_roles` on a recording's topics and extras, with `config` as `config_for`
+    gives it; `require_roles` is the caller's next step."""
+    return resolve_roles(rec.topics(), config, rec.extras(), str(rec.path), strict=strict)
 
 
 def resolve_roles(
