@@ -76,25 +76,34 @@ def main() -> None:
     train_w = Windows([reader], spec, "train")
     out: dict[str, float | str] = {"config": args.config, "threads": args.threads}
 
-    # the VAE stage
+    # the VAE stage, as the trainer runs it: panoramas decoded once into memory (the default
+    # where they fit), then decoded a batch at a time, train.num_workers batches ahead
     vae = PanoramaVAE(cfg)
     opt = torch.optim.AdamW(vae.parameters(), lr=cfg.vae.lr)
-    batches = _PanoramaBatches(train_w, cfg.vae.batch_size, 0, _Ranks())
-    step_s, data_s = [], []
-    for step in range(args.warmup + args.steps):
-        t0 = time.perf_counter()
-        panos = torch.from_numpy(batches.get(step))
-        t1 = time.perf_counter()
-        loss = vae.loss(panos).total
-        opt.zero_grad()
-        loss.backward()
-        opt.step()
-        if step >= args.warmup:
-            step_s.append(time.perf_counter() - t0)
-            data_s.append(t1 - t0)
-    batches.close()
-    out["vae_panoramas_per_s"] = round(cfg.vae.batch_size / statistics.median(step_s), 1)
-    out["vae_data_share"] = round(statistics.median(data_s) / statistics.median(step_s), 3)
+    for label, cache_mb in (("", 4096), ("_decoded", 0)):
+        t_cache = time.perf_counter()
+        batches = _PanoramaBatches(
+            train_w, cfg.vae.batch_size, 0, _Ranks(), cache_mb, cfg.train.num_workers
+        )
+        if cache_mb:
+            out["vae_cache_seconds"] = round(time.perf_counter() - t_cache, 2)
+        step_s, data_s = [], []
+        for step in range(args.warmup + args.steps):
+            t0 = time.perf_counter()
+            panos = torch.from_numpy(batches.get(step))
+            t1 = time.perf_counter()
+            loss = vae.loss(panos).total
+            opt.zero_grad()
+            loss.backward()
+            opt.step()
+            if step >= args.warmup:
+                step_s.append(time.perf_counter() - t0)
+                data_s.append(t1 - t0)
+        batches.close()
+        rate = cfg.vae.batch_size / statistics.median(step_s)
+        out[f"vae_panoramas_per_s{label}"] = round(rate, 1)
+        data_share = statistics.median(data_s) / statistics.median(step_s)
+        out[f"vae_data_share{label}"] = round(data_share, 3)
     out["vae_parameters"] = sum(p.numel() for p in vae.parameters())
 
     # the diffusion stage, on latents of this (untrained) VAE
@@ -143,7 +152,10 @@ def main() -> None:
     out["diffusion_expected_minutes"] = round(model_min, 1)
     print(
         f"{args.config} on {args.threads} threads: VAE {out['vae_panoramas_per_s']} "
-        f"panoramas/s (data {100 * float(out['vae_data_share']):.1f}% of a step), diffusion "
+        f"panoramas/s (data {100 * float(out['vae_data_share']):.1f}% of a step; decoded a "
+        f"batch at a time {out['vae_panoramas_per_s_decoded']}/s, data "
+        f"{100 * float(out['vae_data_share_decoded']):.1f}%; the cache took "
+        f"{out['vae_cache_seconds']} s), diffusion "
         f"{out['diffusion_windows_per_s']} windows/s (data "
         f"{100 * float(out['diffusion_data_share']):.1f}%), latent cache "
         f"{out['latent_cache_s']} s for {len(train_w)} windows' recordings"

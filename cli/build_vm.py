@@ -124,3 +124,7 @@ def main(
                 click.echo(f"preview: {', '.join(str(f) for f in files)}")
     if not report.ok:
         sys.exit(EXIT_FAILED)
+
+
+if __name__ == "__main__":
+    main()

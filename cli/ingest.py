@@ -198,3 +198,7 @@ def main(
         )
     if not result.ok:
         sys.exit(EXIT_FAILED)
+
+
+if __name__ == "__main__":
+    main()

@@ -145,3 +145,7 @@ def main(
     click.echo(f"truth: {output}.json")
     if preview:
         click.echo(f"preview: {output}.top.png, {output}.frames.png")
+
+
+if __name__ == "__main__":
+    main()

@@ -58,6 +58,14 @@ from .common import handle_errors
     show_default=True,
     help="auto (CUDA where present), cpu, cuda, cuda:N.",
 )
+@click.option(
+    "--panorama-cache-mb",
+    type=click.IntRange(min=0),
+    default=4096,
+    show_default=True,
+    help="Decode the VAE's training panoramas once into memory when they fit in this many "
+    "MiB (0.31 MiB each); 0: decode every batch from the dataset.",
+)
 @click.option("--force", is_flag=True, help="Start over where the folder holds another run.")
 @click.option("-q", "--quiet", is_flag=True, help="No progress bars.")
 @handle_errors
@@ -71,6 +79,7 @@ def main(
     vae: str | None,
     seed: int,
     device: str,
+    panorama_cache_mb: int,
     force: bool,
     quiet: bool,
 ) -> None:
@@ -96,6 +105,7 @@ def main(
         device=device,
         vae=vae,
         force=force,
+        panorama_cache_mb=panorama_cache_mb,
         progress=not quiet and sys.stderr.isatty(),
     )
     summary = train(req)

@@ -435,6 +435,17 @@ class TrainConfig:
     mixed_precision: bool = True
     """bf16 autocast on CUDA; ignored on the CPU."""
     num_workers: int = 2
+    """VAE batches decoded ahead, each on its own thread, when the training panoramas are
+    not held in memory (see `TrainRequest.panorama_cache_mb`); 0 decodes in the loop. The
+    diffusion model's windows are built from cached latents and need none."""
+    scale_augment: tuple[float, float] = (1.0, 1.0)
+    """Each training window's positions (past and future, in its ego frame) multiplied by a
+    factor drawn log-uniformly from this range: walkers faster or slower than the training
+    set's. Trajectory-only models alone (the scene cannot be scaled with the path); (1, 1):
+    off."""
+    mirror_augment: bool = False
+    """Half the training windows mirrored left to right in their ego frame (y -> -y, the
+    headings with it). Trajectory-only models alone."""
 
     def __post_init__(self) -> None:
         p = "train."
@@ -444,6 +455,9 @@ class TrainConfig:
         for name in ("weight_decay", "warmup_steps", "num_workers"):
             if getattr(self, name) < 0:
                 _fail(p + name, getattr(self, name), "zero or positive")
+        lo, hi = self.scale_augment if len(self.scale_augment) == 2 else (0.0, 0.0)
+        if not 0 < lo <= hi:
+            _fail(p + "scale_augment", self.scale_augment, "[low, high] with 0 < low <= high")
         _unit_interval(self, p, "ema_decay")
 
 
@@ -523,6 +537,19 @@ class ModelConfig:
             raise ConfigError(
                 "predict_latents = true needs use_panorama = true (future latents come from the "
                 "panoramas); set predict_latents = false for a trajectory-only model"
+            )
+        augmented = self.train.scale_augment != (1.0, 1.0) or self.train.mirror_augment
+        if augmented and self.use_panorama:
+            raise ConfigError(
+                "train.scale_augment and train.mirror_augment change a window's path but not its "
+                "panorama: they need a trajectory-only model (use_panorama = false); set "
+                "scale_augment = [1.0, 1.0] and mirror_augment = false"
+            )
+        if self.train.scale_augment[1] > 1.0 and self.diffusion.clip_sample:
+            raise ConfigError(
+                f"train.scale_augment up to {self.train.scale_augment[1]} takes positions past the "
+                "[-1, 1] box that diffusion.clip_sample = true clips samples to; set clip_sample "
+                "= false (standard normalisation) or keep the factor at 1 or below"
             )
         for key, want in VARIANTS[self.variant].items():
             if getattr(self, key) != want:
@@ -609,6 +636,8 @@ SAVED_BEFORE: dict[str, Any] = {
     "diffusion.loss_balance": "channels",
     "diffusion.scaled_skip": False,
     "diffusion.smooth_hz": 0.0,
+    "train.scale_augment": (1.0, 1.0),
+    "train.mirror_augment": False,
 }
 """Fields added after configs were first saved, with the value that gives the behaviour a
 saved config had before them (the plain mean loss, the constant input skip, no smoothing)."""
@@ -797,15 +826,18 @@ def _ethucy() -> ModelConfig:
             hybrid_ddpm_steps=0,
             ddim_steps=10,
         ),
+        # mirrored windows (left-right in the ego frame): a zara1 and eth trial gained 2-20 mm
+        # of FDE; 6000 steps another 0-6 mm (docs/ethucy.md)
         train=TrainConfig(
             lr=1e-3,
             batch_size=128,
-            max_steps=3000,
+            max_steps=6000,
             warmup_steps=100,
             ema_decay=0.999,
             val_every=500,
             checkpoint_every=500,
             num_workers=0,
+            mirror_augment=True,
         ),
         lstm=LSTMConfig(hidden=64),
         cxa=CXAConfig(

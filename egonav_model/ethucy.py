@@ -143,7 +143,7 @@ SIZES = {
         },
         max_test_windows=64,
     ),
-    "full": EthUcySize("full", {"cv": 0, "lstm": 2000, "diffusion": 3000}),
+    "full": EthUcySize("full", {"cv": 0, "lstm": 2000, "diffusion": 6000}),
 }
 
 

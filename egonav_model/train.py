@@ -53,7 +53,14 @@ from .errors import ConfigError, EgonavModelError
 from .models import build_model
 from .normalize import Normalizer
 from .vae import PanoramaVAE
-from .windows import LatentCache, RecordingKey, Windows, WindowSpec, assign_splits
+from .windows import (
+    LatentCache,
+    RecordingKey,
+    Windows,
+    WindowSpec,
+    assign_splits,
+    augment_states,
+)
 
 __all__ = ["TrainRequest", "TrainSummary", "resolve_device", "train"]
 
@@ -76,6 +83,10 @@ class TrainRequest:
     vae: str | None = None
     force: bool = False
     progress: bool = False
+    panorama_cache_mb: int = 4096
+    """The VAE stage decodes the training panoramas once into memory when they fit in this
+    many MiB (about 0.31 MiB a panorama); otherwise it decodes each batch from the dataset,
+    `config.train.num_workers` batches ahead on as many threads. 0: never cache."""
 
 
 @dataclass
@@ -459,29 +470,61 @@ def _frame_count(windows: Windows) -> int:
 
 
 class _PanoramaBatches:
-    """Panorama batches drawn from (seed, step) alone, prefetched on a thread (Parquet
-    decoding releases the GIL)."""
+    """Panorama batches drawn from (seed, step) alone. The training panoramas are decoded
+    once into memory when they fit in `cache_mb` (one sequential pass, a row group at a time);
+    otherwise each batch is decoded from the dataset, `ahead` batches prefetched on as many
+    threads (Parquet decoding releases the GIL). Either way a step sees the same panoramas."""
 
-    def __init__(self, windows: Windows, batch: int, seed: int, ranks: _Ranks) -> None:
+    def __init__(
+        self, windows: Windows, batch: int, seed: int, ranks: _Ranks, cache_mb: int, ahead: int
+    ) -> None:
         self.windows = windows
         self.total = _frame_count(windows)
         self.batch, self.seed, self.ranks = batch, seed, ranks
-        self.pool = ThreadPoolExecutor(1)
+        self.cache: NDArray[np.uint8] | None = None
+        if 0 < self.total * PANORAMA_BYTES <= cache_mb * 2**20:
+            self.cache = _decode_all(windows, self.total)
+        self.ahead_n = max(0, ahead) if self.cache is None else 0
+        self.pool = ThreadPoolExecutor(max(1, self.ahead_n))
         self.ahead: dict[int, Future[NDArray[np.uint8]]] = {}
 
-    def _make(self, step: int) -> NDArray[np.uint8]:
+    def _pick(self, step: int) -> NDArray[np.int64]:
         rng = np.random.default_rng(_step_seed(self.seed, "vae/data", step))
         pick = rng.integers(0, self.total, self.batch)
-        return _panoramas_at(self.windows, pick[self.ranks.rank :: self.ranks.world])
+        return pick[self.ranks.rank :: self.ranks.world]
+
+    def _make(self, step: int) -> NDArray[np.uint8]:
+        if self.cache is not None:
+            return self.cache[self._pick(step)]
+        return _panoramas_at(self.windows, self._pick(step))
 
     def get(self, step: int) -> NDArray[np.uint8]:
         fut = self.ahead.pop(step, None)
         data = fut.result() if fut is not None else self._make(step)
-        self.ahead[step + 1] = self.pool.submit(self._make, step + 1)
+        for k in range(step + 1, step + 1 + self.ahead_n):
+            if k not in self.ahead:
+                self.ahead[k] = self.pool.submit(self._make, k)
         return data
 
     def close(self) -> None:
         self.pool.shutdown(wait=True, cancel_futures=True)
+
+
+PANORAMA_BYTES = 5 * 180 * 360
+"""Bytes of one decoded panorama."""
+
+
+def _decode_all(windows: Windows, total: int) -> NDArray[np.uint8]:
+    """(total, 5, 180, 360): every frame's panorama of the windows' recordings in turn (the
+    numbering of `_panoramas_at`), read in storage order."""
+    out = np.empty((total, 5, 180, 360), np.uint8)
+    start = 0
+    for w in windows.recordings:
+        n = len(w.position_m)
+        for _, fi, panos in w.reader.iter_panoramas([w.key.recording_id]):
+            out[start + fi] = panos
+        start += n
+    return out
 
 
 def _vae_val_panoramas(windows: Windows | None) -> NDArray[np.uint8] | None:
@@ -506,7 +549,14 @@ def _train_vae(
     torch.manual_seed(_step_seed(req.seed, "vae/init", 0))
     vae = PanoramaVAE(cfg)
     steps = req.vae_steps if req.vae_steps is not None else cfg.vae.max_steps
-    batches = _PanoramaBatches(train_w, cfg.vae.batch_size, req.seed, ranks)
+    batches = _PanoramaBatches(
+        train_w,
+        cfg.vae.batch_size,
+        req.seed,
+        ranks,
+        req.panorama_cache_mb,
+        cfg.train.num_workers,
+    )
     val_panos = _vae_val_panoramas(val_w)
 
     def batch_loss(m: nn.Module, step: int, gen: torch.Generator) -> Tensor:
@@ -657,11 +707,15 @@ def _train_model(
     if not model.trainable:  # nothing to fit (constant velocity): one checkpoint at step 0
         steps = 0
     b = cfg.train.batch_size
+    augment = cfg.train.scale_augment != (1.0, 1.0) or cfg.train.mirror_augment
 
     def batch_loss(m: nn.Module, step: int, gen: torch.Generator) -> Tensor:
         rng = np.random.default_rng(_step_seed(req.seed, "model/data", step))
         idx = rng.integers(0, len(train_w), b)[ranks.rank :: ranks.world]
-        target, past, latent = model_inputs(train_w.batch(idx), cfg, norms, device)
+        batch = train_w.batch(idx)
+        if augment:
+            batch = augment_states(batch, cfg.train.scale_augment, cfg.train.mirror_augment, rng)
+        target, past, latent = model_inputs(batch, cfg, norms, device)
         return m(target, past, latent, _draws(model, b, gen, ranks, device, step / max(1, steps)))
 
     val_batches = None

@@ -140,6 +140,37 @@ def ego_states_batch(
     return np.concatenate([pos, rot[..., :, 0], rot[..., :, 1]], axis=-1)
 
 
+def augment_states(
+    batch: dict[str, NDArray[Any]],
+    scale: tuple[float, float],
+    mirror: bool,
+    rng: np.random.Generator,
+) -> dict[str, NDArray[Any]]:
+    """A training batch's windows scaled and mirrored in their own ego frames (a new dict; the
+    arrays it changes are copies). Each window's positions (past and future together) are
+    multiplied by a factor drawn log-uniformly from `scale`; with `mirror`, each window is
+    mirrored left to right (y -> -y) with probability 1/2, a rotation R becoming M R M for
+    M = diag(1, -1, 1), so its 6-d columns (c0, c1) become (M c0, -M c1). Both keep a
+    window's ego frame (its last past state stays at the origin, heading +x)."""
+    n = len(batch["past"])
+    out = dict(batch)
+    lo, hi = scale
+    factor = np.exp(rng.uniform(np.log(lo), np.log(hi), n)) if hi > lo or lo != 1.0 else None
+    flip = rng.random(n) < 0.5 if mirror else None
+    for key in ("past", "future"):
+        x = np.array(batch[key], np.float32)
+        if factor is not None:
+            x[..., :3] *= factor[:, None, None].astype(np.float32)
+        if flip is not None:
+            # position y, then c0 = (3, 4, 5) and c1 = (6, 7, 8): M c0 negates its y (4);
+            # -M c1 negates its x and z (6, 8)
+            sel = x[flip]
+            sel[..., [1, 4, 6, 8]] *= -1
+            x[flip] = sel
+        out[key] = x
+    return out
+
+
 class LatentCache:
     """VM latents of every frame, per recording, made once per VAE: files
     `<folder>/<vae_sha256[:16]>/<recording>.npy` (N, L) float32 (the posterior means), and

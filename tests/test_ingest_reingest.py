@@ -105,3 +105,28 @@ def test_a_failed_reingest_leaves_frames_and_panoramas_as_they_were(
     )
     assert r.exit_code == 1, r.output
     assert snapshot(out) == before  # old frames with their own panoramas, consistent
+
+
+def test_two_runs_over_one_recording_at_once_both_succeed(tmp_path: Path, tiny_mcap: Path) -> None:
+    """Two egonav-ingest processes over the same recording and dataset at the same moment:
+    one ingests it, the other waits for it and then finds it done. Without the recording's
+    lock, each removed the other's temporaries and one failed (FileNotFoundError on its
+    rename). No lock file is left behind."""
+    import subprocess
+    import sys
+
+    out = tmp_path / "ds"
+    cmd = [sys.executable, "-m", "egonav_cli.ingest", str(tiny_mcap), "-o", str(out)]
+    procs = [
+        subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+        for _ in range(2)
+    ]
+    outs = [p.communicate(timeout=300)[0] for p in procs]
+    assert [p.returncode for p in procs] == [0, 0], outs
+    said = " ".join(outs)
+    assert "1 done" in said and "1 skipped" in said, outs
+    ds = Dataset.open(out)
+    assert ds.marker("walk")["status"] == "done"
+    assert len(load_frames(ds, "walk")["t_ns"]) > 0
+    assert not (out / "meta" / "locks").exists()
+    assert not [p for p in out.rglob("*") if p.name.startswith(".tmp")]

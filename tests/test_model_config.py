@@ -122,6 +122,8 @@ def test_a_horizon_the_unet_cannot_halve_is_refused_with_the_fix() -> None:
         ({"future_steps": 10.5}, "future_steps must be an integer"),
         ({"use_panorama": False}, "predict_latents = true needs use_panorama = true"),
         ({"variant": "no_attention"}, r"variant 'no_attention' means use_attention = false"),
+        ({"train": {"scale_augment": [1.5, 0.7]}}, r"train.scale_augment must be \[low, high\]"),
+        ({"train": {"mirror_augment": True}}, "need a trajectory-only model"),
     ],
 )
 def test_bad_values_name_the_field(changes: dict, message: str) -> None:
@@ -189,8 +191,19 @@ def test_a_saved_config_without_the_later_fields_keeps_its_old_meaning() -> None
     data = named_config("cpu").to_dict()
     for name in ("loss_balance", "scaled_skip", "smooth_hz"):
         del data["diffusion"][name]
+    del data["train"]["scale_augment"], data["train"]["mirror_augment"]
     old = ModelConfig.from_dict(data)
+    assert old.train.scale_augment == (1.0, 1.0) and not old.train.mirror_augment
     assert old.diffusion.loss_balance == "channels" and not old.diffusion.scaled_skip
     assert old.diffusion.smooth_hz == 0.0 and old.temporal_basis == 0
     new = ModelConfig.from_dict(named_config("cpu").to_dict())
     assert new == named_config("cpu") and new.temporal_basis == 13
+
+
+def test_scale_augment_beyond_the_clipped_box_is_refused() -> None:
+    traj = model_config("traj_only", "tiny")
+    assert traj.diffusion.clip_sample
+    with pytest.raises(ConfigError, match="clip_sample = true clips"):
+        traj.override({"train": {"scale_augment": [0.8, 1.2]}})
+    ok = named_config("ethucy").override({"train": {"scale_augment": [0.67, 1.5]}})
+    assert ok.train.scale_augment == (0.67, 1.5)

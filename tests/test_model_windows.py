@@ -20,6 +20,7 @@ from egonav_model.windows import (
     Windows,
     WindowSpec,
     assign_splits,
+    augment_states,
 )
 
 
@@ -165,3 +166,34 @@ def test_latents_are_cached_per_vae_and_never_stale(built_dataset: Path, tmp_pat
     w2 = Windows([reader], spec, "train", latents=LatentCache(tmp_path, "b" * 64, encode(1.0), 4))
     assert sum(calls) == 2 * n  # another VAE: encoded again
     np.testing.assert_array_equal(w2[5]["latent"], item["latent"] + 1.0)
+
+
+def test_augmented_windows_are_the_windows_of_a_mirrored_and_scaled_world() -> None:
+    """Mirroring and scaling a batch in its ego frames gives the ego states of the same walk
+    mirrored (M p, M R M with M = diag(1, -1, 1)) and scaled in the world, window by window:
+    a flip of the wrong 6-d entries, or a factor that differs between past and future, fails."""
+    from egonav_model.windows import ego_states_batch
+
+    rng = np.random.default_rng(5)
+    n, p, f = 64, 4, 3
+    pos = rng.normal(0, 3, (n, p + f, 3))
+    rot = Rotation.random(n * (p + f), random_state=2).as_matrix().reshape(n, p + f, 3, 3)
+    states = ego_states_batch(pos, rot, pos[:, p - 1], rot[:, p - 1]).astype(np.float32)
+    batch = {"past": states[:, :p], "future": states[:, p:], "recording": np.zeros(n)}
+    out = augment_states(batch, (0.5, 2.0), True, np.random.default_rng(9))
+    draw = np.random.default_rng(9)
+    factor = np.exp(draw.uniform(np.log(0.5), np.log(2.0), n))
+    flip = draw.random(n) < 0.5
+    assert 10 < flip.sum() < 54 and factor.min() < 0.7 and factor.max() > 1.4
+    m = np.diag([1.0, -1.0, 1.0])
+    for i in range(n):
+        q, r = pos[i] * factor[i], rot[i]
+        if flip[i]:
+            q, r = q @ m, m @ r @ m
+        want = ego_states_batch(q[None], r[None], q[None, p - 1], r[None, p - 1])[0]
+        np.testing.assert_allclose(out["past"][i], want[:p], atol=1e-5)
+        np.testing.assert_allclose(out["future"][i], want[p:], atol=1e-5)
+    np.testing.assert_array_equal(batch["past"], states[:, :p])  # the input is left as it was
+    assert out["recording"] is batch["recording"]
+    same = augment_states(batch, (1.0, 1.0), False, np.random.default_rng(0))
+    np.testing.assert_array_equal(same["future"], batch["future"])

@@ -151,3 +151,19 @@ def test_streaming_resamples_live_poses_onto_the_models_grid(
         s.predict()
     with pytest.raises(ShapeError, match="time order"):
         s.add_pose(int(fine[0]), fine_pos[0], fine_rot[0])
+
+
+def test_the_predictor_samples_with_the_ema_weights(run: Path) -> None:
+    """The predictor loads the checkpoint's EMA weights (the averaged ones sampling needs),
+    not the raw optimiser weights; `ema=False` takes the raw ones. After a couple of steps
+    the two differ, so loading the wrong set fails here."""
+    from egonav_model.checkpoint import load_checkpoint
+
+    ck = load_checkpoint(run / "model" / "best.safetensors")
+    assert ck.ema is not None
+    differ = [k for k in ck.model if not torch.equal(ck.model[k], ck.ema[k])]
+    assert differ, "EMA and raw weights are the same: the test would prove nothing"
+    for use_ema, want in ((True, ck.ema), (False, ck.model)):
+        got = Predictor.from_checkpoint(run, ema=use_ema).model.state_dict()
+        for k in differ:
+            torch.testing.assert_close(got[k], want[k], rtol=0, atol=0)

@@ -201,3 +201,35 @@ def test_ddp_on_two_cpu_processes_matches_one(
     ck2 = load_checkpoint(two / "model" / "last.safetensors")
     for k in ck1.model:
         np.testing.assert_allclose(ck2.model[k].numpy(), ck1.model[k].numpy(), atol=1e-4)
+
+
+def test_vae_batches_from_memory_are_those_decoded_from_the_dataset(built_dataset: Path) -> None:
+    """The in-memory panorama cache numbers frames as the per-batch decoder does, across
+    recordings: a wrong offset for the second recording, or a batch drawn from another step's
+    seed, gives other panoramas."""
+    from egonav_data import DatasetReader
+    from egonav_model.train import _PanoramaBatches, _Ranks
+    from egonav_model.windows import Windows, WindowSpec
+
+    w = Windows([DatasetReader(built_dataset)], WindowSpec(20, 20, 20.0, 5), split=None)
+    assert len(w.recordings) == 2
+    first = len(w.recordings[0].position_m)
+    cached = _PanoramaBatches(w, 12, 3, _Ranks(), cache_mb=4096, ahead=0)
+    plain = _PanoramaBatches(w, 12, 3, _Ranks(), cache_mb=0, ahead=2)
+    assert cached.cache is not None and plain.cache is None
+    picked_second = False
+    try:
+        for step in (0, 1, 2, 5, 3):
+            a, b = cached.get(step), plain.get(step)
+            np.testing.assert_array_equal(a, b)
+            picks = cached._pick(step)
+            picked_second |= bool((picks >= first).any())
+            r1 = w.recordings[1]
+            for k in np.flatnonzero(picks >= first)[:2]:
+                direct = r1.reader.panorama(r1.key.recording_id, int(picks[k] - first))
+                np.testing.assert_array_equal(a[k], direct)
+        assert picked_second
+        assert not np.array_equal(cached.get(0), cached.get(1))
+    finally:
+        cached.close()
+        plain.close()

@@ -464,9 +464,17 @@ def _build_one(
     force: bool,
     progress: bool = False,
 ) -> VmRecordingReport:
-    """One recording, start to finish (also in a worker process); never raises for it."""
+    """One recording, start to finish (also in a worker process); never raises for it. A
+    process ingesting or building the same recording is waited for (its lock)."""
     cfg = VmConfig(**cfg_dict)
     ds = Dataset.open(root)
+    with ds.recording_lock(rid):
+        return _build_locked(ds, cfg, key, rid, force, progress)
+
+
+def _build_locked(
+    ds: Dataset, cfg: VmConfig, key: dict[str, Any], rid: str, force: bool, progress: bool
+) -> VmRecordingReport:
     if _keyframe_rows(ds, rid) == 0:
         return VmRecordingReport(
             rid, NOTHING_TO_BUILD, "no keyframes (a pose-only recording): nothing to build"

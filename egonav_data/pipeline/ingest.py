@@ -962,7 +962,40 @@ def ingest_recording(
     the sidecar's (`<source>.json`, as egonav-synth writes). None keeps a split an earlier run
     was asked for, else takes the sidecar's, else keeps the one recorded (docs/ingest.md). The
     split is no part of the config hash: changing it on a recording already done rewrites the
-    marker only, nothing is decoded again."""
+    marker only, nothing is decoded again.
+
+    Another process ingesting or building the same recording of the dataset is waited for
+    (`Dataset.recording_lock`); once it is done, this one finds its work and skips it."""
+    cfg = config or IngestConfig()
+    rid = recording_id or recording_id_for(Path(source))
+    try:
+        ds = (
+            dataset
+            if isinstance(dataset, Dataset)
+            else Dataset.create_or_open(dataset, cfg.to_dict(), cfg.fps)
+        )
+    except EgonavDataError as exc:
+        return RecordingReport(str(source), rid, "failed", str(exc))
+    except OSError as exc:
+        return RecordingReport(str(source), rid, "failed", f"{type(exc).__name__}: {exc}")
+    with ds.recording_lock(rid):
+        return _ingest_recording(
+            source, ds, cfg, rid, force, progress, threaded_hash, split, topic_fallback
+        )
+
+
+def _ingest_recording(
+    source: str | Path,
+    dataset: str | Path | Dataset,
+    config: IngestConfig | None = None,
+    recording_id: str | None = None,
+    force: bool = False,
+    progress: ProgressFn | None = None,
+    threaded_hash: bool = True,
+    split: str | None = None,
+    topic_fallback: bool = False,
+) -> RecordingReport:
+    """`ingest_recording` with the recording's lock held."""
     cfg = config or IngestConfig()
     src = Path(source)
     rid = recording_id or recording_id_for(src)

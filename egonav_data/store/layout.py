@@ -8,11 +8,12 @@ names that start with a dot. A recording counts as present only once its marker
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import re
 import time
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -35,6 +36,7 @@ from ..errors import DatasetError
 FORMAT_VERSION = 1
 INFO_PATH = "meta/info.json"
 RECORDINGS_DIR = "meta/recordings"
+LOCKS_DIR = "meta/locks"
 TABLES = ("frames", "keyframes", "vm")
 PART_NAME = "part-0.parquet"
 
@@ -235,6 +237,46 @@ class Dataset:
     def marker_path(self, recording_id: str) -> Path:
         return self.root / RECORDINGS_DIR / f"{recording_id}.json"
 
+    @contextlib.contextmanager
+    def recording_lock(self, recording_id: str) -> Iterator[None]:
+        """Hold the recording for writing: another process that ingests or builds the same
+        recording of this dataset waits here until this one is done. Without it, two runs
+        over one recording remove each other's temporaries. Recordings of other ids go on
+        side by side (`--shard`).
+
+        An advisory `flock` on `meta/locks/<recording>.lock`: the system releases it when a
+        process dies, so it is never stale, and the file is removed (while still held) when
+        the holder is done, so nothing is left behind; a waiter that then finds its file
+        gone or replaced opens it again."""
+        try:
+            import fcntl
+        except ImportError:  # no flock on this system: run as before
+            yield
+            return
+        folder = self.root / LOCKS_DIR
+        path = folder / f"{recording_id}.lock"
+        while True:
+            folder.mkdir(parents=True, exist_ok=True)
+            try:
+                fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
+            except FileNotFoundError:  # the folder went between the two calls
+                continue
+            fcntl.flock(fd, fcntl.LOCK_EX)
+            try:
+                held = os.fstat(fd).st_ino == os.stat(path).st_ino
+            except FileNotFoundError:
+                held = False
+            if held:
+                break
+            os.close(fd)
+        try:
+            yield
+        finally:
+            path.unlink(missing_ok=True)
+            with contextlib.suppress(OSError):
+                folder.rmdir()  # only when no other lock is in it
+            os.close(fd)
+
     def remove_temporaries(self, recording_id: str) -> int:
         """Temporaries a killed run left for this recording (its partitions, its marker)."""
         n = remove_stale_temporaries(self.marker_path(recording_id).parent, f"{recording_id}.json.")
@@ -272,9 +314,12 @@ class Dataset:
         recording_ids: Sequence[str] | None = None,
         columns: Sequence[str] | None = None,
     ) -> pa.Table:
-        """A table of these recordings (all done ones by default), `recording_id` first."""
+        """A table of these recordings (all done ones by default; one id may be given as a
+        string), `recording_id` first."""
         if table not in SCHEMAS:
             raise DatasetError(f"no {table!r} table in a dataset; tables: {', '.join(TABLES)}")
+        if isinstance(recording_ids, str):  # one id, not its letters
+            recording_ids = [recording_ids]
         ids = self.recording_ids() if recording_ids is None else list(recording_ids)
         parts = []
         for rid in ids:

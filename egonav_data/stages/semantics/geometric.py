@@ -241,7 +241,8 @@ def _fill_from_nearest(
     _, nearest = cv2.distanceTransformWithLabels(
         (~ok).astype(np.uint8), cv2.DIST_L2, 3, labelType=cv2.DIST_LABEL_PIXEL
     )
-    labels[todo] = labels[ok][nearest[todo] - 1]  # labels number the ok pixels in raster order
+    # the labels number the ok pixels in raster order, from 1
+    labels[todo] = labels[ok][np.asarray(nearest[todo], np.int64) - 1]
 
 
 @lru_cache(maxsize=8)
