@@ -731,7 +731,7 @@ def _tiny() -> ModelConfig:
 def _cpu() -> ModelConfig:
     return ModelConfig(
         name="cpu",
-        # sized for 2 CPU cores: VAE and diffusion train in about 23 minutes together. The
+        # sized for 2 CPU cores: VAE and diffusion trained in 20 minutes together. The
         # VAE: a 4 x 4 patch embedding and head (nothing convolved at full resolution) and
         # SiLU, a step 4.6x cheaper than (16, 32, 64, 64) with strides (2, 2, 3, 3) and Mish,
         # and no worse for the same training time; SiLU in the UNet too (docs/benchmarks.md)
@@ -816,15 +816,16 @@ def _ethucy() -> ModelConfig:
             activation="silu",
         ),
         # standard normalisation (no clipping): the lateral spread, where the futures differ,
-        # is a tenth of the min-max range; the default sampler is 10 DDIM steps
+        # is a tenth of the min-max range; the default sampler is 20 DDIM steps (chosen on the
+        # validation windows of zara1 and eth over 10 and 15: docs/ethucy.md)
         diffusion=DiffusionConfig(
             prediction_type="sample",
             scaled_skip=False,
             smooth_hz=0.0,
             clip_sample=False,
-            hybrid_ddim_steps=10,
+            hybrid_ddim_steps=20,
             hybrid_ddpm_steps=0,
-            ddim_steps=10,
+            ddim_steps=20,
         ),
         # mirrored windows (left-right in the ego frame): a zara1 and eth trial gained 2-20 mm
         # of FDE; 6000 steps another 0-6 mm (docs/ethucy.md)
