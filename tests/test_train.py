@@ -74,6 +74,44 @@ def test_a_killed_run_continues_the_same_loss_curve(
     assert load_checkpoint(killed / "model" / "last.safetensors").step == steps
 
 
+def test_a_killed_vae_stage_continues_the_same_loss_curve(
+    split_dataset: Path, short_toml: Path, tmp_path: Path
+) -> None:
+    """The VAE stage killed between checkpoints resumes on the same curve: its batches come
+    from (seed, step) alone, out of the panoramas held in memory, so a restart that drew
+    other frames, or restored another step's weights, gives other losses."""
+    steps = 30
+    env = os.environ | {"OMP_NUM_THREADS": "1"}
+
+    def cmd(run: Path) -> list[str]:
+        return [
+            sys.executable, "-m", "egonav_cli.train", str(split_dataset), "-o", str(run),
+            "--config", str(short_toml), "--vae-steps", str(steps), "--max-steps", "1",
+            "--device", "cpu", "-q",
+        ]  # fmt: skip
+
+    whole = tmp_path / "whole"
+    subprocess.run(cmd(whole), check=True, env=env)
+    killed = tmp_path / "killed"
+    proc = subprocess.Popen(cmd(killed), env=env)
+    log = killed / "vae" / "log.csv"
+    deadline = time.monotonic() + 180
+    while time.monotonic() < deadline:  # past the second checkpoint, before the end
+        if log.exists() and len(log.read_text().splitlines()) > 13:
+            break
+        time.sleep(0.02)
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    assert proc.returncode == -signal.SIGKILL
+    partial = read_log(log)
+    assert 12 <= len(partial) < steps, len(partial)
+    subprocess.run(cmd(killed), check=True, env=env)
+    a, b = read_log(whole / "vae" / "log.csv"), read_log(log)
+    assert [r["step"] for r in b] == list(range(1, steps + 1))
+    np.testing.assert_allclose([r["loss"] for r in b], [r["loss"] for r in a], rtol=1e-5)
+    assert load_checkpoint(killed / "vae" / "last.safetensors").step == steps
+
+
 def test_resume_refuses_another_config_and_force_starts_over(
     split_dataset: Path, short_toml: Path, tmp_path: Path
 ) -> None:
