@@ -18,7 +18,9 @@ import argparse
 import json
 import statistics
 import time
+from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -44,6 +46,31 @@ def _dataset(folder: Path) -> Path:
     assert ingest(recs, ds).ok
     assert build_vm(ds, VmConfig(segmenter="groundtruth")).ok
     return ds
+
+
+def _timed_steps(
+    data: Callable[[int], Any],
+    loss: Callable[[Any], Any],
+    opt: Any,
+    warmup: int,
+    steps: int,
+) -> tuple[float, float]:
+    """Optimiser steps as the trainer takes them: the median seconds a step (data, forward,
+    backward, update) after `warmup` steps, and the median share of it the data took."""
+    step_s, data_s = [], []
+    for step in range(warmup + steps):
+        t0 = time.perf_counter()
+        batch = data(step)
+        t1 = time.perf_counter()
+        value = loss(batch)
+        opt.zero_grad()
+        value.backward()
+        opt.step()
+        if step >= warmup:
+            step_s.append(time.perf_counter() - t0)
+            data_s.append(t1 - t0)
+    step_t = statistics.median(step_s)
+    return step_t, statistics.median(data_s) / step_t
 
 
 def main() -> None:
@@ -87,22 +114,15 @@ def main() -> None:
         )
         if cache_mb:
             out["vae_cache_seconds"] = round(time.perf_counter() - t_cache, 2)
-        step_s, data_s = [], []
-        for step in range(args.warmup + args.steps):
-            t0 = time.perf_counter()
-            panos = torch.from_numpy(batches.get(step))
-            t1 = time.perf_counter()
-            loss = vae.loss(panos).total
-            opt.zero_grad()
-            loss.backward()
-            opt.step()
-            if step >= args.warmup:
-                step_s.append(time.perf_counter() - t0)
-                data_s.append(t1 - t0)
+        step_t, data_share = _timed_steps(
+            batches.get,
+            lambda panos: vae.loss(torch.from_numpy(panos)).total,  # from_numpy: a view
+            opt,
+            args.warmup,
+            args.steps,
+        )
         batches.close()
-        rate = cfg.vae.batch_size / statistics.median(step_s)
-        out[f"vae_panoramas_per_s{label}"] = round(rate, 1)
-        data_share = statistics.median(data_s) / statistics.median(step_s)
+        out[f"vae_panoramas_per_s{label}"] = round(cfg.vae.batch_size / step_t, 1)
         out[f"vae_data_share{label}"] = round(data_share, 3)
     out["vae_parameters"] = sum(p.numel() for p in vae.parameters())
 
@@ -127,24 +147,17 @@ def main() -> None:
     loss_m = _ModelLoss(model)
     rng = np.random.default_rng(0)
     gen = torch.Generator().manual_seed(0)
-    step_s, data_s = [], []
     b = cfg.train.batch_size
-    for step in range(args.warmup + args.steps):
-        t0 = time.perf_counter()
-        target, past, latent = model_inputs(
-            train_w.batch(rng.integers(0, len(train_w), b)), cfg, norms, torch.device("cpu")
-        )
-        t1 = time.perf_counter()
-        draws = _draws(model, b, gen, _Ranks(), torch.device("cpu"), 0.0)
-        loss = loss_m(target, past, latent, draws)
-        opt.zero_grad()
-        loss.backward()
-        opt.step()
-        if step >= args.warmup:
-            step_s.append(time.perf_counter() - t0)
-            data_s.append(t1 - t0)
-    out["diffusion_windows_per_s"] = round(b / statistics.median(step_s), 1)
-    out["diffusion_data_share"] = round(statistics.median(data_s) / statistics.median(step_s), 3)
+    cpu = torch.device("cpu")
+    step_t, data_share = _timed_steps(
+        lambda step: model_inputs(train_w.batch(rng.integers(0, len(train_w), b)), cfg, norms, cpu),
+        lambda inputs: loss_m(*inputs, _draws(model, b, gen, _Ranks(), cpu, 0.0)),
+        opt,
+        args.warmup,
+        args.steps,
+    )
+    out["diffusion_windows_per_s"] = round(b / step_t, 1)
+    out["diffusion_data_share"] = round(data_share, 3)
     out["diffusion_parameters"] = sum(p.numel() for p in model.parameters())
     vae_min = cfg.vae.max_steps * cfg.vae.batch_size / float(out["vae_panoramas_per_s"]) / 60
     model_min = cfg.train.max_steps * b / float(out["diffusion_windows_per_s"]) / 60

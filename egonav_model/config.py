@@ -460,6 +460,11 @@ class TrainConfig:
             _fail(p + "scale_augment", self.scale_augment, "[low, high] with 0 < low <= high")
         _unit_interval(self, p, "ema_decay")
 
+    @property
+    def augments(self) -> bool:
+        """Whether training windows are scaled or mirrored."""
+        return self.scale_augment != (1.0, 1.0) or self.mirror_augment
+
 
 @dataclass(frozen=True)
 class ModelConfig:
@@ -538,8 +543,7 @@ class ModelConfig:
                 "predict_latents = true needs use_panorama = true (future latents come from the "
                 "panoramas); set predict_latents = false for a trajectory-only model"
             )
-        augmented = self.train.scale_augment != (1.0, 1.0) or self.train.mirror_augment
-        if augmented and self.use_panorama:
+        if self.train.augments and self.use_panorama:
             raise ConfigError(
                 "train.scale_augment and train.mirror_augment change a window's path but not its "
                 "panorama: they need a trajectory-only model (use_panorama = false); set "

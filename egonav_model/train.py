@@ -707,13 +707,12 @@ def _train_model(
     if not model.trainable:  # nothing to fit (constant velocity): one checkpoint at step 0
         steps = 0
     b = cfg.train.batch_size
-    augment = cfg.train.scale_augment != (1.0, 1.0) or cfg.train.mirror_augment
 
     def batch_loss(m: nn.Module, step: int, gen: torch.Generator) -> Tensor:
         rng = np.random.default_rng(_step_seed(req.seed, "model/data", step))
         idx = rng.integers(0, len(train_w), b)[ranks.rank :: ranks.world]
         batch = train_w.batch(idx)
-        if augment:
+        if cfg.train.augments:
             batch = augment_states(batch, cfg.train.scale_augment, cfg.train.mirror_augment, rng)
         target, past, latent = model_inputs(batch, cfg, norms, device)
         return m(target, past, latent, _draws(model, b, gen, ranks, device, step / max(1, steps)))

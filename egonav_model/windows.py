@@ -140,6 +140,11 @@ def ego_states_batch(
     return np.concatenate([pos, rot[..., :, 0], rot[..., :, 1]], axis=-1)
 
 
+MIRROR_SIGNS = np.array([1, -1, 1, 1, -1, 1, -1, 1, -1], np.float32)
+"""A 9-number state mirrored left to right: the position's y, then of c0 = (3, 4, 5) its y
+(M c0), and of c1 = (6, 7, 8) its x and z (-M c1)."""
+
+
 def augment_states(
     batch: dict[str, NDArray[Any]],
     scale: tuple[float, float],
@@ -162,11 +167,7 @@ def augment_states(
         if factor is not None:
             x[..., :3] *= factor[:, None, None].astype(np.float32)
         if flip is not None:
-            # position y, then c0 = (3, 4, 5) and c1 = (6, 7, 8): M c0 negates its y (4);
-            # -M c1 negates its x and z (6, 8)
-            sel = x[flip]
-            sel[..., [1, 4, 6, 8]] *= -1
-            x[flip] = sel
+            x[flip] *= MIRROR_SIGNS
         out[key] = x
     return out
 

@@ -44,6 +44,22 @@ def _cmd(ds: Path, run: Path, toml: Path, steps: int) -> list[str]:
     ]  # fmt: skip
 
 
+def _kill_past_the_second_checkpoint(
+    cmd: list[str], log: Path, env: dict[str, str], timeout_s: float
+) -> None:
+    """Start a training run and SIGKILL it once its log holds more than 13 rows (past the
+    second checkpoint, every 5 steps, and before the end)."""
+    proc = subprocess.Popen(cmd, env=env)
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if log.exists() and len(log.read_text().splitlines()) > 13:
+            break
+        time.sleep(0.02)
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    assert proc.returncode == -signal.SIGKILL
+
+
 def test_a_killed_run_continues_the_same_loss_curve(
     split_dataset: Path, short_toml: Path, tmp_path: Path
 ) -> None:
@@ -52,18 +68,9 @@ def test_a_killed_run_continues_the_same_loss_curve(
     whole = tmp_path / "whole"
     subprocess.run(_cmd(split_dataset, whole, short_toml, steps), check=True, env=env)
     killed = tmp_path / "killed"
-    proc = subprocess.Popen(_cmd(split_dataset, killed, short_toml, steps), env=env)
     log = killed / "model" / "log.csv"
-    deadline = time.monotonic() + 120
-    while time.monotonic() < deadline:  # past the second checkpoint, before the end
-        if log.exists() and len(log.read_text().splitlines()) > 13:
-            break
-        time.sleep(0.02)
-    proc.send_signal(signal.SIGKILL)
-    proc.wait()
-    assert proc.returncode == -signal.SIGKILL
-    partial = read_log(log)
-    assert 12 <= len(partial) < steps, len(partial)
+    _kill_past_the_second_checkpoint(_cmd(split_dataset, killed, short_toml, steps), log, env, 120)
+    assert 12 <= len(read_log(log)) < steps, len(read_log(log))
     subprocess.run(_cmd(split_dataset, killed, short_toml, steps), check=True, env=env)
     a, b = read_log(whole / "model" / "log.csv"), read_log(log)
     assert [r["step"] for r in b] == list(range(1, steps + 1))
@@ -93,18 +100,9 @@ def test_a_killed_vae_stage_continues_the_same_loss_curve(
     whole = tmp_path / "whole"
     subprocess.run(cmd(whole), check=True, env=env)
     killed = tmp_path / "killed"
-    proc = subprocess.Popen(cmd(killed), env=env)
     log = killed / "vae" / "log.csv"
-    deadline = time.monotonic() + 180
-    while time.monotonic() < deadline:  # past the second checkpoint, before the end
-        if log.exists() and len(log.read_text().splitlines()) > 13:
-            break
-        time.sleep(0.02)
-    proc.send_signal(signal.SIGKILL)
-    proc.wait()
-    assert proc.returncode == -signal.SIGKILL
-    partial = read_log(log)
-    assert 12 <= len(partial) < steps, len(partial)
+    _kill_past_the_second_checkpoint(cmd(killed), log, env, 180)
+    assert 12 <= len(read_log(log)) < steps, len(read_log(log))
     subprocess.run(cmd(killed), check=True, env=env)
     a, b = read_log(whole / "vae" / "log.csv"), read_log(log)
     assert [r["step"] for r in b] == list(range(1, steps + 1))

@@ -986,28 +986,21 @@ def ingest_recording(
 
 def _ingest_recording(
     source: str | Path,
-    dataset: str | Path | Dataset,
-    config: IngestConfig | None = None,
-    recording_id: str | None = None,
-    force: bool = False,
-    progress: ProgressFn | None = None,
-    threaded_hash: bool = True,
-    split: str | None = None,
-    topic_fallback: bool = False,
+    ds: Dataset,
+    cfg: IngestConfig,
+    rid: str,
+    force: bool,
+    progress: ProgressFn | None,
+    threaded_hash: bool,
+    split: str | None,
+    topic_fallback: bool,
 ) -> RecordingReport:
-    """`ingest_recording` with the recording's lock held."""
-    cfg = config or IngestConfig()
+    """`ingest_recording` with the dataset open and the recording's lock held."""
     src = Path(source)
-    rid = recording_id or recording_id_for(src)
     t0 = time.perf_counter()
     report = RecordingReport(str(src), rid, "failed")
     opened: Recording | None = None
     try:
-        ds = (
-            dataset
-            if isinstance(dataset, Dataset)
-            else Dataset.create_or_open(dataset, cfg.to_dict(), cfg.fps)
-        )
         if not src.exists():
             raise RecordingError(f"recording {str(src)!r} does not exist")
         ds.remove_temporaries(rid)
