@@ -61,6 +61,7 @@ class BenchSize:
     steps: dict[str, int]
     eval_stride: int
     sampler_windows: int
+    fork_stride: int = 1
     overrides: dict[str, Any] = field(default_factory=dict)
 
     def steps_of(self, model: str) -> int:
@@ -86,15 +87,25 @@ SIZES = {
         vae_steps=1500,
         steps={"default": 2500, "lstm": 1500, "cxa": 1500, "cv": 0},
         eval_stride=10,
-        sampler_windows=40,
+        sampler_windows=16,
+        fork_stride=4,
     ),
 }
 SEEDS = {"train": 1000, "val": 2000, "test": 3000}
 """Seed bases of each split: scenes of different splits never share a seed."""
 
 
-def _sha(path: Path) -> str:
-    return hashlib.sha256(path.read_bytes()).hexdigest()[:16] if path.exists() else ""
+def _checkpoint_id(path: Path) -> str:
+    """What a checkpoint holds (its metadata, with the digest of its tensors), hashed in key
+    order: a checkpoint saved again with the same content keeps its id, though safetensors
+    writes the metadata keys in no fixed order."""
+    if not path.exists():
+        return ""
+    from safetensors import safe_open
+
+    with safe_open(str(path), "pt") as f:
+        meta = f.metadata() or {}
+    return hashlib.sha256(json.dumps(meta, sort_keys=True).encode()).hexdigest()[:16]
 
 
 class _Stages:
@@ -107,9 +118,13 @@ class _Stages:
         self.data["size"] = size.name
         self.data.setdefault("stages", {})
 
-    def done(self, name: str, **figures: Any) -> None:
+    def done(self, name: str, kept: bool = False, **figures: Any) -> None:
+        """Record a stage's figures. `kept`: the stage found its work done (a re-run), so the
+        figures of the run that did it stay."""
         from egonav_data import write_json_atomic
 
+        if kept and name in self.data["stages"]:
+            return
         self.data["stages"][name] = figures
         write_json_atomic(self.path, self.data)
 
@@ -119,12 +134,15 @@ def _echo(msg: str) -> None:
     sys.stdout.flush()
 
 
-def _recordings(out: Path, size: BenchSize, workers: int) -> list[Path]:
+def _recordings(out: Path, size: BenchSize, workers: int) -> tuple[list[Path], int]:
+    """The size's recordings (made where missing or made with another config) and how many
+    were made now."""
     from egonav_data.synth import SynthConfig, write_synthetic_recording
 
     folder = out / "recordings"
     folder.mkdir(parents=True, exist_ok=True)
     paths = []
+    made = 0
     w, h = size.resolution
     for split, (count, seconds) in size.recordings.items():
         for i in range(count):
@@ -135,11 +153,16 @@ def _recordings(out: Path, size: BenchSize, workers: int) -> list[Path]:
             same = sidecar.exists() and json.loads(sidecar.read_text()).get("config") == asdict(cfg)
             if not (path.exists() and same):
                 write_synthetic_recording(path, cfg)
+                made += 1
             paths.append(path)
-    return paths
+    return paths, made
 
 
-def _train(out: Path, size: BenchSize, model: str, dataset: Path, progress: bool) -> Path:
+def _train(
+    out: Path, size: BenchSize, model: str, dataset: Path, progress: bool
+) -> tuple[Path, bool]:
+    """Train (or resume) one model's run; returns the run folder and whether it did any
+    training step now (False: it found the run finished)."""
     from egonav_model.config import load_config
     from egonav_model.train import TrainRequest, train
 
@@ -159,25 +182,28 @@ def _train(out: Path, size: BenchSize, model: str, dataset: Path, progress: bool
     )
     summary = train(req)
     _echo("      " + summary.text().replace("\n", "\n      "))
-    return run
+    stages = [st for st in (summary.vae, summary.model) if st is not None]
+    worked = any(st.steps > 0 and st.resumed_from != st.steps for st in stages)
+    return run, worked
 
 
 def _evaluate(
     out: Path, name: str, runs: list[Path], dataset: Path, progress: bool, **kw: Any
-) -> dict[str, Any]:
-    """One evaluation, kept when its models and settings have not changed since."""
+) -> tuple[dict[str, Any], bool]:
+    """One evaluation, kept when its models and settings have not changed since; returns its
+    summary and whether it was kept."""
     from egonav_model.evaluate import EvalRequest, evaluate
 
     folder = out / name
     stamp = {
-        "models": {str(r): _sha(r / "model" / "best.safetensors") for r in runs},
+        "models": {str(r): _checkpoint_id(r / "model" / "best.safetensors") for r in runs},
         "dataset": str(dataset),
         **{k: list(v) if isinstance(v, tuple) else v for k, v in kw.items()},
     }
     marker = folder / "stamp.json"
     if marker.exists() and json.loads(marker.read_text()) == stamp:
         _echo(f"      {folder}: kept (same models and settings)")
-        return dict(json.loads((folder / "metrics.json").read_text()))
+        return dict(json.loads((folder / "metrics.json").read_text())), True
     req = EvalRequest(
         tuple(str(r) for r in runs), (str(dataset),), str(folder), progress=progress, **kw
     )
@@ -185,7 +211,118 @@ def _evaluate(
     from egonav_data import write_json_atomic
 
     write_json_atomic(marker, stamp)
-    return result.summary
+    return result.summary, False
+
+
+ABLATIONS = ("no_attention", "rgbd_only", "no_vm_prediction", "markov_past", "traj_only")
+LOWER_BETTER = ("best_of_1", "best_of_15", "min_fde_15")
+
+
+def paper_checks(
+    table: dict[str, Any], samplers: dict[str, Any] | None
+) -> list[tuple[str, str, bool]]:
+    """The evaluation issue's expectations, each checked on the bench's numbers: (claim, what
+    we measured, whether it holds). A claim whose models were not run is left out."""
+    m = table["models"]
+    out: list[tuple[str, str, bool]] = []
+
+    def has(*names: str) -> bool:
+        return all(n in m for n in names)
+
+    def worse(a: str, b: str, key: str) -> bool:
+        """a worse than b on key."""
+        va, vb = m[a][key], m[b][key]
+        return bool(va > vb) if key in LOWER_BETTER else bool(va < vb)
+
+    if has("diffusion", "lstm", "cxa"):
+        for key, label, unit in (("collision_free", "CFS", ""), ("best_of_1", "best of 1", " m")):
+            got = " > ".join(
+                f"{n} {m[n][key]:.{3 if unit else 1}f}{unit}"
+                for n in sorted(("diffusion", "lstm", "cxa"), key=lambda n: _rank(m[n], key))
+            )
+            holds = worse("lstm", "diffusion", key) and worse("cxa", "lstm", key)
+            out.append((f"{label}: diffusion above LSTM-VAE above CXA", got, holds))
+        b15 = m["diffusion"]["best_of_15"]
+        rest = min(m["lstm"]["best_of_15"], m["cxa"]["best_of_15"])
+        out.append((
+            "best of 15: diffusion far ahead (here: 20% or more below both baselines)",
+            f"{b15:.3f} m against {rest:.3f} m",
+            bool(b15 <= 0.8 * rest),
+        ))  # fmt: skip
+    if "diffusion" in m:
+        for name in ABLATIONS:
+            if name not in m:
+                continue
+            keys = ("collision_free", *LOWER_BETTER)
+            below = [k for k in keys if worse(name, "diffusion", k)]
+            out.append((
+                f"{name} below the full model on at least one metric",
+                ", ".join(below) or "above or level on every metric",
+                bool(below),
+            ))  # fmt: skip
+    s = (samplers or {}).get("models", {})
+    hyb, ddpm, ddim = s.get("diffusion/hybrid"), s.get("diffusion/ddpm"), s.get("diffusion/ddim")
+    if hyb and ddpm:
+        gap = hyb["collision_free"] - ddpm["collision_free"]
+        out.append((
+            "hybrid within 1 CFS point of 1000-step DDPM",
+            f"{hyb['collision_free']:.1f} against {ddpm['collision_free']:.1f} ({gap:+.1f})",
+            bool(abs(gap) <= 1.0),
+        ))  # fmt: skip
+    if hyb and ddim:
+        out.append((
+            "DDIM alone below the hybrid on CFS",
+            f"{ddim['collision_free']:.1f} against {hyb['collision_free']:.1f}",
+            bool(ddim["collision_free"] < hyb["collision_free"]),
+        ))  # fmt: skip
+    if has("diffusion", "ground_truth"):
+        cfs, truth = m["diffusion"]["collision_free"], m["ground_truth"]["collision_free"]
+        out.append((
+            "target: diffusion CFS at least 0.95 of the ground truth's",
+            f"{cfs:.1f} against {truth:.1f} ({cfs / truth:.3f})",
+            bool(cfs >= 0.95 * truth),
+        ))  # fmt: skip
+    if has("diffusion", "cv"):
+        b15, cv1 = m["diffusion"]["best_of_15"], m["cv"]["best_of_1"]
+        out.append((
+            "target: best of 15 at most half of constant velocity's best of 1",
+            f"{b15:.3f} m against {0.5 * cv1:.3f} m",
+            bool(b15 <= 0.5 * cv1),
+        ))  # fmt: skip
+    forks = m.get("diffusion", {}).get("forks")
+    if forks:
+        out.append((
+            "target: the branch taken covered at 90% or more of fork windows",
+            f"{forks['covers_taken']:.0%} of {forks['windows']}",
+            bool(forks["covers_taken"] >= 0.9),
+        ))  # fmt: skip
+    return out
+
+
+def _rank(row: dict[str, Any], key: str) -> float:
+    """Sort key, best first."""
+    return float(row[key]) if key in LOWER_BETTER else -float(row[key])
+
+
+STAGE_ORDER = (
+    "synth",
+    "ingest",
+    "build_vm",
+    *(f"train {m}" for m in MODELS),
+    "eval",
+    "eval samplers",
+)
+
+
+def _stage_order(name: str) -> int:
+    """A stage's place in the pipeline (bench.json keeps its keys sorted by name)."""
+    return STAGE_ORDER.index(name) if name in STAGE_ORDER else len(STAGE_ORDER)
+
+
+def checks_table(checks: list[tuple[str, str, bool]]) -> str:
+    lines = ["| expected | measured | holds |", "|---|---|---|"]
+    lines += [f"| {c} | {g} | {'yes' if h else '**no**'} |" for c, g, h in checks]
+    return "\n".join(lines)
 
 
 def _results_md(out: Path, size: BenchSize, table: dict[str, Any],
@@ -228,6 +365,10 @@ def _results_md(out: Path, size: BenchSize, table: dict[str, Any],
             if samplers is not None
             else []
         ),
+        "## The paper's ordering and our targets",
+        "",
+        checks_table(paper_checks(table, samplers)),
+        "",
         "## Pictures",
         "",
         "![samples](eval/samples.png)",
@@ -240,7 +381,10 @@ def _results_md(out: Path, size: BenchSize, table: dict[str, Any],
         "",
         "| stage | seconds |",
         "|---|---|",
-        *(f"| {k} | {v.get('seconds', 0):.0f} |" for k, v in stages.items()),
+        *(f"| {k} | {stages[k].get('seconds', 0):.0f} |" for k in sorted(stages, key=_stage_order)),
+        f"| total | {sum(v.get('seconds', 0) for v in stages.values()):.0f} |",
+        "",
+        "A stage a re-run found done keeps the time of the run that did it.",
         "",
     ]
     path = out / "results.md"
@@ -299,8 +443,8 @@ def run_synthetic(
     stages = _Stages(out, spec)
     t = time.perf_counter()
     _echo(f"[1/5] synthetic recordings ({spec.name}) -> {out / 'recordings'}")
-    recs = _recordings(out, spec, workers)
-    stages.done("synth", seconds=time.perf_counter() - t, recordings=len(recs))
+    recs, made = _recordings(out, spec, workers)
+    stages.done("synth", made == 0, seconds=time.perf_counter() - t, recordings=len(recs))
     t = time.perf_counter()
     dataset = out / "dataset"
     _echo(f"[2/5] egonav-ingest -> {dataset}")
@@ -308,29 +452,34 @@ def run_synthetic(
     if not report.ok:
         _echo(report.summary())
         sys.exit(EXIT_FAILED)
-    stages.done("ingest", seconds=time.perf_counter() - t)
+    nothing_new = all(r.status == "skipped" for r in report.recordings)
+    stages.done("ingest", nothing_new, seconds=time.perf_counter() - t)
     t = time.perf_counter()
     _echo(f"[3/5] egonav-build-vm {dataset} --segmenter groundtruth")
     vm = build_vm(dataset, VmConfig(segmenter="groundtruth"), workers=workers, progress=progress)
     if not vm.ok:
         _echo(vm.summary())
         sys.exit(EXIT_FAILED)
-    stages.done("build_vm", seconds=time.perf_counter() - t)
+    nothing_new = all(r.status != "done" for r in vm.recordings)
+    stages.done("build_vm", nothing_new, seconds=time.perf_counter() - t)
     _echo(f"[4/5] egonav-train: {', '.join(chosen)} (config {spec.config})")
     runs = []
     for model in chosen:
         t = time.perf_counter()
         _echo(f"    {model}")
-        runs.append(_train(out, spec, model, dataset, progress))
-        stages.done(f"train {model}", seconds=time.perf_counter() - t)
+        run, worked = _train(out, spec, model, dataset, progress)
+        runs.append(run)
+        stages.done(f"train {model}", not worked, seconds=time.perf_counter() - t)
     _echo("[5/5] egonav-eval")
     t = time.perf_counter()
-    table = _evaluate(out, "eval", runs, dataset, progress, stride=spec.eval_stride)
-    stages.done("eval", seconds=time.perf_counter() - t)
+    table, kept = _evaluate(
+        out, "eval", runs, dataset, progress, stride=spec.eval_stride, fork_stride=spec.fork_stride
+    )
+    stages.done("eval", kept, seconds=time.perf_counter() - t)
     samplers = None
     if spec.sampler_windows and "diffusion" in chosen:
         t = time.perf_counter()
-        samplers = _evaluate(
+        samplers, kept = _evaluate(
             out,
             "eval_samplers",
             [out / "runs" / "diffusion"],
@@ -340,8 +489,9 @@ def run_synthetic(
             samplers=("hybrid", "ddpm", "ddim"),
             max_windows=spec.sampler_windows,
             plots=False,
+            forks=False,
         )
-        stages.done("eval samplers", seconds=time.perf_counter() - t)
+        stages.done("eval samplers", kept, seconds=time.perf_counter() - t)
     path = _results_md(out, spec, table, samplers, stages.data["stages"], command)
     _echo(markdown_table(table))
     _echo(f"results: {path}")

@@ -34,6 +34,13 @@ from .common import handle_errors
 )
 @click.option("--n-samples", type=int, default=15, show_default=True, help="Samples a window.")
 @click.option("--max-windows", type=int, default=None, help="At most this many windows.")
+@click.option(
+    "--fork-stride",
+    type=int,
+    default=1,
+    show_default=True,
+    help="Model steps between the scored windows at each fork (1: every one).",
+)
 @click.option("--split", default="test", show_default=True, help="The split evaluated.")
 @click.option("--seed", type=int, default=0, show_default=True)
 @click.option("--device", default="cpu", show_default=True, help="cpu, cuda, cuda:N.")
@@ -47,6 +54,7 @@ def main(
     samplers: str | None,
     n_samples: int,
     max_windows: int | None,
+    fork_stride: int,
     split: str,
     seed: int,
     device: str,
@@ -77,6 +85,7 @@ def main(
         samplers=tuple(s.strip() for s in samplers.split(",") if s.strip()) if samplers else None,
         n_samples=n_samples,
         max_windows=max_windows,
+        fork_stride=fork_stride,
         split=split,
         seed=seed,
         device=device,

@@ -324,7 +324,12 @@ class DiffusionConfig:
     cfg_drop_prob: float = 0.1
     """Both conditions (past states and latent) are dropped for this share of training samples."""
     guidance_scale: float = 1.0
-    """At sampling: eps_u + scale (eps_c - eps_u). 1 is the conditional model alone (one pass)."""
+    """At sampling: eps_u + scale (eps_c - eps_u). 1 is the conditional model alone (one pass);
+    below 1 it blends in the unconditional model, which widens the samples."""
+    guidance_from_t: int = 0
+    """Guidance only at the sampling steps whose timestep t is at least this (0: every step);
+    below it the conditional model alone, one pass a step. Guidance in a limited interval
+    (Kynkaanniemi et al. 2024): where the samples part ways is settled at the noisy end."""
     hybrid_ddim_steps: int = 20
     hybrid_ddpm_steps: int = 5
     """The hybrid sampler's defaults: n DDIM steps down to step k, then k DDPM steps."""
@@ -348,6 +353,12 @@ class DiffusionConfig:
         _unit_interval(self, p, "cfg_drop_prob")
         if self.guidance_scale < 0:
             _fail(p + "guidance_scale", self.guidance_scale, "zero or positive")
+        if not 0 <= self.guidance_from_t < self.num_train_timesteps:
+            _fail(
+                p + "guidance_from_t",
+                self.guidance_from_t,
+                f"a timestep from 0 to {self.num_train_timesteps - 1}",
+            )
         if self.guidance_scale != 1.0 and self.cfg_drop_prob == 0.0:
             _fail(
                 p + "guidance_scale",
@@ -747,6 +758,11 @@ def _cpu() -> ModelConfig:
             batch_size=16,
             max_steps=2000,
         ),
+        # guidance below 1 at the noisy end widens the samples: on eight 60 s validation
+        # walks the 6000-step model's samples covered the branch taken at 69% of fork windows
+        # against 58% unguided, best of 15 0.433 m against 0.475 m, best of 1 unchanged
+        # (docs/training.md); six of the 25 hybrid steps take the second pass
+        diffusion=DiffusionConfig(guidance_scale=0.3, guidance_from_t=750),
         unet=UNetConfig(
             widths=(48, 96),
             kernel_size=3,

@@ -156,14 +156,18 @@ class TrajectoryDiffusion(nn.Module):
     ) -> Tensor:
         """Classifier-free guided noise eps_u + w (eps_c - eps_u), (N, F, C).
 
-        With w = 1 it is the conditional model alone, one pass; otherwise both branches go
-        through the UNet as one batch of 2N (the second half with the null condition).
-        `condition`: the UNet's block conditions of this step for the whole batch (N rows, or
-        2N with guidance), computed beforehand (`step_conditions`).
+        With w = 1 it is the conditional model alone, one pass; with w = 0 the unconditional
+        model alone, one pass; otherwise both branches go through the UNet as one batch of 2N
+        (the second half with the null condition). `condition`: the UNet's block conditions
+        of this step for the rows it runs (N, or 2N with both branches), computed beforehand
+        (`step_conditions`).
         """
         if guidance_scale == 1.0:
             return self.unet(sample, timestep, past, latent, condition=condition)
         n = sample.shape[0]
+        if guidance_scale == 0.0:
+            null = torch.zeros(n, dtype=torch.bool, device=sample.device)
+            return self.unet(sample, timestep, past, latent, null, condition=condition)
         keep = torch.arange(2 * n, device=sample.device) < n
         both = self.unet(
             torch.cat([sample, sample]),
@@ -182,7 +186,7 @@ class TrajectoryDiffusion(nn.Module):
         past: Tensor,
         latent: Tensor | None,
         n_samples: int,
-        guidance_scale: float,
+        guidance_scale: float | Sequence[float],
     ) -> Iterator[list[Tensor]]:
         """The UNet's block conditions of each step of a sample call, in turn.
 
@@ -192,18 +196,30 @@ class TrajectoryDiffusion(nn.Module):
         its timestep, on those rows, before the result is repeated for the samples. Each
         step's list holds (B n [x 2], C_block) tensors, in the batch order `guided_noise`
         builds (windows in turn, their samples together; the null half second).
+        `guidance_scale`: one scale for every step, or one a step (a step at scale 1 gets the
+        conditional rows alone, at scale 0 the null rows alone).
         """
-        rows, keep = past.shape[0], None
-        if guidance_scale != 1.0:
+        scales = (
+            [float(guidance_scale)] * len(timesteps)
+            if isinstance(guidance_scale, int | float)
+            else [float(g) for g in guidance_scale]
+        )
+        rows = past.shape[0]
+        parts = [g != 0.0 for g in scales], [g != 1.0 for g in scales]
+        with_cond, with_null = any(parts[0]), any(parts[1])
+        keep = torch.tensor([True] * (rows * with_cond) + [False] * (rows * with_null))
+        if with_cond and with_null:
             past = torch.cat([past, past])
             latent = None if latent is None else torch.cat([latent, latent])
-            keep = torch.arange(2 * rows, device=past.device) < rows
         unet = self.unet
-        context = unet.embed_context(past, latent, keep)
-        for t in timesteps:
+        context = unet.embed_context(past, latent, keep.to(past.device))
+        for t, g in zip(timesteps, scales, strict=True):
             timestep = torch.full((1,), t, device=past.device, dtype=torch.long)
             cond = unet.condition_from_context(timestep, context)
-            yield [c.repeat_interleave(n_samples, dim=0) for c in unet.block_conditions(cond)]
+            blocks = unet.block_conditions(cond)
+            if with_cond and with_null and g in (0.0, 1.0):  # one branch: its rows alone
+                blocks = [c[:rows] if g == 1.0 else c[rows:] for c in blocks]
+            yield [c.repeat_interleave(n_samples, dim=0) for c in blocks]
 
     def sampler(
         self, name: str, steps: int | None = None, ddpm_steps: int | None = None
@@ -226,6 +242,7 @@ class TrajectoryDiffusion(nn.Module):
         steps: int | None = None,
         ddpm_steps: int | None = None,
         guidance_scale: float | None = None,
+        guidance_from_t: int | None = None,
         generator: torch.Generator | None = None,
         latent_std: Tensor | None = None,
     ) -> Tensor:
@@ -234,12 +251,15 @@ class TrajectoryDiffusion(nn.Module):
         past: (B, P, S) normalised, latent: (B, L) normalised or None (ignored by models
         without the panorama) -> (B, n_samples, F, C) normalised.
         `sampler`: `ddpm`, `ddim` or `hybrid` ('' is `hybrid`); `steps` its (DDIM) steps,
-        `ddpm_steps` the hybrid's k; `guidance_scale` default from the config. `latent_std` is
-        not used: the diffusion model conditions on the latent's mean.
+        `ddpm_steps` the hybrid's k; `guidance_scale` and `guidance_from_t` (guidance at the
+        steps t >= it, the conditional model alone below) default from the config.
+        `latent_std` is not used: the diffusion model conditions on the latent's mean.
         """
         check_inputs(self.config, past, latent)
         sampler = sampler or self.samplers[0]
-        scale = self.config.diffusion.guidance_scale if guidance_scale is None else guidance_scale
+        d = self.config.diffusion
+        scale = d.guidance_scale if guidance_scale is None else guidance_scale
+        from_t = d.guidance_from_t if guidance_from_t is None else guidance_from_t
         chosen = self.sampler(sampler, steps, ddpm_steps)
         b, n, device = past.shape[0], n_samples, self.device
         past, latent = past.to(device), None if latent is None else latent.to(device)
@@ -250,10 +270,11 @@ class TrajectoryDiffusion(nn.Module):
         shape = (b * n, self.config.future_steps, self.config.target_channels)
         x = randn(shape, generator, device)
         timesteps = chosen.timesteps
-        conditions = self.step_conditions(timesteps, past, latent, n, scale)
-        for t in timesteps:
+        scales = [scale if t >= from_t else 1.0 for t in timesteps]
+        conditions = self.step_conditions(timesteps, past, latent, n, scales)
+        for t, g in zip(timesteps, scales, strict=True):
             with autocast(device, self.config.train.mixed_precision):
-                eps = self.guided_noise(x, t, past_n, latent_n, scale, next(conditions))
+                eps = self.guided_noise(x, t, past_n, latent_n, g, next(conditions))
             x = chosen.step(eps.float(), t, x, generator)
         return x.view(b, n, *shape[1:])
 

@@ -54,6 +54,11 @@ class EvalRequest:
     samplers: tuple[str, ...] | None = None
     n_samples: int = 15
     max_windows: int | None = None
+    fork_stride: int = 1
+    """Model steps between the fork windows scored (1: every window at a fork; they are
+    consecutive frames, so a stride of a few steps keeps the forks and cuts the sampling)."""
+    forks: bool = True
+    """Score the fork coverage (False: skip it, as a sampler comparison does)."""
     split: str = "test"
     seed: int = 0
     device: str = "cpu"
@@ -258,6 +263,8 @@ def evaluate(req: EvalRequest) -> EvalResult:
         raise ConfigError(f"--n-samples must be at least 1, got {req.n_samples}")
     if req.batch_size < 1:
         raise ConfigError(f"batch size must be at least 1, got {req.batch_size}")
+    if req.fork_stride < 1:
+        raise ConfigError(f"--fork-stride must be at least 1 (model steps), got {req.fork_stride}")
     loaded = _load_models(req)
     f_steps, rate = _check_fit(loaded)
     entries = _entries(req, loaded)
@@ -292,7 +299,7 @@ def evaluate(req: EvalRequest) -> EvalResult:
         bar.update(len(rows))
     bar.close()
     n = len(eval_rows)
-    forks = _fork_coverage(req, readers, keys, loaded, entries)
+    forks = _fork_coverage(req, readers, keys, loaded, entries) if req.forks else {"skipped": True}
     summary = _summary(req, entries, truth_cfs, n, f_steps, dt_s)
     summary["forks"] = forks
     for e in entries:
@@ -342,7 +349,11 @@ def _fork_coverage(
         if scan.reason:
             reasons[str(rec.key)] = scan.reason
         row_of = {int(f): i for i, f in enumerate(every.index[:, 1]) if every.index[i, 0] == r}
-        found += [(row_of[w.frame_index], w) for w in scan.windows]
+        seen: dict[int, int] = {}
+        for w in scan.windows:
+            n = seen[w.fork_id] = seen.get(w.fork_id, -1) + 1
+            if n % req.fork_stride == 0:
+                found.append((row_of[w.frame_index], w))
     for s in range(0, len(found), req.batch_size):
         part = found[s : s + req.batch_size]
         batch = every.batch([row for row, _ in part])
@@ -355,6 +366,7 @@ def _fork_coverage(
     return {
         "windows": len(found),
         "forks": len({(int(every.index[row, 0]), w.fork_id) for row, w in found}),
+        "stride": req.fork_stride,
         "without_forks": reasons,
         "rule": "windows whose recorded future passes a fork 1 m or more ahead and clearly "
         "enters the branch taken (egonav_model.forks); a sample follows the branch its end "
@@ -473,12 +485,15 @@ def markdown_table(summary: dict[str, Any]) -> str:
 def forks_table(summary: dict[str, Any]) -> str:
     """Fork coverage per model, or a line saying why there is none."""
     forks = summary.get("forks", {})
+    if forks.get("skipped"):
+        return "Fork coverage not scored in this evaluation."
     if not forks.get("windows"):
         return "No window at a fork (fork coverage needs synthetic recordings with their sidecars)."
     k = summary["n_samples"]
+    every = f" (one every {forks['stride']} steps)" if forks.get("stride", 1) > 1 else ""
     lines = [
-        f"{forks['windows']} windows at {forks['forks']} forks; share of windows whose {k} "
-        "samples follow:",
+        f"{forks['windows']} windows at {forks['forks']} forks{every}; share of windows whose "
+        f"{k} samples follow:",
         "",
         "| model | the branch taken ↑ | every open branch ↑ |",
         "|---|---|---|",

@@ -89,7 +89,7 @@ class TrajectoryModel(Protocol):
         """(B, n_samples, F, C) normalised futures. `sampler` '' is the model's default;
         `latent_std` (B, L), the VAE posterior's standard deviation in normalised units,
         for models that sample the visual encoding; `options` are a sampler's own (steps,
-        ddpm_steps, guidance_scale) and are refused by models without them."""
+        ddpm_steps, guidance_scale, guidance_from_t) and are refused by models without them."""
         ...
 
 

@@ -178,6 +178,7 @@ class Predictor:
         steps: int | None = None,
         ddpm_steps: int | None = None,
         guidance_scale: float | None = None,
+        guidance_from_t: int | None = None,
         decode_panoramas: bool = False,
         seed: int | None = None,
     ) -> Prediction:
@@ -190,7 +191,7 @@ class Predictor:
         return self.predict_batch(
             pos[None], quat[None], None if pano is None else pano[None], n_samples, sampler,
             steps=steps, ddpm_steps=ddpm_steps, guidance_scale=guidance_scale,
-            decode_panoramas=decode_panoramas, seed=seed,
+            guidance_from_t=guidance_from_t, decode_panoramas=decode_panoramas, seed=seed,
         )[0]  # fmt: skip
 
     @torch.inference_mode()
@@ -205,6 +206,7 @@ class Predictor:
         steps: int | None = None,
         ddpm_steps: int | None = None,
         guidance_scale: float | None = None,
+        guidance_from_t: int | None = None,
         decode_panoramas: bool = False,
         seed: int | None = None,
     ) -> list[Prediction]:
@@ -216,7 +218,7 @@ class Predictor:
         past = ego_states_batch(pos, rot, pos[:, -1], rot[:, -1])
         states, latents = self.sample_ego(
             past, panorama, n_samples, sampler, seed=seed, steps=steps, ddpm_steps=ddpm_steps,
-            guidance_scale=guidance_scale,
+            guidance_scale=guidance_scale, guidance_from_t=guidance_from_t,
         )  # fmt: skip
         out = []
         for b in range(len(pos)):
@@ -239,6 +241,7 @@ class Predictor:
         steps: int | None = None,
         ddpm_steps: int | None = None,
         guidance_scale: float | None = None,
+        guidance_from_t: int | None = None,
     ) -> tuple[NDArray[np.float64], NDArray[np.float32] | None]:
         """Futures in the ego frame from past ego states, as the evaluation draws them.
 
@@ -266,7 +269,12 @@ class Predictor:
             std_t = (0.5 * logvar.float()).exp() / scale
         if generator is None and seed is not None:
             generator = torch.Generator(device="cpu").manual_seed(seed)
-        given = (("steps", steps), ("ddpm_steps", ddpm_steps), ("guidance_scale", guidance_scale))
+        given = (
+            ("steps", steps),
+            ("ddpm_steps", ddpm_steps),
+            ("guidance_scale", guidance_scale),
+            ("guidance_from_t", guidance_from_t),
+        )
         options = {k: v for k, v in given if v is not None}
         x = self.model.sample(
             past_t, latent_t, n_samples, sampler or self.samplers[0], generator=generator,

@@ -366,7 +366,8 @@ def _resume(stage: _Stage, ema: EMA | None, opt: torch.optim.Optimizer) -> tuple
     if ema is not None and ck.ema is not None:
         ema.load_state_dict(ck.ema, ck.ema_updates)
     opt.load_state_dict(load_optimizer_state(ck))
-    return ck.step, float(ck.extra.get("best_val_loss", math.inf))
+    best = ck.extra.get("best_val_loss")  # None: saved before any validation loss
+    return ck.step, math.inf if best is None else float(best)
 
 
 def _fit(

@@ -202,6 +202,7 @@ def test_missing_path_fails_with_does_not_exist(tmp_path: Path) -> None:
     assert "does not exist" in r.reason
     assert str(missing) in r.reason
     assert r.frames == 0
+    assert not (tmp_path / "ds").exists()  # nothing readable: no dataset folder made for it
 
 
 def test_missing_path_cli_exits_2_with_one_line(tmp_path: Path) -> None:

@@ -97,3 +97,16 @@ def test_demo_runs_end_to_end(tmp_path: Path) -> None:
     assert metrics["windows"] >= 1 and set(metrics["models"]) == {"diffusion", "cv", "ground_truth"}
     assert (tmp_path / "eval" / "samples.png").stat().st_size > 10_000
     assert (tmp_path / "results.md").exists()
+
+    # started again it redoes nothing, and the stage times stay those of the run that did it
+    first = json.loads((tmp_path / "bench.json").read_text())["stages"]
+    assert {"synth", "ingest", "build_vm", "train diffusion", "train cv", "eval"} <= set(first)
+    again = CliRunner().invoke(
+        demo_main,
+        ["-o", str(tmp_path), "--duration", "12", "--resolution", "64x48", "--vae-steps", "2",
+         "--steps", "2", "-q"],
+    )  # fmt: skip
+    assert again.exit_code == 0, again.output
+    assert "kept (same models and settings)" in again.output
+    assert json.loads((tmp_path / "bench.json").read_text())["stages"] == first
+    assert "| total |" in (tmp_path / "results.md").read_text()

@@ -14,6 +14,7 @@ from click.testing import CliRunner
 from egonav_data import DatasetReader
 from egonav_model import metrics as M
 from egonav_model.config import load_config
+from egonav_model.errors import ConfigError
 from egonav_model.evaluate import EvalRequest, evaluate
 from egonav_model.predictor import Predictor
 from egonav_model.train import TrainRequest, train
@@ -195,3 +196,16 @@ def test_fork_coverage_is_counted_and_the_truth_covers_the_branch_taken(
                                n_samples=2, plots=False, split="train"))  # fmt: skip
     assert res.summary["models"]["cv"]["forks"]["covers_taken"] == 1.0
     assert res.summary["models"]["cv"]["forks"]["covers_all"] == 0.0
+
+    # a fork stride of 4 keeps every fork and one window in four of each (rounded up)
+    req4 = EvalRequest((str(run),), (str(fork_dataset),), str(tmp_path / "e3"), n_samples=2,
+                       plots=False, split="train", fork_stride=4)  # fmt: skip
+    res4 = evaluate(req4)
+    thin = res4.summary["forks"]
+    assert thin["forks"] == forks["forks"] and thin["stride"] == 4
+    assert forks["forks"] <= thin["windows"] <= (forks["windows"] + 3 * forks["forks"]) // 4
+    assert thin["windows"] >= forks["windows"] // 4
+    assert "one every 4 steps" in (tmp_path / "e3" / "metrics.md").read_text()
+    with pytest.raises(ConfigError, match="fork-stride"):
+        evaluate(EvalRequest((str(run),), (str(fork_dataset),), str(tmp_path / "e4"),
+                             plots=False, split="train", fork_stride=0))  # fmt: skip

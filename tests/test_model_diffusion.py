@@ -100,6 +100,9 @@ def test_guidance_is_one_batched_pass_equal_to_two_separate_ones() -> None:
         batches.clear()
         torch.testing.assert_close(model.guided_noise(x, 300, past, latent, 1.0), cond)
         assert batches == [3]  # scale 1: the conditional pass alone
+        batches.clear()
+        torch.testing.assert_close(model.guided_noise(x, 300, past, latent, 0.0), uncond)
+        assert batches == [3]  # scale 0: the unconditional pass alone
 
 
 def test_sample_batches_every_sample_into_one_forward_a_step() -> None:
@@ -120,6 +123,16 @@ def test_sample_batches_every_sample_into_one_forward_a_step() -> None:
     batches.clear()
     model.sample(past, latent, 4, "ddim", steps=10)
     assert batches == [8] * 10
+    # guidance in an interval: both branches at the steps t >= 500, the conditional pass below
+    batches.clear()
+    model.sample(past, latent, 4, "hybrid", guidance_scale=0.5, guidance_from_t=500)
+    noisy = [t >= 500 for t in model.sampler("hybrid").timesteps]
+    assert 0 < sum(noisy) < len(noisy)
+    assert batches == [16 if n else 8 for n in noisy]
+    # scale 0 is the unconditional model alone: one pass
+    batches.clear()
+    model.sample(past, latent, 4, "hybrid", guidance_scale=0.0, guidance_from_t=500)
+    assert batches == [8] * len(noisy)
 
 
 @pytest.mark.parametrize("variant", ["diffusion", "traj_only"])
@@ -142,12 +155,12 @@ def test_the_sampler_embeds_the_condition_once_a_call(variant: str) -> None:
     past_n = past.repeat_interleave(4, 0)
     latent_n = None if latent is None else latent.repeat_interleave(4, 0)
     steps = [999, 500, 3]
-    for scale in (1.0, 2.0):
-        conditions = model.step_conditions(steps, past, latent, 4, scale)
+    for scales in ([1.0] * 3, [2.0] * 3, [2.0, 1.0, 0.5], [0.0, 1.0, 0.5], [0.0] * 3):
+        conditions = model.step_conditions(steps, past, latent, 4, scales)
         with torch.no_grad():
-            for t, condition in zip(steps, conditions, strict=True):
-                cached = model.guided_noise(x, t, past_n, latent_n, scale, condition)
-                plain = model.guided_noise(x, t, past_n, latent_n, scale)
+            for t, g, condition in zip(steps, scales, conditions, strict=True):
+                cached = model.guided_noise(x, t, past_n, latent_n, g, condition)
+                plain = model.guided_noise(x, t, past_n, latent_n, g)
                 torch.testing.assert_close(cached, plain, rtol=1e-4, atol=1e-5)
     with pytest.raises(ShapeError, match="conditioned blocks"):
         model.unet(x, 5, past_n, latent_n, condition=[torch.zeros(8, 32)])

@@ -1238,12 +1238,14 @@ def ingest(
     if split is not None:
         split = check_split(split) or "none"
     sh = parse_shard(shard)
-    ds = Dataset.create_or_open(output, cfg.to_dict(), cfg.fps)
     report = IngestReport(str(output))
     paths, bad = discover_sources(sources)
     report.recordings.extend(
         RecordingReport(str(p), recording_id_for(p), "failed", reason) for p, reason in bad
     )
+    if not paths and not Path(output).exists():
+        return report  # nothing readable: no dataset folder made for it
+    ds = Dataset.create_or_open(output, cfg.to_dict(), cfg.fps)
     ids = assign_ids(paths)
     fallback = len(paths) > 1  # a batch: a --topic that fits some recordings only
     todo = list(zip(paths, ids, strict=True))

@@ -36,8 +36,8 @@ def check_request(
     if given:
         raise ConfigError(
             f"unknown sampler option(s) {', '.join(given)} for the {model} model: its "
-            f"{', '.join(samplers)} sampler takes none (steps, ddpm_steps and guidance_scale "
-            "are the diffusion model's)"
+            f"{', '.join(samplers)} sampler takes none (steps, ddpm_steps, "
+            "guidance_scale and guidance_from_t are the diffusion model's)"
         )
 
 
