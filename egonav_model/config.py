@@ -301,6 +301,8 @@ class DiffusionConfig:
     states: `channels` (the plain mean over all of them, as the paper: the 9 state channels get
     9/73 of the weight) or `groups` (the states and the latents half each, so the trajectory is
     not drowned by the 64 latent channels; the `tiny` and `cpu` configs)."""
+    state_weight: float = 0.5
+    """`groups` only: the share of the loss on the state channels (the latents get the rest)."""
     scaled_skip: bool = True
     """x0 prediction only (ignored for the noise prediction): the noisy input reaches the
     UNet's output layer scaled by c_skip(t) (`skip_data_std` its data scale), so the identity
@@ -347,6 +349,8 @@ class DiffusionConfig:
         _one_of(self, p, "beta_schedule", BETA_SCHEDULES)
         _one_of(self, p, "prediction_type", PREDICTION_TYPES)
         _one_of(self, p, "loss_balance", LOSS_BALANCES)
+        if not 0.0 < self.state_weight < 1.0:
+            _fail(p + "state_weight", self.state_weight, "between 0 and 1 (exclusive)")
         _positive(self, p, "skip_data_std")
         if self.smooth_hz < 0:
             _fail(p + "smooth_hz", self.smooth_hz, "zero (off) or positive")

@@ -141,7 +141,8 @@ class TrajectoryDiffusion(nn.Module):
         states = self.config.state_dim
         if self.config.diffusion.loss_balance == "channels" or per_element.shape[-1] == states:
             return per_element.mean()
-        return 0.5 * (per_element[..., :states].mean() + per_element[..., states:].mean())
+        w = self.config.diffusion.state_weight
+        return w * per_element[..., :states].mean() + (1 - w) * per_element[..., states:].mean()
 
     # --- sampling -----------------------------------------------------------------------------
 

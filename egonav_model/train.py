@@ -121,6 +121,12 @@ class TrainSummary:
             if s.steps == 0 and s.checkpoint:  # constant velocity: nothing to fit
                 lines.append(f"{name}: nothing to fit, saved -> {s.checkpoint}")
                 continue
+            if s.resumed_from and s.resumed_from == s.steps:  # found finished: nothing ran
+                lines.append(
+                    f"{name}: {s.steps} steps, finished before (best val {s.best_val_loss:.4g})"
+                    f" -> {s.checkpoint}"
+                )
+                continue
             resumed = f" (resumed at {s.resumed_from})" if s.resumed_from else ""
             lines.append(
                 f"{name}: {s.steps} steps{resumed}, loss {s.last_loss:.4g}, best val "

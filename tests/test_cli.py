@@ -82,11 +82,9 @@ def test_ingest_cli_missing_source_exits_2_in_one_line(tmp_path: Path) -> None:
 
 def test_demo_runs_end_to_end(tmp_path: Path) -> None:
     """The README's main command, at a test's size: recordings to a metrics table."""
-    r = CliRunner().invoke(
-        demo_main,
-        ["-o", str(tmp_path), "--duration", "12", "--resolution", "64x48", "--vae-steps", "2",
-         "--steps", "2", "-q"],
-    )  # fmt: skip
+    args = ["-o", str(tmp_path), "--duration", "12", "--resolution", "64x48", "--vae-steps",
+            "2", "--steps", "2", "-q"]  # fmt: skip
+    r = CliRunner().invoke(demo_main, args)
     assert r.exit_code == 0, r.output
     assert (tmp_path / "trajectory.png").stat().st_size > 1000
     assert (tmp_path / "dataset" / "vm").is_dir()
@@ -101,11 +99,7 @@ def test_demo_runs_end_to_end(tmp_path: Path) -> None:
     # started again it redoes nothing, and the stage times stay those of the run that did it
     first = json.loads((tmp_path / "bench.json").read_text())["stages"]
     assert {"synth", "ingest", "build_vm", "train diffusion", "train cv", "eval"} <= set(first)
-    again = CliRunner().invoke(
-        demo_main,
-        ["-o", str(tmp_path), "--duration", "12", "--resolution", "64x48", "--vae-steps", "2",
-         "--steps", "2", "-q"],
-    )  # fmt: skip
+    again = CliRunner().invoke(demo_main, args)
     assert again.exit_code == 0, again.output
     assert "kept (same models and settings)" in again.output
     assert json.loads((tmp_path / "bench.json").read_text())["stages"] == first

@@ -104,6 +104,7 @@ def test_a_horizon_the_unet_cannot_halve_is_refused_with_the_fix() -> None:
         ({"diffusion": {"prediction_type": "v"}}, "diffusion.prediction_type must be one of"),
         ({"diffusion": {"cfg_drop_prob": 0.0, "guidance_scale": 2.0}}, "no unconditional"),
         ({"diffusion": {"guidance_from_t": 1000}}, "guidance_from_t must be a timestep from 0"),
+        ({"diffusion": {"state_weight": 1.0}}, "state_weight must be between 0 and 1"),
         (
             {"vae": {"widths": [16, 16, 16, 16], "strides": [2, 2, 7, 3]}},
             "vae.strides must be positive with a product",

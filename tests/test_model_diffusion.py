@@ -218,11 +218,14 @@ def test_ema_follows_the_warmed_up_decay() -> None:
     assert not ema.module.weight.requires_grad
 
 
-@pytest.mark.parametrize("balance", ["channels", "groups"])
-def test_the_loss_weighs_states_and_latents_as_configured(balance: str) -> None:
-    """Errors only on the states: `channels` weighs them 9/73, `groups` one half. A loss that
-    ignored the setting, or swapped the groups, gives the other figure."""
-    cfg = named_config("tiny").override({"diffusion": {"loss_balance": balance}})
+@pytest.mark.parametrize(
+    ("balance", "weight"), [("channels", 0.5), ("groups", 0.5), ("groups", 0.8)]
+)
+def test_the_loss_weighs_states_and_latents_as_configured(balance: str, weight: float) -> None:
+    """Errors only on the states: `channels` weighs them 9/73, `groups` by `state_weight`. A
+    loss that ignored the setting, or swapped the groups, gives another figure."""
+    changes = {"loss_balance": balance, "state_weight": weight}
+    cfg = named_config("tiny").override({"diffusion": changes})
     model = TrajectoryDiffusion(cfg)
     x, past, latent = inputs(cfg, b=2)
     pred = torch.randn_like(x)
@@ -232,7 +235,7 @@ def test_the_loss_weighs_states_and_latents_as_configured(balance: str) -> None:
     assert cfg.diffusion.prediction_type == "sample"
     loss = model.loss(target, past, latent, generator=torch.Generator().manual_seed(0))
     per_state = 3.0 - 0.5  # Smooth L1 (beta 1) of an error of 3
-    expected = per_state * (9 / 73 if balance == "channels" else 0.5)
+    expected = per_state * (9 / 73 if balance == "channels" else weight)
     assert float(loss) == pytest.approx(expected, rel=1e-4)
 
 

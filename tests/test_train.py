@@ -135,6 +135,10 @@ def test_resume_refuses_another_config_and_force_starts_over(
     code, out = _train(str(split_dataset), "-o", str(run), "--config", str(other),
                        "--model", "traj_only", "--max-steps", "5")  # fmt: skip
     assert code == 0 and "resumed at 3" in out, out
+    # the same run started again finds it finished and says so, with no loss of a step not run
+    code, out = _train(str(split_dataset), "-o", str(run), "--config", str(other),
+                       "--model", "traj_only", "--max-steps", "5")  # fmt: skip
+    assert code == 0 and "5 steps, finished before (best val" in out and "nan" not in out, out
 
 
 def test_the_best_checkpoint_is_the_lowest_validation_loss(
