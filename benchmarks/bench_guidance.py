@@ -25,22 +25,6 @@ from typing import Any
 import numpy as np
 
 
-def _fork_rows(every: Any, fork_stride: int) -> list[tuple[int, Any]]:
-    from egonav_model.forks import fork_windows
-
-    found = []
-    for r, rec in enumerate(every.recordings):
-        frames = every.index[every.index[:, 0] == r, 1]
-        scan = fork_windows(rec.reader, rec.key.recording_id, every.spec, frames=frames)
-        row_of = {int(f): i for i, f in enumerate(every.index[:, 1]) if every.index[i, 0] == r}
-        seen: dict[int, int] = {}
-        for w in scan.windows:
-            n = seen[w.fork_id] = seen.get(w.fork_id, -1) + 1
-            if n % fork_stride == 0:
-                found.append((row_of[w.frame_index], w))
-    return found
-
-
 class _Draws:
     """One setting's samples, timed: positions (B, 15, F, 3) in E(t) of a batch of windows."""
 
@@ -79,11 +63,10 @@ def _score_one(
     fde: list[float] = []
     for s in range(0, len(ref), batch):
         b = ref.batch(np.arange(s, min(s + batch, len(ref))))
-        err = np.linalg.norm(draw(b) - b["future"][:, None, :, :3], axis=-1)
-        ades = err.mean(-1)
-        b1 += list(ades[:, 0])
-        b15 += list(ades.min(1))
-        fde += list(err[..., -1].min(1))
+        for q, truth in zip(draw(b), b["future"][..., :3], strict=True):
+            b1.append(M.best_of_1(q, truth))
+            b15.append(M.min_ade(q, truth))
+            fde.append(M.min_fde(q, truth))
     return {
         "setting": draw.setting,
         "fork_taken": float(np.mean(taken)) if taken else None,
@@ -100,6 +83,7 @@ def score(
     fork_stride: int, batch: int = 16,
 ) -> list[dict[str, Any]]:  # fmt: skip
     from egonav_data import DatasetReader
+    from egonav_model.evaluate import fork_rows
     from egonav_model.predictor import Predictor
     from egonav_model.windows import Windows, WindowSpec, assign_splits
 
@@ -115,7 +99,7 @@ def score(
         return Windows(readers, spec, recordings=keys, panoramas=c.use_panorama)
 
     every, ref = windows(1), windows(stride)
-    forks = _fork_rows(every, fork_stride)
+    forks, _ = fork_rows(every, fork_stride)
     print(f"{split}: {len(ref)} windows, {len(forks)} fork windows", flush=True)
     out = []
     for setting in settings:

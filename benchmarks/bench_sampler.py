@@ -21,7 +21,7 @@ from pathlib import Path
 import torch
 
 from egonav_model.config import load_config
-from egonav_model.diffusion import TrajectoryDiffusion
+from egonav_model.diffusion import TrajectoryDiffusion, guidance_per_step
 
 
 def timed(fn, repeats: int) -> float:  # type: ignore[no-untyped-def]
@@ -73,8 +73,8 @@ def main() -> None:
     d = cfg.diffusion
     from_t = d.guidance_from_t if args.guidance_from_t is None else args.guidance_from_t
     sampler = model.sampler("hybrid")
-    two = scale not in (0.0, 1.0)
-    guided = [two and t >= from_t for t in sampler.timesteps]  # the steps of two passes
+    scales = guidance_per_step(sampler.timesteps, scale, from_t)
+    guided = [g not in (0.0, 1.0) for g in scales]  # the steps of two passes
 
     def hybrid() -> None:
         model.sample(past, latent, n, "hybrid", guidance_scale=scale, guidance_from_t=from_t)

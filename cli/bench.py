@@ -183,7 +183,7 @@ def _train(
     summary = train(req)
     _echo("      " + summary.text().replace("\n", "\n      "))
     stages = [st for st in (summary.vae, summary.model) if st is not None]
-    worked = any(st.steps > 0 and st.resumed_from != st.steps for st in stages)
+    worked = any(st.steps > 0 and not st.finished_before for st in stages)
     return run, worked
 
 

@@ -206,8 +206,8 @@ class TrajectoryDiffusion(nn.Module):
             else [float(g) for g in guidance_scale]
         )
         rows = past.shape[0]
-        parts = [g != 0.0 for g in scales], [g != 1.0 for g in scales]
-        with_cond, with_null = any(parts[0]), any(parts[1])
+        with_cond = any(g != 0.0 for g in scales)  # some step runs the conditional rows
+        with_null = any(g != 1.0 for g in scales)  # some step runs the null rows
         keep = torch.tensor([True] * (rows * with_cond) + [False] * (rows * with_null))
         if with_cond and with_null:
             past = torch.cat([past, past])
@@ -271,7 +271,7 @@ class TrajectoryDiffusion(nn.Module):
         shape = (b * n, self.config.future_steps, self.config.target_channels)
         x = randn(shape, generator, device)
         timesteps = chosen.timesteps
-        scales = [scale if t >= from_t else 1.0 for t in timesteps]
+        scales = guidance_per_step(timesteps, scale, from_t)
         conditions = self.step_conditions(timesteps, past, latent, n, scales)
         for t, g in zip(timesteps, scales, strict=True):
             with autocast(device, self.config.train.mixed_precision):
@@ -283,6 +283,12 @@ class TrajectoryDiffusion(nn.Module):
         """(..., F, C) -> states (..., F, S) and latents (..., F, L) (None without them)."""
         s = self.config.state_dim
         return x[..., :s], (x[..., s:] if self.config.predict_latents else None)
+
+
+def guidance_per_step(timesteps: Sequence[int], scale: float, from_t: int) -> list[float]:
+    """The guidance scale of each sampling step: `scale` at the steps t >= from_t, 1 (the
+    conditional model alone) below."""
+    return [scale if t >= from_t else 1.0 for t in timesteps]
 
 
 def skip_scale(alphas_cumprod: Tensor, data_std: float) -> Tensor:

@@ -328,6 +328,28 @@ def evaluate(req: EvalRequest) -> EvalResult:
 
 
 # --------------------------------------------------------------------------- forks
+def fork_rows(
+    every: Windows, fork_stride: int = 1
+) -> tuple[list[tuple[int, ForkWindow]], dict[str, str]]:
+    """The windows of `every` (windows at every step) that stand at a fork, as (row of
+    `every`, ForkWindow), one every `fork_stride` steps of each fork; and, per recording
+    without any, the reason (no sidecar, no fork ahead, ...)."""
+    found: list[tuple[int, ForkWindow]] = []
+    reasons: dict[str, str] = {}
+    for r, rec in enumerate(every.recordings):
+        frames = every.index[every.index[:, 0] == r, 1]
+        scan = fork_windows(rec.reader, rec.key.recording_id, every.spec, frames=frames)
+        if scan.reason:
+            reasons[str(rec.key)] = scan.reason
+        row_of = {int(f): i for i, f in enumerate(every.index[:, 1]) if every.index[i, 0] == r}
+        seen: dict[int, int] = {}
+        for w in scan.windows:
+            n = seen[w.fork_id] = seen.get(w.fork_id, -1) + 1
+            if n % fork_stride == 0:
+                found.append((row_of[w.frame_index], w))
+    return found, reasons
+
+
 def _fork_coverage(
     req: EvalRequest,
     readers: list[DatasetReader],
@@ -341,19 +363,7 @@ def _fork_coverage(
     cfg = max((p.config for _, p in loaded), key=lambda c: c.past_steps)
     spec = WindowSpec(cfg.past_steps, cfg.future_steps, cfg.rate_hz, 1)
     every = Windows(readers, spec, recordings=keys, panoramas=True)
-    found: list[tuple[int, ForkWindow]] = []
-    reasons: dict[str, str] = {}
-    for r, rec in enumerate(every.recordings):
-        frames = every.index[every.index[:, 0] == r, 1]
-        scan = fork_windows(rec.reader, rec.key.recording_id, spec, frames=frames)
-        if scan.reason:
-            reasons[str(rec.key)] = scan.reason
-        row_of = {int(f): i for i, f in enumerate(every.index[:, 1]) if every.index[i, 0] == r}
-        seen: dict[int, int] = {}
-        for w in scan.windows:
-            n = seen[w.fork_id] = seen.get(w.fork_id, -1) + 1
-            if n % req.fork_stride == 0:
-                found.append((row_of[w.frame_index], w))
+    found, reasons = fork_rows(every, req.fork_stride)
     for s in range(0, len(found), req.batch_size):
         part = found[s : s + req.batch_size]
         batch = every.batch([row for row, _ in part])

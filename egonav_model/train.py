@@ -99,6 +99,11 @@ class StageSummary:
     seconds: float = 0.0
     checkpoint: str = ""
 
+    @property
+    def finished_before(self) -> bool:
+        """The stage found its run finished: it resumed at its last step and ran none."""
+        return bool(self.resumed_from) and self.resumed_from == self.steps
+
 
 @dataclass
 class TrainSummary:
@@ -121,7 +126,7 @@ class TrainSummary:
             if s.steps == 0 and s.checkpoint:  # constant velocity: nothing to fit
                 lines.append(f"{name}: nothing to fit, saved -> {s.checkpoint}")
                 continue
-            if s.resumed_from and s.resumed_from == s.steps:  # found finished: nothing ran
+            if s.finished_before:
                 lines.append(
                     f"{name}: {s.steps} steps, finished before (best val {s.best_val_loss:.4g})"
                     f" -> {s.checkpoint}"
