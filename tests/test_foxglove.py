@@ -1,11 +1,13 @@
-"""MCAP files of Foxglove schemas (protobuf and JSON) ingested as pose, image and camera roles.
+"""MCAP files of Foxglove schemas (protobuf, JSON, ROS 2 CDR) ingested as pose, image and camera
+roles.
 
 Each file is written here by the `mcap` library's writer, with the Foxglove SDK's protobuf
-schemas (`foxglove-schemas-protobuf`) or their JSON form, in small lz4 or uncompressed chunks
-(unlike our writer's 1 MiB zstd ones): a walk of PoseInFrame poses, a FrameTransform from the
-body to the camera, CameraCalibration, an RGB camera (RawImage rgb8 or CompressedImage png)
-and depth (RawImage 16UC1 in mm or 32FC1 in m). The dataset is checked against what was
-written: positions, intrinsics, depth values, colour and the extrinsic.
+schemas (`foxglove-schemas-protobuf`), their JSON form, or ROS 2's `foxglove_msgs` in CDR
+(serialized by rosbags, defined by a `ros2msg` or a `ros2idl` schema), in small lz4, zstd or
+uncompressed chunks (unlike our writer's 1 MiB zstd ones): a walk of PoseInFrame poses, a
+FrameTransform from the body to the camera, CameraCalibration, an RGB camera (RawImage rgb8 or
+CompressedImage png) and depth (RawImage 16UC1 in mm or 32FC1 in m). The dataset is checked
+against what was written: positions, intrinsics, depth values, colour and the extrinsic.
 """
 
 from __future__ import annotations
@@ -80,20 +82,138 @@ def _xyzw(q: Any) -> dict[str, float]:
     return {"x": float(q[0]), "y": float(q[1]), "z": float(q[2]), "w": float(q[3])}
 
 
+# ROS 2's foxglove_msgs, as the package defines them, and the dependencies a schema carries
+ROS_MSG = {
+    "foxglove_msgs/msg/PoseInFrame": "builtin_interfaces/Time timestamp\nstring frame_id\n"
+    "geometry_msgs/Pose pose\n",
+    "foxglove_msgs/msg/FrameTransform": "builtin_interfaces/Time timestamp\n"
+    "string parent_frame_id\nstring child_frame_id\ngeometry_msgs/Vector3 translation\n"
+    "geometry_msgs/Quaternion rotation\n",
+    "foxglove_msgs/msg/RawImage": "builtin_interfaces/Time timestamp\nstring frame_id\n"
+    "uint32 width\nuint32 height\nstring encoding\nuint32 step\nuint8[] data\n",
+    "foxglove_msgs/msg/CompressedImage": "builtin_interfaces/Time timestamp\nstring frame_id\n"
+    "uint8[] data\nstring format\n",
+    "foxglove_msgs/msg/CameraCalibration": "builtin_interfaces/Time timestamp\n"
+    "string frame_id\nuint32 width\nuint32 height\nstring distortion_model\nfloat64[] d\n"
+    "float64[9] k\nfloat64[9] r\nfloat64[12] p\n",
+}
+ROS_DEPS = {
+    "builtin_interfaces/msg/Time": "int32 sec\nuint32 nanosec\n",
+    "geometry_msgs/msg/Pose": "geometry_msgs/Point position\n"
+    "geometry_msgs/Quaternion orientation\n",
+    "geometry_msgs/msg/Point": "float64 x\nfloat64 y\nfloat64 z\n",
+    "geometry_msgs/msg/Vector3": "float64 x\nfloat64 y\nfloat64 z\n",
+    "geometry_msgs/msg/Quaternion": "float64 x\nfloat64 y\nfloat64 z\nfloat64 w\n",
+}
+IDL_TYPES = {"float64": "double", "uint32": "uint32", "int32": "int32", "uint8": "uint8"}
+SEP = "=" * 80
+
+
+def _idl_struct(name: str, text: str) -> str:
+    """One msg definition as the IDL that rosidl generates for it."""
+    pkg, _msg, short = name.split("/")
+    fields = []
+    for line in text.strip().splitlines():
+        kind, field = line.split()
+        array = None
+        if kind.endswith("]"):
+            kind, size = kind[:-1].split("[")
+            array = size
+        if "/" in kind:
+            p, t = kind.split("/")
+            kind = f"{p}::msg::{t}"
+        else:
+            kind = IDL_TYPES.get(kind, kind)
+        if array is None:
+            fields.append(f"      {kind} {field};")
+        elif array:
+            fields.append(f"      {kind} {field}[{array}];")
+        else:
+            fields.append(f"      sequence<{kind}> {field};")
+    body = "\n".join(fields)
+    return f"module {pkg} {{\n  module msg {{\n    struct {short} {{\n{body}\n    }};\n  }};\n}};\n"
+
+
+def _ros_schema(name: str, encoding: str) -> str:
+    """A ros2msg or ros2idl schema: the type's definition, then its dependencies'."""
+    deps = ["builtin_interfaces/msg/Time"] + [
+        d for d in ROS_DEPS if d.startswith("geometry_msgs") and d.split("/")[-1] in ROS_MSG[name]
+    ]
+    if "Pose pose" in ROS_MSG[name]:
+        deps += ["geometry_msgs/msg/Point", "geometry_msgs/msg/Quaternion"]
+    if encoding == "ros2msg":
+        parts = [ROS_MSG[name]] + [
+            f"{SEP}\nMSG: {d.replace('/msg/', '/')}\n{ROS_DEPS[d]}" for d in dict.fromkeys(deps)
+        ]
+    else:
+        parts = [_idl_struct(name, ROS_MSG[name])] + [
+            f"{SEP}\nIDL: {d}\n{_idl_struct(d, ROS_DEPS[d])}" for d in dict.fromkeys(deps)
+        ]
+    return "\n".join(parts)
+
+
+def _ros_store() -> Any:
+    from rosbags.typesys import Stores, get_types_from_msg, get_typestore
+
+    store = get_typestore(Stores.LATEST)
+    for name, text in ROS_MSG.items():
+        store.register(get_types_from_msg(text, name))
+    return store
+
+
+def _to_ros(store: Any, name: str, fields: dict[str, Any]) -> Any:
+    """The JSON-form `fields` as a rosbags message of `name` (K and D are k and d)."""
+    t = store.types
+    vec = t["geometry_msgs/msg/Vector3"]
+    out: dict[str, Any] = {}
+    for k, v in fields.items():
+        if k == "timestamp":
+            out[k] = t["builtin_interfaces/msg/Time"](sec=v["sec"], nanosec=v["nsec"])
+        elif k == "pose":
+            out[k] = t["geometry_msgs/msg/Pose"](
+                position=t["geometry_msgs/msg/Point"](**v["position"]),
+                orientation=t["geometry_msgs/msg/Quaternion"](**v["orientation"]),
+            )
+        elif k == "translation":
+            out[k] = vec(**v)
+        elif k == "rotation":
+            out[k] = t["geometry_msgs/msg/Quaternion"](**v)
+        elif k == "data":
+            out[k] = np.frombuffer(v, np.uint8)
+        elif k in ("K", "D"):
+            out[k.lower()] = np.asarray(v, np.float64)
+        else:
+            out[k] = v
+    if name.endswith("CameraCalibration"):
+        out["r"], out["p"] = np.eye(3).reshape(-1), np.zeros(12)
+    return t[name](**out)
+
+
 class _Fox:
-    """Writes Foxglove messages in one encoding with the mcap library's writer."""
+    """Writes Foxglove messages in one encoding with the mcap library's writer: protobuf,
+    json, or ros2msg / ros2idl (ROS 2's foxglove_msgs in CDR)."""
 
     def __init__(self, path: Path, encoding: str) -> None:
         self.encoding = encoding
         self.fh = path.open("wb")
-        compression = CompressionType.LZ4 if encoding == "protobuf" else CompressionType.NONE
+        compression = {"protobuf": CompressionType.LZ4, "ros2idl": CompressionType.ZSTD}.get(
+            encoding, CompressionType.NONE
+        )
         self.w = Writer(self.fh, chunk_size=48 * 1024, compression=compression)
-        self.w.start(profile="", library="test-foxglove")
+        self.w.start(profile="ros2" if encoding.startswith("ros2") else "", library="test-fox")
         self.channels: dict[str, int] = {}
+        self.store = _ros_store() if encoding.startswith("ros2") else None
 
     def _channel(self, topic: str, cls: Any) -> int:
         if topic not in self.channels:
             name = cls.DESCRIPTOR.full_name
+            if self.store is not None:
+                ros = "foxglove_msgs/msg/" + name.split(".")[1]
+                sid = self.w.register_schema(
+                    ros, self.encoding, _ros_schema(ros, self.encoding).encode()
+                )
+                self.channels[topic] = self.w.register_channel(topic, "cdr", sid)
+                return self.channels[topic]
             if self.encoding == "protobuf":
                 data = build_file_descriptor_set(cls).SerializeToString()
                 sid = self.w.register_schema(name, "protobuf", data)
@@ -105,7 +225,10 @@ class _Fox:
 
     def add(self, topic: str, t_ns: int, cls: Any, fields: dict[str, Any]) -> None:
         """`fields` in the JSON form; protobuf messages are built from the same values."""
-        if self.encoding == "protobuf":
+        if self.store is not None:
+            ros = "foxglove_msgs/msg/" + cls.DESCRIPTOR.full_name.split(".")[1]
+            data = bytes(self.store.serialize_cdr(_to_ros(self.store, ros, fields), ros))
+        elif self.encoding == "protobuf":
             data = _to_proto(cls, fields).SerializeToString()
         else:
             data = json.dumps(_jsonable(fields)).encode()
@@ -239,6 +362,8 @@ VARIANTS = [
     ("protobuf", "32FC1", True),
     ("json", "16UC1", True),
     ("json", "32FC1", False),
+    ("ros2msg", "16UC1", True),
+    ("ros2idl", "32FC1", False),
 ]
 
 
@@ -313,3 +438,38 @@ def test_foxglove_topics_and_transform_values(tmp_path: Path) -> None:
     cam = decode_camera_info(de, msgs["/camera/depth/calibration"])
     assert (cam.fx, cam.fy, cam.cx, cam.cy, cam.width, cam.height) == (20, 21, 15.5, 11.5, W, H)
     np.testing.assert_array_equal(decode_depth(msgs["/camera/depth/image"], 0.001), depth_m())
+
+
+def test_foxglove_msgs_in_a_ros2_bag_give_the_mcaps_dataset(tmp_path: Path) -> None:
+    """ROS 2's foxglove_msgs in a sqlite3 bag written by rosbags' writer (the definitions in
+    the bag's own tables): the same topics and the same dataset as the MCAP they came from."""
+    from mcap.reader import make_reader
+    from rosbags.rosbag2 import Writer as Rosbag2Writer
+
+    src = write_foxglove(tmp_path / "fox.mcap", "ros2msg", "16UC1", False)
+    store = _ros_store()
+    bag = tmp_path / "bag" / "fox"
+    bag.parent.mkdir()
+    with src.open("rb") as f, Rosbag2Writer(bag, version=8) as w:
+        conns: dict[str, Any] = {}
+        for schema, channel, message in make_reader(f).iter_messages(log_time_order=True):
+            if channel.message_encoding != "cdr":
+                continue
+            if channel.topic not in conns:
+                conns[channel.topic] = w.add_connection(channel.topic, schema.name, typestore=store)
+            w.write(conns[channel.topic], message.log_time, message.data)
+    with open_recording(bag) as rec:
+        types = {t.name: t.msgtype for t in rec.topics()}
+    assert types["/body/pose"] == "foxglove.PoseInFrame"
+    assert types["/camera/depth/image"] == "foxglove.RawImage"
+    for path, out in ((src, "ds_mcap"), (bag, "ds_bag")):
+        (r,) = ingest([path], tmp_path / out).recordings
+        assert r.status == "done" and r.dropped.total() == 0, r.reason
+    a, b = load_frames(tmp_path / "ds_mcap"), load_frames(tmp_path / "ds_bag")
+    assert len(a["t_ns"]) == round(SECONDS * 20) + 1
+    for name in ("t_ns", "position_m", "orientation_xyzw"):
+        np.testing.assert_array_equal(a[name], b[name], err_msg=name)
+    ka = load_keyframes(tmp_path / "ds_mcap", images=True)
+    kb = load_keyframes(tmp_path / "ds_bag", images=True)
+    for name in ("frame_index", "T_world_camera", "depth_png_mm", "fx", "cy"):
+        np.testing.assert_array_equal(ka[name], kb[name], err_msg=name)

@@ -22,6 +22,11 @@ from mcap.reader import make_reader
 from mcap.writer import CompressionType, IndexType, Writer
 from rosbags.rosbag1 import Reader as Bag1Reader
 from rosbags.rosbag1 import Writer as Bag1Writer
+from rosbags.rosbag2 import StoragePlugin
+from rosbags.rosbag2 import Writer as Rosbag2Writer
+from rosbags.rosbag2.enums import CompressionFormat, CompressionMode
+from rosbags.typesys import Stores, get_typestore
+from ruamel.yaml import YAML
 
 from egonav_data import ingest
 from egonav_data.config import IngestConfig
@@ -278,3 +283,87 @@ def test_reorder_window_holds_within_and_counts_what_comes_late() -> None:
     out.extend(window.drain())
     assert [m.locator for m in out] == [0.0, 0.2, 0.5, 1.4, 0.1, 3.0, 3.2]
     assert window.late == 1  # 0.1 s came 2.9 s after 3.0 s: beyond the window
+
+
+# ------------------------------------------------------------------ ROS 2 bags split in files
+def write_split_bag(src: Path, dst: Path, storage: str, compression: str = "") -> None:
+    """`src`'s messages in a ROS 2 bag of two files written by rosbags' writer, their times
+    interleaved (blocks of 40 messages, about 0.3 s, alternate between the files) and
+    metadata.yaml listing the later-starting file first."""
+    with src.open("rb") as f:
+        reader = make_reader(f)
+        items = [(s.name, c, m) for s, c, m in reader.iter_messages(log_time_order=True)]
+    store = get_typestore(Stores.LATEST)
+    parts = []
+    plugin = StoragePlugin.MCAP if storage == "mcap" else StoragePlugin.SQLITE3
+    for part in (0, 1):
+        path = dst.parent / f"part{part}"
+        writer = Rosbag2Writer(path, version=8, storage_plugin=plugin)
+        if compression:
+            writer.set_compression(CompressionMode.MESSAGE, CompressionFormat.ZSTD)
+        with writer:
+            conns: dict[str, Any] = {}
+            for k, (msgtype, c, m) in enumerate(items):
+                if (k // 40) % 2 != part:
+                    continue
+                if c.topic not in conns:
+                    conns[c.topic] = writer.add_connection(c.topic, msgtype, typestore=store)
+                writer.write(conns[c.topic], m.log_time, m.data)
+        parts.append(path)
+    dst.mkdir(parents=True)
+    yaml = YAML()
+    metas = [
+        yaml.load((p / "metadata.yaml").read_text())["rosbag2_bagfile_information"] for p in parts
+    ]
+    merged = metas[0]
+    files, rel = [], []
+    for i, (p, meta) in enumerate(zip(parts[::-1], metas[::-1], strict=True)):  # part 1 first
+        (f,) = meta["files"]
+        name = f"walk_{i}{Path(f['path']).suffix}"
+        (p / f["path"]).rename(dst / name)
+        files.append({**f, "path": name})
+        rel.append(name)
+    merged["files"], merged["relative_file_paths"] = files, rel
+    merged["message_count"] = sum(m["message_count"] for m in metas)
+    counts: dict[str, int] = {}
+    for meta in metas:
+        for t in meta["topics_with_message_count"]:
+            counts[t["topic_metadata"]["name"]] = (
+                counts.get(t["topic_metadata"]["name"], 0) + t["message_count"]
+            )
+    for t in merged["topics_with_message_count"]:
+        t["message_count"] = counts[t["topic_metadata"]["name"]]
+    start = min(m["starting_time"]["nanoseconds_since_epoch"] for m in metas)
+    end = max(
+        m["starting_time"]["nanoseconds_since_epoch"] + m["duration"]["nanoseconds"] for m in metas
+    )
+    merged["starting_time"]["nanoseconds_since_epoch"] = start
+    merged["duration"]["nanoseconds"] = end - start
+    with (dst / "metadata.yaml").open("w") as out:
+        yaml.dump({"rosbag2_bagfile_information": merged}, out)
+
+
+@pytest.mark.parametrize(
+    ("storage", "compression"),
+    [
+        pytest.param("mcap", "", id="mcap"),  # our MCAP reader, file by file, merged
+        pytest.param("sqlite3", "", id="sqlite3"),  # rosbags, in sorted windows
+        pytest.param("mcap", "zstd", id="mcap-zstd"),  # rosbags (compressed), in windows
+    ],
+)
+def test_a_bag_split_in_overlapping_files_gives_the_sorted_dataset(
+    sorted_mcap: tuple[Path, Path], tmp_path: Path, storage: str, compression: str
+) -> None:
+    src, want = sorted_mcap
+    dst = tmp_path / "src" / "walk"
+    write_split_bag(src, dst, storage, compression)
+    rec = open_recording(dst)
+    try:
+        times = [m.log_time_ns for m in rec.messages()]
+    finally:
+        rec.close()
+    assert len(times) == sum(1 for _ in make_reader(src.open("rb")).iter_messages())
+    assert times == sorted(times)
+    _frames, r = ingest_one(dst, tmp_path / "ds")
+    assert r.dropped.out_of_order == 0 and r.dropped.total() == 0
+    assert_same_dataset(tmp_path / "ds", want)

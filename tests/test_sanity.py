@@ -5,13 +5,22 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import cv2
 import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation, Slerp
 
 from egonav_data import IngestConfig, ingest, load_frames
 from egonav_data.recording.folders import TumTrajectoryRecording
-from egonav_data.stages.sanity import check_walk, check_world_up, estimate_up
+from egonav_data.stages.sanity import (
+    check_walk,
+    check_world_up,
+    estimate_up,
+    floor_normal,
+    up_from_floors,
+)
+from egonav_data.synth import SynthConfig, write_synthetic_recording
+from egonav_data.types import CameraIntrinsics
 
 from .conftest import real
 from .rigs import T0, add_odom, camera_rig
@@ -112,6 +121,119 @@ def test_sevenscenes_without_world_up_is_told_y_down(tmp_path: Path) -> None:
     assert "world_up +z is 9" in told and "Pass --world-up -y" in told
     fixed = ingest([src], tmp_path / "fixed", IngestConfig(pose_only=True, world_up="-y"))
     assert not [w for w in fixed.recordings[0].warnings if "world_up" in w]
+
+
+# --------------------------------------------------------------------------- up from depth
+CAM = CameraIntrinsics(100.0, 100.0, 80.0, 60.0, 160, 120)
+BODY_OPTICAL = np.array([[0.0, 0.0, 1.0], [-1.0, 0.0, 0.0], [0.0, -1.0, 0.0]])
+"""R_body_optical: the optical z is the body's forward x, the optical y its down."""
+
+
+def _room_view(pitch_down_deg: float, roll_deg: float, planes, height_m: float = 1.5):
+    """(depth (120, 160) m, T_world_camera) of a camera at `height_m` looking along +x with
+    its pitch and roll, into planes given as (unit normal, offset): n . p = offset. The
+    nearest plane in front of each pixel, with Kinect-like noise (sigma 0.003 d^2)."""
+    r_wb = Rotation.from_euler("xy", [roll_deg, pitch_down_deg], degrees=True).as_matrix()
+    t_wc = np.eye(4)
+    t_wc[:3, :3] = r_wb @ BODY_OPTICAL
+    t_wc[:3, 3] = [0.0, 0.0, height_m]
+    u, v = np.meshgrid(np.arange(CAM.width), np.arange(CAM.height))
+    rays = np.stack([(u - CAM.cx) / CAM.fx, (v - CAM.cy) / CAM.fy, np.ones(u.shape)], -1)
+    world_rays = rays @ t_wc[:3, :3].T
+    best = np.full(u.shape, np.inf)
+    for n, off in planes:
+        n = np.asarray(n, float)
+        denom = world_rays @ n
+        with np.errstate(divide="ignore", invalid="ignore"):
+            t = (off - n @ t_wc[:3, 3]) / denom
+        best = np.where((t > 0) & (t < best), t, best)  # t is the optical z: rays have z 1
+    depth = np.where(np.isfinite(best) & (best < 8.0), best, 0.0)
+    rng = np.random.default_rng(3)
+    depth = np.where(depth > 0, depth + rng.normal(0, 1, depth.shape) * 0.003 * depth**2, 0.0)
+    return depth.astype(np.float32), t_wc
+
+
+FLOOR = ((0.0, 0.0, 1.0), 0.0)
+WALL_AHEAD = ((1.0, 0.0, 0.0), 4.0)
+WALL_LEFT = ((0.0, 1.0, 0.0), 1.2)
+CEILING = ((0.0, 0.0, 1.0), 2.6)
+
+
+def test_the_floor_in_a_depth_image_gives_up_in_the_world() -> None:
+    """A camera pitched 15 degrees down and rolled 8 degrees sees a floor, a wall ahead and
+    one to its left: up comes out +z within a degree. The camera's own up (optical -y taken
+    to the world) is 17 degrees off: the pose alone would not do."""
+    depth, t_wc = _room_view(15.0, 8.0, [FLOOR, WALL_AHEAD, WALL_LEFT])
+    up = floor_normal(depth, CAM, t_wc)
+    assert up is not None
+    assert _angle_deg(up, np.array([0.0, 0.0, 1.0])) < 1.0
+    assert _angle_deg(t_wc[:3, :3] @ [0.0, -1.0, 0.0], np.array([0.0, 0.0, 1.0])) > 16.0
+    # the same view at 848x480 (read every n-th pixel) agrees
+    big = CameraIntrinsics(530.0, 400.0, 424.0, 240.0, 848, 480)
+    wide = cv2.resize(depth, (848, 480), interpolation=cv2.INTER_NEAREST)
+    up_big = floor_normal(wide, big, t_wc)
+    assert up_big is not None and _angle_deg(up_big, np.array([0.0, 0.0, 1.0])) < 2.0
+
+
+def test_no_floor_in_view_gives_no_up() -> None:
+    """Looking 35 degrees up (the floor just out of view) at the ceiling, or straight at a
+    wall at arm's length with no floor in view: the horizontal surface faces down, or there
+    is none; no guess."""
+    depth, t_wc = _room_view(-35.0, 0.0, [CEILING, WALL_AHEAD, WALL_LEFT])
+    assert (depth > 0).mean() > 0.9
+    assert floor_normal(depth, CAM, t_wc) is None
+    close_wall = ((1.0, 0.0, 0.0), 0.6)
+    depth, t_wc = _room_view(0.0, 0.0, [close_wall, WALL_LEFT], height_m=1.5)
+    assert floor_normal(depth, CAM, t_wc) is None
+    assert floor_normal(np.zeros((120, 160), np.float32), CAM, t_wc) is None
+
+
+def test_keyframes_agree_on_up_or_say_nothing() -> None:
+    rng = np.random.default_rng(5)
+    truth = Rotation.from_euler("x", 26, degrees=True).apply([0.0, 0.0, 1.0])
+    jitter = Rotation.from_rotvec(rng.normal(0, np.radians(2), (9, 3)))
+    good = list(jitter.apply(truth))
+    bad = list(Rotation.random(4, random_state=2).apply([0.0, 0.0, 1.0]))
+    est = up_from_floors(good + bad, looked=15)
+    assert est is not None and est.signed and est.by == "the depth images"
+    assert _angle_deg(est.up, truth) < 1.5
+    assert "in 9 of 15 keyframes" in est.how
+    assert up_from_floors(good[:2], looked=2) is None  # under 3 keyframes
+    assert up_from_floors(good[:4] + bad, looked=20) is None  # 4 of 20 agree: under a third
+
+
+def test_ingest_takes_up_from_the_floor_in_depth(tmp_path: Path) -> None:
+    """A synthetic walk (Z up) ingested as X up: the warning comes from the keyframes'
+    floors; pose-only, from the poses; as Z up, none."""
+    rec = tmp_path / "walk.mcap"
+    cfg = SynthConfig(duration_s=8.0, width=212, height=120, rgbd_hz=10.0, pose_hz=100.0)
+    write_synthetic_recording(rec, cfg)
+
+    def up_warnings(name: str, **kw) -> list[str]:
+        r = ingest([rec], tmp_path / name, IngestConfig(**kw)).recordings[0]
+        assert r.status == "done", r.reason
+        return [w for w in r.warnings if w.startswith("world_up")]
+
+    (told,) = up_warnings("x", world_up="+x")
+    assert "from the up the depth images suggest, +z" in told
+    assert "horizontal surfaces in 9 of 9 keyframes' depth" in told
+    assert "Pass --world-up +z" in told
+    (told,) = up_warnings("x_poses", world_up="+x", pose_only=True)
+    assert "from the up the poses suggest, +z" in told
+    assert up_warnings("z") == []
+
+
+def test_sevenscenes_floor_says_y_down(tmp_path: Path) -> None:
+    """The real sample's depth: its floor lies 26 degrees off -y (the world is its first
+    camera's, pitched down), so -y is named and, configured, agrees."""
+    src = real("sevenscenes_redkitchen")
+    r = ingest([src], tmp_path / "plain", IngestConfig()).recordings[0]
+    assert r.status == "done", r.reason
+    (told,) = [w for w in r.warnings if w.startswith("world_up")]
+    assert "the depth images suggest, -y (26 degrees off it" in told
+    assert "Pass --world-up -y" in told
+    fixed = ingest([src], tmp_path / "fixed", IngestConfig(world_up="-y")).recordings[0]
+    assert not [w for w in fixed.warnings if "world_up" in w]
 
 
 def test_tum_trajectory_is_turned_from_the_camera_into_the_body(tmp_path: Path) -> None:

@@ -56,7 +56,14 @@ from ..recording.roles import Roles, config_for, recording_roles, require_roles
 from ..recording.tf import TfTree
 from ..stages.depth import clean_depth, encode_depth_png, register_depth
 from ..stages.keyframes import latest_keyframe_index, select_keyframes
-from ..stages.sanity import UpEstimate, check_walk, check_world_up, estimate_up
+from ..stages.sanity import (
+    UpEstimate,
+    check_walk,
+    check_world_up,
+    estimate_up,
+    floor_normal,
+    up_from_floors,
+)
 from ..stages.sync import (
     Grid,
     clean_track,
@@ -214,8 +221,9 @@ def _header_ns(m: Any) -> int | None:
 # --------------------------------------------------------------------------- poses
 def _tracks(
     s: _Scan, roles: Roles, cfg: IngestConfig, drops: DropCounts, rec: Recording
-) -> tuple[list[PoseTrack], str]:
-    """Clean pose tracks in the Z-up world, and the body frame's name (for the extrinsic)."""
+) -> tuple[list[PoseTrack], str, UpEstimate | None]:
+    """Clean pose tracks in the Z-up world, the body frame's name (for the extrinsic), and
+    up in the source world as the poses suggest it (None for --static-pose)."""
     path = str(rec.path)
     window = round(cfg.reorder_window_s * 1e9)
     raw: list[tuple[NDArray[np.int64], NDArray[np.float64], NDArray[np.float64]]] = []
@@ -248,10 +256,7 @@ def _tracks(
             f"{path}: the pose topic(s) {', '.join(roles.pose_tracks)} hold no valid pose "
             f"({drops.invalid_pose} invalid, {drops.out_of_order} out of order)"
         )
-    if not cfg.static_pose:
-        told = check_world_up(cfg.world_up, _up_estimate(cleaned))
-        if told:
-            rec.warn(told)
+    pose_up = None if cfg.static_pose else _up_estimate(cleaned)
     r_up = world_up_rotation(cfg.world_up)
     up = Rotation.from_matrix(r_up)
     tracks = [
@@ -264,7 +269,7 @@ def _tracks(
         else tr
         for tr in cleaned
     ]
-    return tracks, body.lstrip("/")
+    return tracks, body.lstrip("/"), pose_up
 
 
 UP_SAMPLES = 100_000
@@ -604,6 +609,33 @@ def _no_keyframe_reason(
     )
 
 
+class _Floors:
+    """The floor's normal (`floor_normal`) of every `every`-th keyframe's depth, in the
+    dataset's world, for the up check; about FLOOR_SAMPLES keyframes a recording."""
+
+    def __init__(self, keyframes: int) -> None:
+        self.every = max(1, keyframes // FLOOR_SAMPLES)
+        self.looked = 0
+        self.normals: list[NDArray[np.float64]] = []
+
+    def add(self, job: _KeyframeJob, depth: NDArray[np.float32], cam: CameraIntrinsics) -> None:
+        if job.index % self.every:
+            return
+        self.looked += 1
+        n = floor_normal(depth, cam, job.t_world_camera)
+        if n is not None:
+            self.normals.append(n)
+
+    def estimate(self, r_up: NDArray[np.float64]) -> UpEstimate | None:
+        """Up in the source's world (`r_up` takes the source's vectors to the dataset's)."""
+        est = up_from_floors(self.normals, self.looked)
+        return None if est is None else dataclasses.replace(est, up=r_up.T @ est.up)
+
+
+FLOOR_SAMPLES = 24
+"""About this many keyframes of a recording are looked at for the floor."""
+
+
 @dataclass
 class _KeyframeJob:
     index: int
@@ -699,17 +731,18 @@ def _write_keyframes(
     locs: dict[str, list[Hashable]],
     path: Path,
     recording_id: str,
-) -> list[int]:
+) -> tuple[list[int], _Floors]:
     """Second pass: fetch, decode, register, clean and encode the keyframes' images.
 
-    Returns the frame indices of the keyframes written. A keyframe whose image cannot be
-    read back (a damaged chunk: the reader warns and hands back no data) is left out, and
-    the ones after it are numbered on."""
+    Returns the frame indices of the keyframes written, and the floors their depth shows. A
+    keyframe whose image cannot be read back (a damaged chunk: the reader warns and hands
+    back no data) is left out, and the ones after it are numbered on."""
     wanted: dict[Hashable, list[tuple[_KeyframeJob, str]]] = defaultdict(list)
     for job in jobs:
         for role in job.needs:
             wanted[locs[role][job.index]].append((job, role))
     writer = _KeyframeWriter(path, recording_id)
+    floors = _Floors(len(jobs))
     done: dict[int, _KeyframeJob | None] = {}
     written: list[int] = []
     next_out = 0
@@ -721,7 +754,12 @@ def _write_keyframes(
                     continue
                 if done.get(job.index, job) is None:
                     continue
-                job.parts[role] = _encode_part(msg, role, cfg, cams)
+                if role == "depth":
+                    depth = _depth_image(msg, cfg, cams)
+                    floors.add(job, depth, cams.camera)
+                    job.parts[role] = encode_depth_png(depth)
+                else:
+                    job.parts[role] = _encode_part(msg, role, cfg, cams)
                 if job.needs <= job.parts.keys():
                     done[job.index] = job
             while next_out in done:
@@ -735,7 +773,7 @@ def _write_keyframes(
             rec.warn(f"{left} keyframe(s) left out: their images could not be read back")
     finally:
         writer.close()
-    return written
+    return written, floors
 
 
 def _encode_part(msg: RawMessage, role: str, cfg: IngestConfig, cams: _Cameras) -> bytes:
@@ -744,11 +782,15 @@ def _encode_part(msg: RawMessage, role: str, cfg: IngestConfig, cams: _Cameras) 
         return _encode_jpeg(rgb, cfg.jpeg_quality)
     if role == "semantic":
         return _encode_labels(decode_labels(msg))
+    return encode_depth_png(_depth_image(msg, cfg, cams))
+
+
+def _depth_image(msg: RawMessage, cfg: IngestConfig, cams: _Cameras) -> NDArray[np.float32]:
+    """A depth message as the keyframe keeps it: m, in the keyframe camera, cleaned."""
     depth = _fit(decode_depth(msg, cams.depth_unit_m), cams.depth, "depth", msg.topic)
     if cams.t_camera_depth is not None:
         depth = register_depth(depth, cams.depth, cams.camera, cams.t_camera_depth)
-    depth = clean_depth(depth, cfg.depth_max_m, cfg.canny_low, cfg.canny_high, cfg.canny_dilate_px)
-    return encode_depth_png(depth)
+    return clean_depth(depth, cfg.depth_max_m, cfg.canny_low, cfg.canny_high, cfg.canny_dilate_px)
 
 
 # --------------------------------------------------------------------------- one recording
@@ -819,7 +861,7 @@ def _process(
         rec.warn(note)
     require_roles(roles, cfg, topics, path)
     scan = _scan(rec, roles, cfg, drops, progress)
-    tracks, body = _tracks(scan, roles, cfg, drops, rec)
+    tracks, body, pose_up = _tracks(scan, roles, cfg, drops, rec)
     grid, track_id = _grid(tracks, cfg, rec)
     too_slow = _count_unframed(tracks, roles, cfg, rec, drops)
     if len(grid) == 0:
@@ -882,13 +924,16 @@ def _process(
     joints = _joints_on_grid(scan, grid)
     with atomic_path(frames_target) as frames_tmp, atomic_path(kf_target) as kf_tmp:
         if cams is not None and jobs:
-            written = _write_keyframes(rec, roles, cfg, cams, jobs, locs, kf_tmp, recording_id)
+            written, floors = _write_keyframes(
+                rec, roles, cfg, cams, jobs, locs, kf_tmp, recording_id
+            )
+            depth_up = None if cfg.static_pose else floors.estimate(world_up_rotation(cfg.world_up))
             if len(written) < len(jobs):  # the frames name only the keyframes that exist
                 is_kf = np.zeros(len(grid), dtype=bool)
                 is_kf[written] = True
         else:
             pq.write_table(KEYFRAMES_SCHEMA.empty_table(), kf_tmp, compression="zstd")
-            written = []
+            written, depth_up = [], None
         n_kf = len(written)
         pq.write_table(
             _frames_table(recording_id, grid, track_id, is_kf, joints),
@@ -900,6 +945,10 @@ def _process(
         # (its labels go with the old keyframes' table; the new marker has no `vm` entry)
         ds.marker_path(recording_id).unlink(missing_ok=True)
         _remove_vm(ds, recording_id)
+    # up: the floor in the keyframes' depth where it shows, else what the poses suggest
+    told = check_world_up(cfg.world_up, depth_up or pose_up)
+    if told:
+        rec.warn(told)
     report.frames, report.keyframes = len(grid), n_kf
     # segments = tracks + gaps: a gap is a pause between two segments of one track (pauses
     # around stretches that made no frame are counted with those, as short_stretch)

@@ -340,6 +340,30 @@ def normalize_msgtype(name: str) -> str:
     return name.strip()
 
 
+IDL_SEPARATOR = "=" * 80
+"""The line between concatenated definitions (ROS 1 `message_definition`, MCAP `ros2msg` and
+`ros2idl` schemas)."""
+
+
+def ros_types(text: str, msgtype: str) -> dict[str, Any]:
+    """The rosbags types that a message definition defines: `msg` text (the main type first,
+    then `MSG: pkg/Name` sections) or IDL (sections headed `IDL: pkg/msg/Name`, as MCAP's
+    `ros2idl` schemas concatenate them). Raises rosbags' parse errors."""
+    from rosbags.typesys import get_types_from_idl, get_types_from_msg
+
+    body = text.lstrip()
+    if not (body.startswith("module") or body.startswith(IDL_SEPARATOR + "\nIDL:")):
+        return dict(get_types_from_msg(text, msgtype))
+    out: dict[str, Any] = {}
+    for section in text.split(IDL_SEPARATOR):
+        lines = section.strip().splitlines()
+        if lines and lines[0].startswith("IDL:"):
+            lines = lines[1:]
+        if any(line.strip() for line in lines):
+            out.update(get_types_from_idl("\n".join(lines)))
+    return out
+
+
 def sha256_of(path: Path, block: int = 8 << 20) -> str:
     """The SHA-256 of a file, or of a folder (sorted relative paths and contents)."""
     h = hashlib.sha256()

@@ -2,8 +2,9 @@
 
 Small messages go through rosbags' typestores (ROS 1 and ROS 2). Images are parsed by hand: the
 header alone for every image (to learn when it was taken, without copying the pixels), the
-pixels only for the few images a keyframe keeps. Foxglove schemas (protobuf or JSON, see
-`foxglove.py`) are decoded by their codec and read through the same functions.
+pixels only for the few images a keyframe keeps. Foxglove schemas (protobuf, JSON, or the
+ROS 2 `foxglove_msgs` in CDR: see `foxglove.py`) are decoded by their codec and read through
+the same functions. Definitions a recording carries may be `msg` text or IDL (`ros2idl`).
 """
 
 from __future__ import annotations
@@ -15,11 +16,12 @@ from typing import Any
 import cv2
 import numpy as np
 from numpy.typing import NDArray
-from rosbags.typesys import Stores, get_types_from_msg, get_typestore
+from rosbags.typesys import Stores, get_typestore
 
 from ..errors import DecodeError
 from ..types import CameraIntrinsics, RawMessage
 from . import foxglove as fg
+from .base import ros_types
 from .foxglove import EncodedMessage
 from .native import NativeCameraInfo, NativeImage, NativePose
 
@@ -76,7 +78,7 @@ class Deserializer:
         text = self.definitions.get(msgtype)
         if text:
             try:
-                store.register(get_types_from_msg(text, msgtype))
+                store.register(ros_types(text, msgtype))
             except Exception:  # an unparsable definition: the type stays unknown
                 return
 
@@ -243,9 +245,9 @@ def decode_camera_info(de: Deserializer, msg: RawMessage) -> CameraIntrinsics:
     m = de(msg)
     if isinstance(m, NativeCameraInfo):
         return m.intrinsics
-    if msg.msgtype == fg.CAMERA_CALIBRATION:
-        k = np.asarray(list(fg.field(m, "K", [])), dtype=np.float64)
-        d = np.asarray(list(fg.field(m, "D", [])), dtype=np.float64)
+    if msg.msgtype == fg.CAMERA_CALIBRATION:  # K and D; k and d in ROS 2's foxglove_msgs
+        k = np.asarray(list(fg.field(m, "K", None) or fg.field(m, "k", [])), dtype=np.float64)
+        d = np.asarray(list(fg.field(m, "D", None) or fg.field(m, "d", [])), dtype=np.float64)
         width, height = int(fg.field(m, "width", 0)), int(fg.field(m, "height", 0))
     else:
         k = np.asarray(getattr(m, "k", None) if hasattr(m, "k") else m.K, dtype=np.float64)

@@ -3,9 +3,12 @@
 Files written by the Foxglove SDK (or by any tool with `foxglove-schemas-protobuf`) carry
 `foxglove.PoseInFrame`, `foxglove.FrameTransform`, `foxglove.RawImage`, ... as protobuf (the
 schema is a FileDescriptorSet, decoded through mcap-protobuf-support) or as JSON (decoded as it
-is). The reader hands each such message on as an `EncodedMessage`; `decode` turns it into
-values. Protobuf messages and JSON objects are read through the same accessors (`field`,
-`stamp_ns`, ...), so the two encodings share one code path.
+is). ROS 2 carries the same schemas as the `foxglove_msgs` package (`foxglove_msgs/msg/
+PoseInFrame`, ... in CDR, defined by a `ros2msg` or `ros2idl` schema or the bag's definitions):
+the readers give those the Foxglove name and a CDR codec (`ros_schema`, `codec_for_ros`), so
+they take the same roles. The reader hands each such message on as an `EncodedMessage`;
+`decode` turns it into values. Protobuf messages, JSON objects and rosbags' dataclasses are
+read through the same accessors (`field`, `stamp_ns`, ...), so the encodings share one path.
 """
 
 from __future__ import annotations
@@ -16,10 +19,12 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
+import numpy as np
 from mcap.records import Schema
 from mcap_protobuf.decoder import DecoderFactory
 
 from ..errors import DecodeError
+from .base import normalize_msgtype, ros_types
 
 POSE_IN_FRAME = "foxglove.PoseInFrame"
 ODOMETRY = "foxglove.Odometry"
@@ -40,6 +45,18 @@ SCHEMAS = (
 """The Foxglove schemas ingest gives a role (docs/ingest.md)."""
 
 READABLE_ENCODINGS = ("protobuf", "json")
+ROS_PACKAGE = "foxglove_msgs/msg/"
+"""The ROS 2 package of the same schemas (CDR)."""
+
+
+def ros_schema(msgtype: str) -> str | None:
+    """The Foxglove schema of a ROS type that ingest reads as one (`foxglove_msgs/msg/
+    PoseInFrame` -> `foxglove.PoseInFrame`), else None."""
+    name = normalize_msgtype(msgtype)
+    if not name.startswith(ROS_PACKAGE):
+        return None
+    schema = "foxglove." + name[len(ROS_PACKAGE) :]
+    return schema if schema in SCHEMAS else None
 
 
 class SchemaCodec:
@@ -53,11 +70,39 @@ class SchemaCodec:
         self.schema_name = schema_name
         self._schema = Schema(id=0, data=schema, encoding=schema_encoding, name=schema_name)
         self._decoder: Callable[[bytes], Any] | None = None
+        self.ros_type = ""
+        """For CDR: the ROS type (`foxglove_msgs/msg/...`) that `schema` defines."""
+        self._store: Any = None
+
+    def _ros(self) -> Any:
+        """A rosbags typestore that knows the ROS type (from the schema where it defines it:
+        the standard stores lack foxglove_msgs)."""
+        if self._store is None:
+            from rosbags.typesys import Stores, get_typestore
+
+            store = get_typestore(Stores.LATEST)
+            text = self._schema.data.decode("utf-8", "replace")
+            if text.strip():
+                try:
+                    store.register(ros_types(text, self.ros_type))
+                except Exception as exc:
+                    raise DecodeError(
+                        f"the definition of {self.ros_type} cannot be parsed: {exc}"
+                    ) from None
+            if self.ros_type not in store.types:
+                raise DecodeError(
+                    f"{self.ros_type} is not defined by the recording (no message definition "
+                    "or schema for it)"
+                )
+            self._store = store
+        return self._store
 
     def decode(self, data: bytes | memoryview) -> Any:
         """A protobuf message object, or the JSON object as dicts and lists."""
         if self.message_encoding == "json":
             return json.loads(bytes(data))
+        if self.message_encoding == "cdr":
+            return self._ros().deserialize_cdr(bytes(data), self.ros_type)
         if self._decoder is None:
             decoder = DecoderFactory().decoder_for("protobuf", self._schema)
             if decoder is None:
@@ -78,6 +123,15 @@ def codec_for(
     if message_encoding == "protobuf" and schema_encoding == "protobuf" and schema:
         return SchemaCodec("protobuf", schema_name, schema_encoding, schema)
     return None
+
+
+def codec_for_ros(ros_type: str, definition: str) -> SchemaCodec:
+    """A codec for CDR messages of a `foxglove_msgs` type, by its definition (`msg` text or
+    IDL; may be empty where the type is otherwise known)."""
+    schema = ros_schema(ros_type)
+    codec = SchemaCodec("cdr", schema or ros_type, "ros2", definition.encode())
+    codec.ros_type = normalize_msgtype(ros_type)
+    return codec
 
 
 @dataclass(frozen=True, slots=True)
@@ -116,6 +170,8 @@ def stamp_ns(m: Any) -> int:
         return 0
     if isinstance(ts, dict):
         return int(ts.get("sec", 0)) * 1_000_000_000 + int(ts.get("nsec", 0))
+    if hasattr(ts, "nanosec"):  # ROS 2's builtin_interfaces/Time
+        return int(ts.sec) * 1_000_000_000 + int(ts.nanosec)
     return int(ts.seconds) * 1_000_000_000 + int(ts.nanos)
 
 
@@ -135,6 +191,8 @@ def quaternion(q: Any) -> tuple[float, float, float, float]:
 def payload(m: Any) -> bytes:
     """The `data` bytes of an image message (base64 in JSON)."""
     data = field(m, "data", b"")
+    if isinstance(data, np.ndarray):  # ROS 2's uint8[]
+        return data.tobytes()
     if isinstance(data, str):
         try:
             return base64.b64decode(data, validate=True)

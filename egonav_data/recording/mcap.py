@@ -36,7 +36,14 @@ from .base import (
     merge_chunks,
     normalize_msgtype,
 )
-from .foxglove import READABLE_ENCODINGS, EncodedMessage, SchemaCodec, codec_for
+from .foxglove import (
+    READABLE_ENCODINGS,
+    EncodedMessage,
+    SchemaCodec,
+    codec_for,
+    codec_for_ros,
+    ros_schema,
+)
 
 MAGIC = b"\x89MCAP0\r\n"
 OP_HEADER, OP_FOOTER, OP_SCHEMA, OP_CHANNEL, OP_MESSAGE, OP_CHUNK = (
@@ -178,8 +185,9 @@ class McapRecording(ScanningRecording):
             enc, o = _string(buf, o)
             (n,) = struct.unpack_from("<I", buf, o)
             data = bytes(buf[o + 4 : o + 4 + n])
-            self._schemas[sid] = (name, enc, data if enc not in ("ros2msg", "ros1msg") else b"")
-            if enc in ("ros2msg", "ros1msg"):
+            text_schema = enc in ("ros2msg", "ros2idl", "ros1msg")
+            self._schemas[sid] = (name, enc, b"" if text_schema else data)
+            if text_schema:
                 self._defs[normalize_msgtype(name)] = data.decode("utf-8", "replace")
         elif op == OP_CHANNEL:
             cid, sid = struct.unpack_from("<HH", buf, off)
@@ -190,10 +198,13 @@ class McapRecording(ScanningRecording):
             menc, _ = _string(buf, o)
             name, senc, data = self._schemas.get(sid, ("", "", b""))
             encoding = _ENCODINGS.get(menc)
+            msgtype = normalize_msgtype(name)
             codec = None if encoding is not None else codec_for(menc, name, senc, data)
-            self._channels[cid] = _Channel(
-                topic, normalize_msgtype(name), encoding, codec, menc, sid
-            )
+            schema = ros_schema(msgtype) if menc == "cdr" else None
+            if schema is not None:  # ROS 2's foxglove_msgs: read as the Foxglove schema
+                encoding, msgtype = None, schema
+                codec = codec_for_ros(name, self._defs.get(normalize_msgtype(name), ""))
+            self._channels[cid] = _Channel(topic, msgtype, encoding, codec, menc, sid)
 
     def _decompress(self, compression: str, data: memoryview, size: int) -> bytes:
         if compression == "":

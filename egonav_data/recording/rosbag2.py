@@ -4,10 +4,19 @@ sqlite3 bags, and compressed bags of either storage (zstd, per file or per messa
 through `rosbags.rosbag2.Reader`. Uncompressed MCAP storage goes to our MCAP reader, as a
 `.mcap` file would: it peeks at image headers without decompressing the pixels, checks chunk
 CRCs and salvages damaged files (docs/ingest.md gives the measured reasons).
+
+A bag split into several files is read in time order across them. Each file is in time order
+on its own (our MCAP reader sorts, sqlite3 is read by timestamp), but `rosbags` reads the
+files one after another in the order metadata.yaml lists them, and files may overlap in time
+(bags merged or re-split by other tools) or be listed out of order. MCAP files are merged as
+they stream; through `rosbags`, where metadata.yaml's per-file spans are not disjoint and in
+order (or are not given), the messages are read in windows of MERGE_WINDOW_S, each sorted.
 """
 
 from __future__ import annotations
 
+import heapq
+import itertools
 from collections import defaultdict
 from collections.abc import Collection, Hashable, Iterable, Iterator
 from dataclasses import replace
@@ -21,7 +30,36 @@ from ruamel.yaml import YAML
 from ..errors import RecordingError
 from ..types import RawMessage, TopicInfo
 from .base import RecordingBase, normalize_msgtype
+from .foxglove import EncodedMessage, SchemaCodec, codec_for_ros, ros_schema
 from .mcap import McapRecording
+
+MERGE_WINDOW_S = 1.0
+"""Time span (s) of one read of a split bag whose files overlap in time, sorted as a whole."""
+
+
+def _file_spans(info: dict[str, Any]) -> list[tuple[int, int]] | None:
+    """[start, end] (ns) of each file as metadata.yaml lists them, or None where it does not
+    give them (bags before metadata version 5)."""
+    files = info.get("files")
+    if not isinstance(files, list) or not files:
+        return None
+    spans = []
+    try:
+        for f in files:
+            start = int(f["starting_time"]["nanoseconds_since_epoch"])
+            spans.append((start, start + int(f["duration"]["nanoseconds"])))
+    except (KeyError, TypeError, ValueError):
+        return None
+    return spans
+
+
+def _in_order(spans: list[tuple[int, int]] | None, n_files: int) -> bool:
+    """Whether reading the files one after another gives time order."""
+    if n_files <= 1:
+        return True
+    if spans is None or len(spans) != n_files:
+        return False
+    return all(a[1] <= b[0] for a, b in itertools.pairwise(spans))
 
 
 def _metadata(folder: Path) -> dict[str, Any]:
@@ -81,6 +119,15 @@ class Ros2BagRecording(RecordingBase):
             raise RecordingError(f"{folder}: not a readable ROS 2 bag: {exc}") from None
         self._bag = bag
         self._conns = {c.id: c for c in bag.connections}
+        self._fox: dict[int, SchemaCodec] = {
+            c.id: codec_for_ros(c.msgtype, c.msgdef.data or "")
+            for c in bag.connections
+            if ros_schema(c.msgtype) is not None
+        }
+        """Connections of ROS 2's foxglove_msgs, read as their Foxglove schemas."""
+        n_files = len(info.get("relative_file_paths") or [None])
+        self._sequential = _in_order(_file_spans(info), n_files)
+        """Whether rosbags' file-after-file read is in time order."""
 
     def close(self) -> None:
         for m in self._mcaps:
@@ -96,7 +143,8 @@ class Ros2BagRecording(RecordingBase):
         return {
             normalize_msgtype(c.msgtype): c.msgdef.data
             for c in self._conns.values()
-            if c.msgdef.format == MessageDefinitionFormat.MSG and c.msgdef.data
+            if c.msgdef.format in (MessageDefinitionFormat.MSG, MessageDefinitionFormat.IDL)
+            and c.msgdef.data
         }
 
     def topics(self) -> list[TopicInfo]:
@@ -112,7 +160,11 @@ class Ros2BagRecording(RecordingBase):
         for c in self._conns.values():
             prev = merged.get(c.topic)
             n = int(c.msgcount) + (prev.count or 0 if prev else 0)
-            merged[c.topic] = TopicInfo(c.topic, normalize_msgtype(c.msgtype), "cdr", n)
+            fox = self._fox.get(c.id)
+            if fox is not None:
+                merged[c.topic] = TopicInfo(c.topic, fox.schema_name, "native", n)
+            else:
+                merged[c.topic] = TopicInfo(c.topic, normalize_msgtype(c.msgtype), "cdr", n)
         return list(merged.values())
 
     def _connections(self, wanted: set[str] | None) -> list[Connection]:
@@ -122,26 +174,65 @@ class Ros2BagRecording(RecordingBase):
         self, topics: Collection[str] | None = None, peek: Collection[str] = ()
     ) -> Iterator[RawMessage]:
         wanted = None if topics is None else set(topics)
-        for i, m in enumerate(self._mcaps):
-            for msg in m.messages(wanted, peek):
-                yield replace(msg, locator=(i, msg.locator))
-            for w in m.warnings:
-                self.warn(w)
+        if self._mcaps:
+            yield from self._merged_mcaps(wanted, peek)
+            return
         if self._bag is None:
             return
         conns = self._connections(wanted)
         if not conns:  # rosbags reads every connection when given none
             return
-        types = {c.id: normalize_msgtype(c.msgtype) for c in conns}
+        types = {c.id: self._msgtype(c) for c in conns}
         last: dict[int, tuple[int, int]] = {}  # connection -> (timestamp, messages at it)
         try:
-            for c, ts, data in self._bag.messages(conns):
+            for c, ts, data in self._bag_messages(conns):
                 prev_ts, k = last.get(c.id, (-1, 0))
                 k = k + 1 if prev_ts == ts else 0
                 last[c.id] = (ts, k)
-                yield RawMessage(c.topic, types[c.id], int(ts), data, "cdr", (c.id, int(ts), k))
+                yield self._raw(c, types[c.id], int(ts), data, k)
         except Exception as exc:  # a damaged database: keep what was read before it
             self.warn(f"{self.path}: read stopped by an error in the bag: {exc}")
+
+    def _msgtype(self, c: Connection) -> str:
+        fox = self._fox.get(c.id)
+        return fox.schema_name if fox is not None else normalize_msgtype(c.msgtype)
+
+    def _raw(self, c: Connection, msgtype: str, ts: int, data: bytes | None, k: int) -> RawMessage:
+        """A message of connection `c`, the k-th at timestamp `ts` (its locator)."""
+        fox = self._fox.get(c.id)
+        if fox is not None and data is not None:
+            return RawMessage(
+                c.topic, msgtype, ts, EncodedMessage(data, fox), "native", (c.id, ts, k)
+            )
+        return RawMessage(c.topic, msgtype, ts, data, "native" if fox else "cdr", (c.id, ts, k))
+
+    def _merged_mcaps(self, wanted: set[str] | None, peek: Collection[str]) -> Iterator[RawMessage]:
+        """The MCAP files' messages merged by log time (a tie goes to the file listed first)."""
+
+        def stream(i: int, m: McapRecording) -> Iterator[RawMessage]:
+            for msg in m.messages(wanted, peek):
+                yield replace(msg, locator=(i, msg.locator))
+
+        streams = [stream(i, m) for i, m in enumerate(self._mcaps)]
+        yield from heapq.merge(*streams, key=lambda msg: msg.log_time_ns)
+        for m in self._mcaps:
+            for w in m.warnings:
+                self.warn(w)
+
+    def _bag_messages(self, conns: list[Connection]) -> Iterator[tuple[Connection, int, bytes]]:
+        """rosbags' messages of `conns` in time order: as they come where the files follow
+        one another, else window by window, each sorted by timestamp (stable: a tie keeps
+        rosbags' file order, as `fetch`'s lookup by timestamp sees it)."""
+        assert self._bag is not None
+        if self._sequential:
+            yield from self._bag.messages(conns)
+            return
+        step = round(MERGE_WINDOW_S * 1e9)
+        start, end = int(self._bag.start_time), int(self._bag.end_time)
+        for t0 in range(start, max(end, start + 1), step):
+            window = list(self._bag.messages(conns, start=t0, stop=t0 + step))
+            window.sort(key=lambda m: m[1])
+            yield from window
 
     def fetch(self, locators: Iterable[Hashable]) -> Iterator[RawMessage]:
         if self._mcaps:
@@ -170,15 +261,12 @@ class Ros2BagRecording(RecordingBase):
                     seen[c.id] += 1
                     if key in keys:
                         keys.discard(key)
-                        msgtype = normalize_msgtype(c.msgtype)
-                        yield RawMessage(c.topic, msgtype, int(t), data, "cdr", (c.id, ts, key[1]))
+                        yield self._raw(c, self._msgtype(c), int(t), data, key[1])
             except Exception as exc:
                 self.warn(f"{self.path}: a message could not be read back: {exc}")
             for cid, k in sorted(keys):  # not found again: reported as unreadable
                 c = self._conns[cid]
-                yield RawMessage(
-                    c.topic, normalize_msgtype(c.msgtype), ts, None, "cdr", (cid, ts, k)
-                )
+                yield self._raw(c, self._msgtype(c), ts, None, k)
 
     def _indexed(self) -> bool:
         """Whether every sqlite3 file has an index on the message timestamps (rosbag2 since
@@ -217,13 +305,10 @@ class Ros2BagRecording(RecordingBase):
                 keys = by_time.get(int(ts))
                 if keys is not None and (c.id, k) in keys:
                     keys.discard((c.id, k))
-                    msgtype = normalize_msgtype(c.msgtype)
-                    yield RawMessage(c.topic, msgtype, int(ts), data, "cdr", (c.id, int(ts), k))
+                    yield self._raw(c, self._msgtype(c), int(ts), data, k)
         except Exception as exc:
             self.warn(f"{self.path}: messages could not be read back: {exc}")
         for ts, keys in sorted(by_time.items()):
             for cid, k in sorted(keys):
                 c = self._conns[cid]
-                yield RawMessage(
-                    c.topic, normalize_msgtype(c.msgtype), ts, None, "cdr", (cid, ts, k)
-                )
+                yield self._raw(c, self._msgtype(c), ts, None, k)

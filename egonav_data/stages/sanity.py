@@ -3,6 +3,12 @@
 Pure checks on arrays: each returns warnings, one line each, that name the value found and
 what it suggests (wrong units, a wrong rate, a wrong axis, a still camera). Nothing here
 changes the data; ingest reports the warnings with the recording.
+
+Up is estimated two ways. From depth: the horizontal surfaces (floor, table tops, stairs) that
+a keyframe's depth image shows, their normal taken to the world by the keyframe's pose, agreed
+by enough keyframes (`floor_normal`, `up_from_floors`). From the poses alone: the plane a walk
+keeps to, else the body's mean z axis (`estimate_up`). Ingest prefers the depth's, which is
+direct and signed, and falls back on the poses' for pose-only recordings.
 """
 
 from __future__ import annotations
@@ -13,6 +19,9 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 from scipy.spatial.transform import Rotation
+
+from ..types import CameraIntrinsics
+from .semantics.geometric import patch_normals, pixel_rays
 
 WALK_SPEED_MPS = (0.5, 2.0)
 """A walk's usual speeds; the median speed while moving should lie between them."""
@@ -40,6 +49,17 @@ MIN_BODY_Z = 0.8
 """The length of the body's mean z axis from which that axis is taken for up."""
 MIN_SIDE = 0.3
 """The body's mean z axis must lean this far along a plane normal to tell up from down."""
+FLOOR_CONE_DEG = 50.0
+"""A worn camera is upright (roll and pitch under this): the normals of horizontal surfaces
+below it lie within this of its optical -y axis, where the search for them starts."""
+FLOOR_WIDTH_PX = 160
+"""Depth images are read at about this width for the floor (every n-th pixel)."""
+FLOOR_MIN_SHARE = 0.05
+"""Horizontal surface must cover this share of a keyframe's pixels with normals."""
+FLOOR_AGREE_DEG = 15.0
+"""Keyframes whose floor normals lie this close to the consensus agree with it."""
+FLOOR_MIN_KEYFRAMES = 3
+"""At least this many keyframes, and a third of those looked at, must agree."""
 
 AXES: dict[str, NDArray[np.float64]] = {
     f"{sign}{name}": s * np.eye(3)[k]
@@ -59,6 +79,8 @@ class UpEstimate:
     up: NDArray[np.float64]
     how: str
     signed: bool = True
+    by: str = "the poses"
+    """What suggests it, for the warning: the poses, or the depth images."""
 
 
 def estimate_up(
@@ -93,6 +115,66 @@ def estimate_up(
     return None
 
 
+def floor_normal(
+    depth_m: NDArray[np.floating], camera: CameraIntrinsics, t_world_camera: NDArray[np.float64]
+) -> NDArray[np.float64] | None:
+    """Up (3,) in the world as one depth image's horizontal surfaces show it, or None.
+
+    depth_m: (H, W) m, 0 where invalid, in `camera`; t_world_camera: (4, 4) T_W_C, optical
+    axes (y down). Surface normals at the geometric segmenter's patch scale, turned towards
+    the camera; up is where the normals below the camera gather, found by a mean shift that
+    starts at the camera's -y axis within FLOOR_CONE_DEG and narrows to 10 degrees. None where
+    that direction holds under FLOOR_MIN_SHARE of the pixels (no floor in view)."""
+    full = np.asarray(depth_m, np.float32)
+    s = max(1, round(full.shape[1] / FLOOR_WIDTH_PX))
+    d = np.ascontiguousarray(full[::s, ::s])
+    valid = d > 0
+    if int(valid.sum()) < 500:
+        return None
+    h, w = d.shape
+    rx, ry = pixel_rays(w, h, s, camera.fx, camera.fy, camera.cx, camera.cy)
+    x = np.where(valid, rx * d, 0.0).astype(np.float32)
+    y = np.where(valid, ry * d, 0.0).astype(np.float32)
+    n, inv_norm, ok = patch_normals(x, y, d, valid, 2)
+    if int(ok.sum()) < 500:
+        return None
+    unit = (n[:, ok] * inv_norm[ok]).astype(np.float64)  # (3, M)
+    toward = (unit[0] * x[ok] + unit[1] * y[ok] + unit[2] * d[ok]) > 0
+    unit[:, toward] *= -1.0  # every normal faces the camera
+    up = np.array([0.0, -1.0, 0.0])
+    need = FLOOR_MIN_SHARE * unit.shape[1]
+    for cone in (FLOOR_CONE_DEG, 20.0, 10.0):
+        near = unit[:, up @ unit > math.cos(math.radians(cone))]
+        if near.shape[1] < need:
+            return None
+        up = near.mean(axis=1)
+        up /= np.linalg.norm(up)
+    if int((up @ unit > math.cos(math.radians(10.0))).sum()) < need:
+        return None
+    return np.asarray(t_world_camera, np.float64)[:3, :3] @ up
+
+
+def up_from_floors(normals: list[NDArray[np.float64]], looked: int) -> UpEstimate | None:
+    """The up that the keyframes' floors agree on (`floor_normal` of each, None left out of
+    `normals`; `looked`: how many keyframes were tried), or None where under
+    FLOOR_MIN_KEYFRAMES or a third of them agree within FLOOR_AGREE_DEG."""
+    if len(normals) < FLOOR_MIN_KEYFRAMES:
+        return None
+    nw = np.asarray(normals, np.float64).reshape(-1, 3)
+    close = math.cos(math.radians(FLOOR_AGREE_DEG))
+    seed = int(np.argmax((nw @ nw.T > close).sum(axis=1)))  # the best-supported normal
+    mean = nw[seed]
+    agree = nw[:0]
+    for _ in range(3):
+        agree = nw[nw @ mean > close]
+        mean = agree.mean(axis=0)
+        mean /= np.linalg.norm(mean)
+    if len(agree) < max(FLOOR_MIN_KEYFRAMES, looked / 3):
+        return None
+    how = f"the normal of the horizontal surfaces in {len(agree)} of {looked} keyframes' depth"
+    return UpEstimate(mean, how, by="the depth images")
+
+
 def _angle_deg(a: NDArray[np.float64], b: NDArray[np.float64], signed: bool) -> float:
     c = float(a @ b)
     return math.degrees(math.acos(max(-1.0, min(1.0, c if signed else abs(c)))))
@@ -114,7 +196,7 @@ def check_world_up(world_up: str, estimate: UpEstimate | None) -> str | None:
     name = best if estimate.signed else f"+{best[1]} or -{best[1]}"
     unsure = "" if estimate.signed else "; the poses do not tell which way along it is up"
     return (
-        f"world_up {world_up} is {off:.0f} degrees from the up the poses suggest, {name} "
+        f"world_up {world_up} is {off:.0f} degrees from the up {estimate.by} suggest, {name} "
         f"({fit:.0f} degrees off it: {estimate.how} is ({vec}) in the source's world), so the "
         f"frames would come out {off:.0f} degrees off level. Pass --world-up {name} "
         f"(world_up in a config){unsure}"

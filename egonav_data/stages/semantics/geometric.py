@@ -107,9 +107,9 @@ class GeometricSegmenter:
         med = np.asarray(cv2.medianBlur(raw, 5 if s == 1 else 3), np.float32)
         d = np.where(valid & (med > 0), med, raw).astype(np.float32, copy=False)
         cam = kf.camera
-        rx, ry = _rays(w, h, s, cam.fx, cam.fy, cam.cx, cam.cy)
+        rx, ry = pixel_rays(w, h, s, cam.fx, cam.fy, cam.cx, cam.cy)
         xc, yc = rx * d, ry * d
-        n, inv_norm, ok = _normals(xc, yc, d, valid, NORMAL_RADIUS_PX)
+        n, inv_norm, ok = patch_normals(xc, yc, d, valid, NORMAL_RADIUS_PX)
         r = kf.t_world_camera[:3, :3].astype(np.float64)
         t = kf.t_world_camera[:3, 3].astype(np.float64)
         up = self._up(n, inv_norm, ok, r)  # world frame
@@ -246,7 +246,7 @@ def _fill_from_nearest(
 
 
 @lru_cache(maxsize=8)
-def _rays(
+def pixel_rays(
     w: int, h: int, s: int, fx: float, fy: float, cx: float, cy: float
 ) -> tuple[NDArray[np.float32], NDArray[np.float32]]:
     """Each work column's x / z (1, w) and row's y / z (h, 1) (every s-th keyframe pixel)."""
@@ -256,7 +256,7 @@ def _rays(
     return rx, ry
 
 
-def _normals(
+def patch_normals(
     x: NDArray[np.float32],
     y: NDArray[np.float32],
     z: NDArray[np.float32],
