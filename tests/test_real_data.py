@@ -355,8 +355,9 @@ def _compose_chain(
 ) -> tuple[np.ndarray, np.ndarray]:
     """T_first_last of a parent -> child chain at the grid times, composed here with scipy:
     as a tf pose is defined (docs/ingest.md, TfTree.track), the densest moving edge sets the
-    sample times, every other moving edge holds its latest sample, and the composed samples
-    are interpolated onto the grid (linear in position, slerp in rotation)."""
+    sample times, every other moving edge is interpolated at them (scipy's Slerp, numpy's
+    interp; held past its ends), and the composed samples are interpolated onto the grid
+    (linear in position, slerp in rotation)."""
     moving = [e for e in chain if e in dynamic]
     lead = max(moving, key=lambda e: dynamic[e][0].size)
     t = dynamic[lead][0]
@@ -368,8 +369,11 @@ def _compose_chain(
             p_e = np.repeat(static[edge][None, :3, 3], t.size, axis=0)
         else:
             te, pe, qe = dynamic[edge]
-            i = np.clip(np.searchsorted(te, t, side="right") - 1, 0, te.size - 1)
-            r_e, p_e = Rotation.from_quat(qe[i]), pe[i]
+            te, first = np.unique(te[::-1], return_index=True)  # the last of equal stamps
+            pe, qe = pe[::-1][first], qe[::-1][first]
+            tc = np.clip(t, te[0], te[-1])
+            r_e = Slerp(te.astype(np.float64), Rotation.from_quat(qe))(tc.astype(np.float64))
+            p_e = np.stack([np.interp(tc, te, pe[:, k]) for k in range(3)], axis=1)
         pos = pos + rot.apply(p_e)
         rot = rot * r_e
     rel = (t - t[0]).astype(np.float64)

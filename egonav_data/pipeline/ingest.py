@@ -244,6 +244,8 @@ def _tracks(
         world = cfg.world_frame or _single(s.tf.roots(), "world_frame", "root", s.tf)
         body = cfg.pose_frame or _single(s.tf.leaves(), "pose_frame", "leaf", s.tf)
         tr = s.tf.track(world, body)
+        for note in s.tf.warnings:
+            rec.warn(note)
         raw.append((tr.t_ns, tr.position_m, tr.orientation_xyzw))
     else:
         for topic in roles.pose_tracks:

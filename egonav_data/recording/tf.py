@@ -6,11 +6,15 @@ from collections import defaultdict, deque
 
 import numpy as np
 from numpy.typing import NDArray
+from scipy.spatial.transform import Rotation
 
 from ..errors import RoleError
 from ..geometry import invert, matrix, split
 from ..types import PoseTrack
 from .decode import PoseSample
+
+HOLD_WARN_S = 0.1
+"""A chain's pose that holds an edge's end sample for longer than this (s) is warned of."""
 
 
 class TfTree:
@@ -19,6 +23,8 @@ class TfTree:
     def __init__(self) -> None:
         self.static: dict[tuple[str, str], NDArray[np.float64]] = {}
         self.dynamic: dict[tuple[str, str], list[PoseSample]] = defaultdict(list)
+        self.warnings: list[str] = []
+        """What `track` had to hold past an edge's samples."""
 
     def add(self, sample: PoseSample, static: bool) -> bool:
         """Add one transform; False (and nothing added) if it is not finite or not a rotation."""
@@ -94,7 +100,10 @@ class TfTree:
     def track(self, world: str, body: str) -> PoseTrack:
         """T_world_body over time: the chain's dynamic edges, the densest one setting the times.
 
-        Other dynamic edges on the chain are taken at their nearest earlier sample.
+        Every other dynamic edge of the chain is interpolated at those times between its two
+        samples around each (linear in position, slerp in rotation), as tf looks a
+        transform up; past its first or last sample it holds that sample, and where that
+        holds for more than HOLD_WARN_S the tree's `warnings` say so (edge, count, how far).
         """
         steps = self.path(world, body)
         if steps is None:
@@ -106,19 +115,39 @@ class TfTree:
         if not dyn:
             raise RoleError(f"the tf chain {world!r} -> {body!r} never moves (static only)")
         lead = max(dyn, key=lambda e: len(self.dynamic[e]))
-        lead_s = sorted(self.dynamic[lead], key=lambda s: s.t_ns)
-        t = np.array([s.t_ns for s in lead_s], dtype=np.int64)
+        t = np.unique(np.array([s.t_ns for s in self.dynamic[lead]], dtype=np.int64))
         total = np.broadcast_to(np.eye(4), (t.size, 4, 4)).copy()
         for p, c, fwd in steps:
             if (p, c) in self.static:
                 edge = np.broadcast_to(self.static[(p, c)], (t.size, 4, 4))
             else:
-                series = sorted(self.dynamic[(p, c)], key=lambda s: s.t_ns)
-                st = np.array([s.t_ns for s in series], dtype=np.int64)
-                idx = np.clip(np.searchsorted(st, t, side="right") - 1, 0, st.size - 1)
-                pos = np.array([series[i].position_m for i in idx])
-                quat = np.array([series[i].orientation_xyzw for i in idx])
-                edge = matrix(pos, quat)
+                edge = self._edge_at((p, c), t)
             total = total @ (edge if fwd else invert(edge))
         pos, quat = split(total)
         return PoseTrack(t, pos, quat)
+
+    def _edge_at(self, edge: tuple[str, str], t: NDArray[np.int64]) -> NDArray[np.float64]:
+        """A dynamic edge's transforms (T, 4, 4) at the times t (T,): interpolated between
+        its samples (of several at one stamp, the last), held past its ends."""
+        by_time = {s.t_ns: s for s in self.dynamic[edge]}
+        st = np.array(sorted(by_time), dtype=np.int64)
+        pos = np.array([by_time[int(k)].position_m for k in st], dtype=np.float64)
+        rot = Rotation.from_quat([by_time[int(k)].orientation_xyzw for k in st])
+        if st.size == 1:
+            at_pos, at_rot = np.repeat(pos, t.size, axis=0), Rotation.concatenate([rot] * t.size)
+        else:
+            i = np.clip(np.searchsorted(st, t, side="right") - 1, 0, st.size - 2)
+            w = np.clip((t - st[i]) / (st[i + 1] - st[i]), 0.0, 1.0)
+            at_pos = pos[i] + w[:, None] * (pos[i + 1] - pos[i])
+            step = (rot[i].inv() * rot[i + 1]).as_rotvec()
+            at_rot = rot[i] * Rotation.from_rotvec(step * w[:, None])
+        held = np.maximum(st[0] - t, t - st[-1])
+        far = held > round(HOLD_WARN_S * 1e9)
+        if far.any():
+            self.warnings.append(
+                f"tf edge {edge[0]} -> {edge[1]}: {int(far.sum())} pose(s) of the chain lie "
+                f"up to {held.max() / 1e9:.2f} s outside its samples ({st.size}, from "
+                f"{(st[0] - t[0]) / 1e9:+.2f} s to {(st[-1] - t[0]) / 1e9:+.2f} s of the "
+                "chain's first pose); its first or last sample is held there"
+            )
+        return matrix(at_pos, at_rot.as_quat())
