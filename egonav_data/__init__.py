@@ -10,6 +10,7 @@ from .errors import (
     DatasetError,
     DecodeError,
     EgonavDataError,
+    InputError,
     RecordingError,
     RoleError,
 )
@@ -32,6 +33,7 @@ __all__ = [
     "EgonavDataError",
     "IngestConfig",
     "IngestReport",
+    "InputError",
     "KeyframeImages",
     "RecordingError",
     "RecordingReport",

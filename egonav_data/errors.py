@@ -29,3 +29,7 @@ class DecodeError(RecordingError):
 
 class DatasetError(EgonavDataError):
     """A dataset folder is of another format version, or is not a dataset at all."""
+
+
+class InputError(EgonavDataError, ValueError):
+    """A path to look into is neither a recording nor a dataset."""

@@ -309,6 +309,22 @@ def test_shards_cover_every_recording_once(
     assert_matches_reference(out, reference)
 
 
+def test_shards_name_each_unreadable_file_once(sources: list[Path], tmp_path: Path) -> None:
+    """A folder with three files that are no recordings: across the shards of one batch,
+    each is reported once (every shard scans the same folder)."""
+    folder = tmp_path / "in"
+    folder.mkdir()
+    for p in sources[:2]:
+        (folder / p.name).symlink_to(p)
+    for name in ("junk.bag", "empty.mcap", "notes.db3"):
+        (folder / name).write_bytes(b"" if name == "empty.mcap" else b"not a recording")
+    named: list[str] = []
+    for shard in ("0/2", "1/2"):
+        report = ingest([folder], tmp_path / "ds", shard=shard)
+        named += [Path(r.source).name for r in report.recordings if r.status == "failed"]
+    assert sorted(named) == ["empty.mcap", "junk.bag", "notes.db3"]
+
+
 @pytest.mark.parametrize("bad", ["2/2", "x", "1/0", "-1/2", "1"])
 def test_bad_shard_is_a_usage_error(bad: str, sources: list[Path], tmp_path: Path) -> None:
     with pytest.raises(ConfigError, match="--shard"):
@@ -341,3 +357,29 @@ def test_two_workers_give_the_same_dataset(
     }
     assert {r.recording_id: r.frames for r in report.recordings} == ref_counts
     assert_matches_reference(out, reference)
+
+
+def _update_info_many(root: str, prefix: str, n: int) -> None:
+    ds = Dataset.open(root)
+    for k in range(n):
+        ds.update_info({f"{prefix}{k}": k})
+
+
+def test_two_processes_updating_info_keep_both_their_entries(tmp_path: Path) -> None:
+    """meta/info.json is read, changed and rewritten: two processes at it at once (two
+    shards finishing, an ingest beside a build-vm) lose each other's entries unless the
+    rewrite is locked."""
+    import multiprocessing as mp
+
+    root = tmp_path / "ds"
+    Dataset.create_or_open(root, IngestConfig().to_dict(), IngestConfig().fps)
+    ctx = mp.get_context("fork")
+    procs = [ctx.Process(target=_update_info_many, args=(str(root), p, 150)) for p in "ab"]
+    for p in procs:
+        p.start()
+    for p in procs:
+        p.join(60)
+        assert p.exitcode == 0
+    info = Dataset.open(root).info
+    assert {f"{p}{k}" for p in "ab" for k in range(150)} <= info.keys()
+    assert not (root / "meta" / "locks").exists()  # nothing left behind

@@ -21,7 +21,7 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 from ..config import IngestConfig
-from ..errors import DatasetError, EgonavDataError, RoleError
+from ..errors import DatasetError, EgonavDataError, InputError, RoleError
 from ..recording import SUPPORTED, Recording, detect_format, discover_sources, open_recording
 from ..recording.roles import Roles, config_for, recording_roles, require_roles
 from ..stages.panorama import EMPTY_DEPTH, PIXELS
@@ -36,10 +36,6 @@ EXPECTED = (
     f"a recording, a folder of recordings or an EgoNav dataset (a folder with {INFO_PATH}); "
     f"recordings: {SUPPORTED}"
 )
-
-
-class InputError(EgonavDataError, ValueError):
-    """The path to look into is neither a recording nor a dataset."""
 
 
 # --------------------------------------------------------------------------- recordings

@@ -1291,6 +1291,8 @@ def ingest(
     sh = parse_shard(shard)
     report = IngestReport(str(output))
     paths, bad = discover_sources(sources)
+    if sh is not None:  # each shard names its share of the unreadable files, as of the rest
+        bad = [item for k, item in enumerate(bad) if k % sh[1] == sh[0]]
     report.recordings.extend(
         RecordingReport(str(p), recording_id_for(p), "failed", reason) for p, reason in bad
     )

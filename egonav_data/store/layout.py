@@ -37,6 +37,8 @@ FORMAT_VERSION = 1
 INFO_PATH = "meta/info.json"
 RECORDINGS_DIR = "meta/recordings"
 LOCKS_DIR = "meta/locks"
+INFO_LOCK = "=info"
+"""The lock of meta/info.json: a name no recording id takes (ids never hold '=')."""
 TABLES = ("frames", "keyframes", "vm")
 PART_NAME = "part-0.parquet"
 
@@ -224,10 +226,13 @@ class Dataset:
         return cls.open(r)
 
     def update_info(self, changes: dict[str, Any]) -> None:
-        """Set top-level entries of `meta/info.json` (rewritten whole, atomically)."""
+        """Set top-level entries of `meta/info.json` (rewritten whole, atomically), under the
+        dataset's info lock: two processes that update it at once (shards, an ingest beside
+        a build-vm) both keep their entries."""
         path = self.root / INFO_PATH
-        info = {**json.loads(path.read_text()), **changes}
-        write_json_atomic(path, info)
+        with self._flock(INFO_LOCK):
+            info = {**json.loads(path.read_text()), **changes}
+            write_json_atomic(path, info)
         self.info = info
 
     # ------------------------------------------------------------ layout
@@ -248,13 +253,19 @@ class Dataset:
         process dies, so it is never stale, and the file is removed (while still held) when
         the holder is done, so nothing is left behind; a waiter that then finds its file
         gone or replaced opens it again."""
+        with self._flock(recording_id):
+            yield
+
+    @contextlib.contextmanager
+    def _flock(self, name: str) -> Iterator[None]:
+        """An exclusive advisory lock on `meta/locks/<name>.lock` (`recording_lock`)."""
         try:
             import fcntl
         except ImportError:  # no flock on this system: run as before
             yield
             return
         folder = self.root / LOCKS_DIR
-        path = folder / f"{recording_id}.lock"
+        path = folder / f"{name}.lock"
         while True:
             folder.mkdir(parents=True, exist_ok=True)
             try:
