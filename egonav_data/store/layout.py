@@ -267,10 +267,10 @@ class Dataset:
         folder = self.root / LOCKS_DIR
         path = folder / f"{name}.lock"
         while True:
-            folder.mkdir(parents=True, exist_ok=True)
-            try:
+            try:  # another holder may remove the folder at any moment: then try again
+                folder.mkdir(parents=True, exist_ok=True)
                 fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
-            except FileNotFoundError:  # the folder went between the two calls
+            except (FileNotFoundError, FileExistsError):
                 continue
             fcntl.flock(fd, fcntl.LOCK_EX)
             try:
