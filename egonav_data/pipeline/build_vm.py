@@ -13,7 +13,6 @@ rewritten with `semantic_png` and `segmenter` filled; the recording's json recor
 from __future__ import annotations
 
 import hashlib
-import json
 import math
 import os
 import time
@@ -46,7 +45,6 @@ from ..stages.semantics import (
 from ..stages.semantics.geometric import OTHER
 from ..stages.sync import span_ids
 from ..store import (
-    INFO_PATH,
     PANORAMA_BYTES,
     VM_SCHEMA,
     Dataset,
@@ -580,7 +578,5 @@ def build_vm(
 def _record_settings(ds: Dataset, key: dict[str, Any]) -> None:
     """The settings of the latest build in `meta/info.json` (each recording's marker holds
     those it was built with: where several builds filled one dataset, the markers decide)."""
-    info = json.loads((ds.root / INFO_PATH).read_text())
-    info.setdefault("vm", {})["built_with"] = key
-    write_json_atomic(ds.root / INFO_PATH, info)
-    ds.info = info
+    with ds.edit_info() as info:
+        info.setdefault("vm", {})["built_with"] = key

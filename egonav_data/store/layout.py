@@ -226,12 +226,19 @@ class Dataset:
         return cls.open(r)
 
     def update_info(self, changes: dict[str, Any]) -> None:
-        """Set top-level entries of `meta/info.json` (rewritten whole, atomically), under the
-        dataset's info lock: two processes that update it at once (shards, an ingest beside
-        a build-vm) both keep their entries."""
+        """Set top-level entries of `meta/info.json` (see `edit_info`)."""
+        with self.edit_info() as info:
+            info.update(changes)
+
+    @contextlib.contextmanager
+    def edit_info(self) -> Iterator[dict[str, Any]]:
+        """`meta/info.json` as a dict to change in place, rewritten whole and atomically when
+        the block ends (not where it raises), under the dataset's info lock: two processes
+        that edit it at once (shards, an ingest beside a build-vm) both keep their entries."""
         path = self.root / INFO_PATH
         with self._flock(INFO_LOCK):
-            info = {**json.loads(path.read_text()), **changes}
+            info = dict(json.loads(path.read_text()))
+            yield info
             write_json_atomic(path, info)
         self.info = info
 
