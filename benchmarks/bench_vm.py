@@ -31,6 +31,12 @@ def main() -> None:
     ap.add_argument("--recording", type=Path, default=ROOT / "bench_out/walk_848x480_60s_a.mcap")
     ap.add_argument("--cores", type=int, default=1)
     ap.add_argument("--repeats", type=int, default=3, help="whole builds to take the median of")
+    ap.add_argument(
+        "--workers",
+        type=int,
+        default=1,
+        help="build-vm workers for the whole builds (2 or more split the recording into ranges)",
+    )
     ap.add_argument("--json", type=Path)
     args = ap.parse_args()
     os.sched_setaffinity(0, sorted(os.sched_getaffinity(0))[: args.cores])
@@ -127,7 +133,7 @@ def main() -> None:
     for _ in range(args.repeats):
         shutil.rmtree(ds / "vm", ignore_errors=True)
         a = time.perf_counter()
-        report = build_vm(ds, cfg, force=True)
+        report = build_vm(ds, cfg, force=True, workers=args.workers)
         builds.append(time.perf_counter() - a)
         assert report.ok, report.summary()
         stage_s.append(report.recordings[0].stages)
@@ -136,6 +142,7 @@ def main() -> None:
     duration = (int(f_t[-1]) - int(f_t[0])) / 1e9 + 0.05
     result = {
         "cores": args.cores,
+        "workers": args.workers,
         "window_keyframes": len(window_kf),
         "points_per_keyframe_after_thinning": raw_points / max(len(window_kf), 1),
         "points_in_window": len(cloud_w),

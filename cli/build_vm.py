@@ -67,7 +67,8 @@ from .common import EXIT_FAILED, handle_errors
     default=1,
     show_default=True,
     type=click.IntRange(1, 256),
-    help="Recordings built in parallel processes.",
+    help="Parallel processes: recordings at once; with fewer recordings than workers, a "
+    "recording's frames split into ranges (20 s or more each) built side by side.",
 )
 @click.option(
     "--preview",

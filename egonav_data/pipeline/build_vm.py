@@ -12,6 +12,7 @@ rewritten with `semantic_png` and `segmenter` filled; the recording's json recor
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import math
 import os
@@ -27,6 +28,7 @@ import pyarrow.parquet as pq
 from numpy.typing import NDArray
 from tqdm import tqdm
 
+from ..atomic import temporary_path
 from ..errors import ConfigError, DatasetError, EgonavDataError
 from ..geometry import ego_frame, invert
 from ..recording.base import sha256_of
@@ -305,14 +307,37 @@ class _VmBatch:
         return table
 
 
-def build_recording(
-    ds: Dataset, rid: str, cfg: VmConfig, segmenter: Segmenter, progress: bool = False
-) -> VmRecordingReport:
-    """Segment one recording's keyframes and write its panoramas."""
-    t0 = time.perf_counter()
+@dataclass
+class _Range:
+    """What rendering a range of a recording's frames gave: the labels (PNG) of the
+    keyframes whose frames lie in it, and its counts and seconds by stage."""
+
+    labels: dict[int, bytes]
+    panoramas: int
+    points: int
+    filled: int
+    stages: dict[str, float]
+
+
+def _render_range(
+    ds: Dataset,
+    rid: str,
+    cfg: VmConfig,
+    segmenter: Segmenter,
+    frames_range: tuple[int, int] | None,
+    vm_path: Path,
+    progress: bool = False,
+) -> _Range:
+    """The panoramas of frames lo..hi-1 (`frames_range`; None: every frame) into the Parquet
+    file `vm_path`, in frame order.
+
+    The keyframe window starts as it stands at frame lo: the keyframes of lo's span from
+    `window_s` before it on (earlier ones can no longer be in a window of these frames),
+    lifted in time order as the whole build does, so that a range gives the rows the whole
+    build gives for its frames. The keyframes before lo that the window needs are segmented
+    here too; the labels returned are only those of the keyframes at frames lo..hi-1."""
     laps = _Laps()
-    kf_path = ds.table_path("keyframes", rid)
-    kf = pq.read_table(kf_path)
+    kf = pq.read_table(ds.table_path("keyframes", rid))
     _check(kf, rid)
     columns = ["t_ns", "position_m", "orientation_xyzw", "keyframe_index", "segment_id"]
     if "track_id" in pq.read_schema(ds.table_path("frames", rid)).names:
@@ -338,75 +363,117 @@ def build_recording(
         thinning = Thinning(cfg.cell_deg, cfg.voxel_m, (origin[0], origin[1], origin[2]))
     window = KeyframeWindow(cfg.window_s, cfg.max_keyframes, thinning)
     window_ns = window.window_ns
+    lo, hi = frames_range or (0, len(f_t))
+    next_kf = 0
+    if lo > 0:  # the first keyframe that a window of frame lo can hold
+        a = int(span_start[f_span[lo]])
+        first = a + int(np.searchsorted(f_t[a : lo + 1], f_t[lo] - window_ns, side="right"))
+        next_kf = int(np.searchsorted(kf_frame, first, side="left"))
     renderer = Renderer()
     laps.lap("read")
-    labels_png: list[bytes] = []
-    next_kf = 0
+    labels: dict[int, bytes] = {}
     n_points = n_filled = 0
-    vm_target = ds.table_path("vm", rid)
-    with atomic_path(vm_target) as vm_tmp, atomic_path(kf_path) as kf_tmp:
-        writer = _vm_writer(vm_tmp)
-        batch = _VmBatch(rid)
-        try:
-            for i in tqdm(
-                range(len(f_t)), disable=not progress, desc=rid[:30], unit="pano", leave=False
-            ):
-                laps.lap("write")
-                while next_kf < kf.num_rows and next_kf <= f_kf[i]:
-                    k = _keyframe_at(kf, next_kf)
-                    laps.lap("decode")
-                    labels = _segment(segmenter, k)
-                    laps.lap("segment")
-                    encoded, png = cv2.imencode(".png", labels)
+    writer = _vm_writer(vm_path)
+    batch = _VmBatch(rid)
+    try:
+        for i in tqdm(range(lo, hi), disable=not progress, desc=rid[:30], unit="pano", leave=False):
+            laps.lap("write")
+            while next_kf < kf.num_rows and next_kf <= f_kf[i]:
+                k = _keyframe_at(kf, next_kf)
+                laps.lap("decode")
+                lab = _segment(segmenter, k)
+                laps.lap("segment")
+                if kf_frame[next_kf] >= lo:
+                    encoded, png = cv2.imencode(".png", lab)
                     if not encoded:
                         raise EgonavDataError(f"keyframe {k.index}: labels cannot be encoded")
-                    labels_png.append(png.tobytes())
-                    # every valid pixel, each point's band set by its least distance to
-                    # the bodies that will remember it; none of them sees it within range:
-                    # left out
-                    span = int(f_span[min(max(int(kf_frame[next_kf]), 0), len(f_span) - 1)])
-                    bounds = (int(span_start[span]), int(span_start[span + 1]))
-                    depth, lo, hi = _lift_range(k, f_t, f_pos, bounds, window_ns, cfg.max_range_m)
-                    cloud = backproject(k.depth_m, k.camera, k.t_world_camera, k.rgb, labels, depth)
-                    near = distance_to_box(cloud.points_m, lo, hi)
-                    seen = near <= cfg.max_range_m
-                    if not seen.all():
-                        cloud, near = cloud.take(seen), near[seen]
-                    window.add(k.index, k.t_ns, cloud, near, span)
-                    next_kf += 1
-                    laps.lap("lift")
-                t = int(f_t[i])
-                cloud_w, _ = window.at(t, int(f_span[i]))
-                laps.lap("window")
-                t_ew = invert(ego_frame(f_pos[i], f_quat[i]))
-                pano = renderer.render(
-                    cloud_w, t_ew, cfg.max_range_m, batch.slot(i, t), fill=cfg.fill_holes
+                    labels[next_kf] = png.tobytes()
+                # every valid pixel, each point's band set by its least distance to the
+                # bodies that will remember it; none of them sees it within range: left out
+                span = int(f_span[min(max(int(kf_frame[next_kf]), 0), len(f_span) - 1)])
+                bounds = (int(span_start[span]), int(span_start[span + 1]))
+                depth, box_lo, box_hi = _lift_range(
+                    k, f_t, f_pos, bounds, window_ns, cfg.max_range_m
                 )
-                laps.lap("render")
-                n_points += len(cloud_w)
-                n_filled += int(np.count_nonzero(pano[3] != EMPTY_DEPTH))
-                if len(batch) >= VM_BATCH:
-                    writer.write_table(batch.table())  # written before the buffer is reused
-            if len(batch):
-                writer.write_table(batch.table())
-        finally:
-            writer.close()
-        laps.lap("write")
-        kf = _with_column(kf, "semantic_png", pa.array(labels_png, pa.binary()))
-        kf = _with_column(kf, "segmenter", pa.array([segmenter.name] * kf.num_rows, pa.string()))
-        # columns this toolkit does not know are kept as they are (docs/dataset.md)
-        pq.write_table(kf, kf_tmp, **parquet_options(kf.schema))
+                cloud = backproject(k.depth_m, k.camera, k.t_world_camera, k.rgb, lab, depth)
+                near = distance_to_box(cloud.points_m, box_lo, box_hi)
+                seen = near <= cfg.max_range_m
+                if not seen.all():
+                    cloud, near = cloud.take(seen), near[seen]
+                window.add(k.index, k.t_ns, cloud, near, span)
+                next_kf += 1
+                laps.lap("lift")
+            t = int(f_t[i])
+            cloud_w, _ = window.at(t, int(f_span[i]))
+            laps.lap("window")
+            t_ew = invert(ego_frame(f_pos[i], f_quat[i]))
+            pano = renderer.render(
+                cloud_w, t_ew, cfg.max_range_m, batch.slot(i, t), fill=cfg.fill_holes
+            )
+            laps.lap("render")
+            n_points += len(cloud_w)
+            n_filled += int(np.count_nonzero(pano[3] != EMPTY_DEPTH))
+            if len(batch) >= VM_BATCH:
+                writer.write_table(batch.table())  # written before the buffer is reused
+        if len(batch):
+            writer.write_table(batch.table())
+    finally:
+        writer.close()
     laps.lap("write")
+    return _Range(labels, hi - lo, n_points, n_filled, laps.seconds)
+
+
+def _write_labels(
+    ds: Dataset, rid: str, labels: dict[int, bytes], segmenter: str, kf_tmp: Path
+) -> int:
+    """The keyframes' table with `semantic_png` and `segmenter` filled, into `kf_tmp`; the
+    number of keyframes."""
+    kf = pq.read_table(ds.table_path("keyframes", rid))
+    missing = [k for k in range(kf.num_rows) if k not in labels]
+    if missing:
+        raise EgonavDataError(
+            f"recording {rid!r}: keyframe {missing[0]} was not segmented (its frame index "
+            "lies outside the frames); re-ingest the recording"
+        )
+    pngs = [labels[k] for k in range(kf.num_rows)]
+    kf = _with_column(kf, "semantic_png", pa.array(pngs, pa.binary()))
+    kf = _with_column(kf, "segmenter", pa.array([segmenter] * kf.num_rows, pa.string()))
+    # columns this toolkit does not know are kept as they are (docs/dataset.md)
+    pq.write_table(kf, kf_tmp, **parquet_options(kf.schema))
+    return int(kf.num_rows)
+
+
+def _report(rid: str, parts: list[_Range], keyframes: int, t0: float) -> VmRecordingReport:
+    stages: dict[str, float] = {}
+    for r in parts:
+        for k, v in r.stages.items():
+            stages[k] = stages.get(k, 0.0) + v
+    n = sum(r.panoramas for r in parts)
     return VmRecordingReport(
         rid,
         "done",
-        panoramas=len(f_t),
-        keyframes=kf.num_rows,
-        mean_points=n_points / max(len(f_t), 1),
-        filled=n_filled / max(len(f_t) * PIXELS, 1),
+        panoramas=n,
+        keyframes=keyframes,
+        mean_points=sum(r.points for r in parts) / max(n, 1),
+        filled=sum(r.filled for r in parts) / max(n * PIXELS, 1),
         seconds=time.perf_counter() - t0,
-        stages=laps.seconds,
+        stages=stages,
     )
+
+
+def build_recording(
+    ds: Dataset, rid: str, cfg: VmConfig, segmenter: Segmenter, progress: bool = False
+) -> VmRecordingReport:
+    """Segment one recording's keyframes and write its panoramas."""
+    t0 = time.perf_counter()
+    vm_target = ds.table_path("vm", rid)
+    kf_path = ds.table_path("keyframes", rid)
+    with atomic_path(vm_target) as vm_tmp, atomic_path(kf_path) as kf_tmp:
+        r = _render_range(ds, rid, cfg, segmenter, None, vm_tmp, progress)
+        a = time.perf_counter()
+        n_kf = _write_labels(ds, rid, r.labels, segmenter.name, kf_tmp)
+        r.stages["write"] = r.stages.get("write", 0.0) + time.perf_counter() - a
+    return _report(rid, [r], n_kf, t0)
 
 
 _SEGMENTER: tuple[dict[str, Any], Segmenter] | None = None  # this process's, made once
@@ -470,15 +537,16 @@ def _build_one(
         return _build_locked(ds, cfg, key, rid, force, progress)
 
 
-def _build_locked(
-    ds: Dataset, cfg: VmConfig, key: dict[str, Any], rid: str, force: bool, progress: bool
-) -> VmRecordingReport:
+def _nothing_to_do(
+    ds: Dataset, key: dict[str, Any], rid: str, force: bool
+) -> VmRecordingReport | None:
+    """The report of a recording with nothing to build or built before with these settings
+    (None: build it); held under its lock."""
     if _keyframe_rows(ds, rid) == 0:
         return VmRecordingReport(
             rid, NOTHING_TO_BUILD, "no keyframes (a pose-only recording): nothing to build"
         )
-    marker = ds.marker(rid) or {}
-    done = marker.get("vm", {})
+    done = (ds.marker(rid) or {}).get("vm", {})
     frames_path = ds.table_path("frames", rid)
     frames_sha = file_sha256(frames_path) if frames_path.exists() else None
     if (
@@ -488,16 +556,44 @@ def _build_locked(
         and _vm_rows(ds, rid) == done.get("panoramas")
     ):
         return VmRecordingReport(rid, "skipped")
+    return None
+
+
+def _tidy(ds: Dataset, rid: str) -> None:
+    """The recording's vm folder (and vm/) removed where a failed build left them empty."""
+    vm_dir = ds.table_path("vm", rid).parent
+    for d in (vm_dir, vm_dir.parent):
+        if d.is_dir() and not any(d.iterdir()):
+            d.rmdir()
+
+
+def _failed(ds: Dataset, rid: str, exc: BaseException) -> VmRecordingReport:
+    """A build that raised: reported (the other recordings go on), the dataset as it was."""
+    _tidy(ds, rid)
+    reason = str(exc) if isinstance(exc, EgonavDataError) else f"{type(exc).__name__}: {exc}"
+    return VmRecordingReport(rid, "failed", reason)
+
+
+def _build_locked(
+    ds: Dataset, cfg: VmConfig, key: dict[str, Any], rid: str, force: bool, progress: bool
+) -> VmRecordingReport:
+    told = _nothing_to_do(ds, key, rid, force)
+    if told is not None:
+        return told
     ds.remove_temporaries(rid)
     try:
         r = build_recording(ds, rid, cfg, _segmenter_for(cfg), progress)
-    except Exception as exc:  # reported, and the other recordings go on
-        vm_dir = ds.table_path("vm", rid).parent
-        for d in (vm_dir, vm_dir.parent):  # leave the dataset as it was
-            if d.is_dir() and not any(d.iterdir()):
-                d.rmdir()
-        reason = str(exc) if isinstance(exc, EgonavDataError) else f"{type(exc).__name__}: {exc}"
-        return VmRecordingReport(rid, "failed", reason)
+    except Exception as exc:
+        return _failed(ds, rid, exc)
+    _mark_built(ds, rid, key, r)
+    return r
+
+
+def _mark_built(ds: Dataset, rid: str, key: dict[str, Any], r: VmRecordingReport) -> None:
+    """The recording's json records its visual memory, last."""
+    marker = ds.marker(rid) or {}
+    frames_path = ds.table_path("frames", rid)
+    frames_sha = file_sha256(frames_path) if frames_path.exists() else None
     marker["vm"] = {
         "config": key,
         "frames_sha256": frames_sha,  # what it was built from: a re-ingest shows
@@ -509,7 +605,88 @@ def _build_locked(
         "seconds_by_stage": {k: round(v, 3) for k, v in r.stages.items()},
     }
     write_json_atomic(ds.marker_path(rid), marker)
-    return r
+
+
+MIN_RANGE_S = 20.0
+"""A recording is split into ranges of frames, each for a worker, only where they hold at
+least this many seconds (each range lifts the keyframes of `window_s` before it again)."""
+
+
+def _ranges(n_frames: int, pieces: int) -> list[tuple[int, int]]:
+    """`pieces` ranges of frames that together cover 0..n_frames-1, their bounds multiples of
+    VM_BATCH (the row groups come out as the whole build's)."""
+    size = max(VM_BATCH, math.ceil(n_frames / max(pieces, 1) / VM_BATCH) * VM_BATCH)
+    return [(a, min(a + size, n_frames)) for a in range(0, n_frames, size)]
+
+
+def _build_range(
+    root: str, cfg_dict: dict[str, Any], rid: str, lo: int, hi: int, part: str
+) -> _Range | VmRecordingReport:
+    """Frames lo..hi-1 of a recording into the file `part` (in a worker process); a failed
+    report where it raises. The caller holds the recording's lock and merges the parts."""
+    cfg = VmConfig(**cfg_dict)
+    ds = Dataset.open(root)
+    try:
+        return _render_range(ds, rid, cfg, _segmenter_for(cfg), (lo, hi), Path(part))
+    except Exception as exc:
+        Path(part).unlink(missing_ok=True)
+        reason = str(exc) if isinstance(exc, EgonavDataError) else f"{type(exc).__name__}: {exc}"
+        return VmRecordingReport(rid, "failed", reason)
+
+
+def _task(kind: str, args: tuple[Any, ...]) -> Any:
+    """One call of the worker pool: a whole recording, or a range of one."""
+    return _build_one(*args) if kind == "whole" else _build_range(*args)
+
+
+def _merge_ranges(
+    ds: Dataset,
+    rid: str,
+    key: dict[str, Any],
+    segmenter: str,
+    parts: list[Path],
+    results: list[Any],
+    t0: float,
+) -> VmRecordingReport:
+    """A recording built in ranges: their files, in order, into its vm table (a row group
+    at a time), its keyframes' labels, its json. Removes the parts."""
+    try:
+        failed = [r for r in results if isinstance(r, VmRecordingReport)]
+        if failed:
+            return failed[0]
+        ranges: list[_Range] = results
+        a = time.perf_counter()
+        labels = {k: png for r in ranges for k, png in r.labels.items()}
+        with (
+            atomic_path(ds.table_path("vm", rid)) as vm_tmp,
+            atomic_path(ds.table_path("keyframes", rid)) as kf_tmp,
+        ):
+            writer = _vm_writer(vm_tmp)
+            try:
+                for part in parts:
+                    pf = pq.ParquetFile(part)
+                    for g in range(pf.metadata.num_row_groups):
+                        writer.write_table(pf.read_row_group(g))
+            finally:
+                writer.close()
+            n_kf = _write_labels(ds, rid, labels, segmenter, kf_tmp)
+        r = _report(rid, ranges, n_kf, t0)
+        r.stages["merge"] = time.perf_counter() - a
+        _mark_built(ds, rid, key, r)
+        return r
+    except Exception as exc:
+        return _failed(ds, rid, exc)
+    finally:
+        for part in parts:
+            part.unlink(missing_ok=True)
+        _tidy(ds, rid)
+
+
+def _frame_rows(ds: Dataset, rid: str) -> int:
+    try:
+        return int(pq.ParquetFile(ds.table_path("frames", rid)).metadata.num_rows)
+    except (OSError, pa.ArrowException):
+        return 0
 
 
 def build_vm(
@@ -527,8 +704,11 @@ def build_vm(
     settings (`force` redoes it). A bad recording is reported and the rest go on; the
     dataset as a whole (not a dataset, another format, nothing but pose-only recordings)
     raises DatasetError; a pose-only recording among others has nothing to build
-    (`NOTHING_TO_BUILD`). `workers` recordings are built at once in separate processes. An
-    interrupt stops them (their temporaries removed) and propagates; a re-run finishes.
+    (`NOTHING_TO_BUILD`). `workers` recordings are built at once in separate processes;
+    where there are fewer recordings than workers, a recording is split into ranges of its
+    frames (at least MIN_RANGE_S each) that the idle workers render side by side, merged
+    into the table a single build writes. An interrupt stops them (their temporaries
+    removed) and propagates; a re-run finishes.
     """
     cfg = config or VmConfig()
     if workers < 1:
@@ -553,26 +733,100 @@ def build_vm(
     args: list[tuple[str, dict[str, Any], dict[str, Any], str, bool]] = [
         (str(ds.root), asdict(cfg), key, rid, force) for rid in ids
     ]
-    if workers == 1 or len(ids) == 1:
+    spare = workers // len(ids)
+    min_frames = max(1, round(MIN_RANGE_S * float(ds.info.get("fps", 20.0))))
+    pieces = {rid: min(spare, _frame_rows(ds, rid) // min_frames) for rid in ids}
+    if workers > 1 and any(n >= 2 for n in pieces.values()):
+        report.recordings.extend(
+            _build_in_ranges(ds, cfg, key, ids, pieces, force, workers, progress)
+        )
+    elif workers == 1 or len(ids) == 1:
         for root, cfg_dict, key_, rid, redo in tqdm(
             args, disable=not progress, desc="recordings", unit="rec"
         ):
             report.recordings.append(_build_one(root, cfg_dict, key_, rid, redo, progress))
     else:
         report.recordings.extend(
-            map_in_processes(
-                _build_one,
-                args,
-                workers,
-                "egonav_data.pipeline.build_vm",
-                lambda k, exc: VmRecordingReport(ids[k], "failed", f"worker failed: {exc}"),
-                progress,
-                fork_ok=cfg.segmenter not in MODEL_SEGMENTERS,  # a loaded model's threads
-            )
+            _in_pool([("whole", a) for a in args], ids, cfg, workers, progress)
         )
     if any(r.status == "done" for r in report.recordings):
         _record_settings(ds, key)
     return report
+
+
+def _in_pool(
+    tasks: list[tuple[str, tuple[Any, ...]]],
+    ids: list[str],
+    cfg: VmConfig,
+    workers: int,
+    progress: bool,
+) -> list[Any]:
+    """`_task` over the tasks in worker processes; `ids`: each task's recording."""
+    return map_in_processes(
+        _task,
+        tasks,
+        workers,
+        "egonav_data.pipeline.build_vm",
+        lambda k, exc: VmRecordingReport(ids[k], "failed", f"worker failed: {exc}"),
+        progress,
+        fork_ok=cfg.segmenter not in MODEL_SEGMENTERS,  # a loaded model's threads
+    )
+
+
+def _build_in_ranges(
+    ds: Dataset,
+    cfg: VmConfig,
+    key: dict[str, Any],
+    ids: list[str],
+    pieces: dict[str, int],
+    force: bool,
+    workers: int,
+    progress: bool,
+) -> list[VmRecordingReport]:
+    """Recordings of `pieces` >= 2 as ranges of frames (under their locks, held here), the
+    others whole, all in one pool; then each ranged recording merged."""
+    t0 = time.perf_counter()
+    root, cfg_dict = str(ds.root), asdict(cfg)
+    out: dict[str, VmRecordingReport] = {}
+    tasks: list[tuple[str, tuple[Any, ...]]] = []
+    task_ids: list[str] = []
+    parts: dict[str, list[Path]] = {}
+    with contextlib.ExitStack() as locks:
+        for rid in ids:
+            if pieces[rid] < 2:
+                tasks.append(("whole", (root, cfg_dict, key, rid, force)))
+                task_ids.append(rid)
+                continue
+            locks.enter_context(ds.recording_lock(rid))
+            told = _nothing_to_do(ds, key, rid, force)
+            if told is not None:
+                out[rid] = told
+                continue
+            ds.remove_temporaries(rid)
+            target = ds.table_path("vm", rid)
+            target.parent.mkdir(parents=True, exist_ok=True)
+            parts[rid] = []
+            for c, (lo, hi) in enumerate(_ranges(_frame_rows(ds, rid), pieces[rid])):
+                part = temporary_path(target.with_name(f"range-{c:03d}.parquet"))
+                parts[rid].append(part)
+                tasks.append(("range", (root, cfg_dict, rid, lo, hi, str(part))))
+                task_ids.append(rid)
+        try:
+            results = _in_pool(tasks, task_ids, cfg, workers, progress)
+        except BaseException:
+            for rid, ps in parts.items():
+                for p in ps:
+                    p.unlink(missing_ok=True)
+                _tidy(ds, rid)
+            raise
+        seg_name = _segmenter_for(cfg).name
+        for rid in ids:
+            if rid in parts:
+                mine = [r for r, t in zip(results, task_ids, strict=True) if t == rid]
+                out[rid] = _merge_ranges(ds, rid, key, seg_name, parts[rid], mine, t0)
+            elif rid not in out:
+                out[rid] = results[task_ids.index(rid)]
+    return [out[rid] for rid in ids]
 
 
 def _record_settings(ds: Dataset, key: dict[str, Any]) -> None:
