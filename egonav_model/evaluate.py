@@ -473,6 +473,7 @@ def markdown_table(summary: dict[str, Any]) -> str:
     head = ["model", "CFS ↑", "smoothness ↑", "best of 1 ↓", f"best of {summary['n_samples']} ↓",
             f"minFDE {summary['n_samples']} ↓", "traj/s"]  # fmt: skip
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    marked = False
     for name, row in summary["models"].items():
         cells = [name]
         for c in cols:
@@ -485,10 +486,18 @@ def markdown_table(summary: dict[str, Any]) -> str:
             band = f" ± {(hi - lo) / 2:.{digits}f}" if lo is not None and hi is not None else ""
             det = "†" if c.startswith(("best_of_", "min_fde")) and c != "best_of_1" else ""
             mark = det if row.get("stochastic") is False else ""
+            marked |= bool(mark)
             cells.append(f"{v:.{digits}f}{band}{mark}")
         tps = row.get("trajectories_per_s")
         cells.append("–" if tps is None else f"{tps:.0f}")
         lines.append("| " + " | ".join(cells) + " |")
+    if marked:
+        k = summary["n_samples"]
+        lines += [
+            "",
+            f"† a deterministic model: its {k} samples are one prediction, so best of {k} "
+            "equals best of 1 (the paper's N/A).",
+        ]
     return "\n".join(lines)
 
 
@@ -525,8 +534,6 @@ def _write_tables(out: Path, summary: dict[str, Any]) -> list[str]:
         "",
         markdown_table(summary),
         "",
-        f"† a deterministic model: its {k} samples are one prediction, so best of {k} equals "
-        "best of 1 (the paper's N/A).",
         "CFS: index of the first collided step (0..{}), averaged over samples; the ground "
         "truth row is the recorded future's own score.".format(summary["future_steps"] - 1),
         "",

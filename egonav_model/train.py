@@ -126,17 +126,18 @@ class TrainSummary:
             if s.steps == 0 and s.checkpoint:  # constant velocity: nothing to fit
                 lines.append(f"{name}: nothing to fit, saved -> {s.checkpoint}")
                 continue
+            best = (
+                f"best val {s.best_val_loss:.4g}"
+                if math.isfinite(s.best_val_loss)
+                else "no validation windows: best is the last"
+            )
             if s.finished_before:
-                lines.append(
-                    f"{name}: {s.steps} steps, finished before (best val {s.best_val_loss:.4g})"
-                    f" -> {s.checkpoint}"
-                )
+                lines.append(f"{name}: {s.steps} steps, finished before ({best}) -> {s.checkpoint}")
                 continue
             resumed = f" (resumed at {s.resumed_from})" if s.resumed_from else ""
             lines.append(
-                f"{name}: {s.steps} steps{resumed}, loss {s.last_loss:.4g}, best val "
-                f"{s.best_val_loss:.4g}, {s.items_per_s:.0f} items/s, {s.seconds:.0f} s -> "
-                f"{s.checkpoint}"
+                f"{name}: {s.steps} steps{resumed}, loss {s.last_loss:.4g}, {best}, "
+                f"{s.items_per_s:.0f} items/s, {s.seconds:.0f} s -> {s.checkpoint}"
             )
         return "\n".join(lines)
 

@@ -4,7 +4,10 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
-if ! ldconfig -p 2>/dev/null | grep -q 'libusb-1.0.so.0'; then
+# the list read whole, then searched: `ldconfig -p | grep -q` lets grep quit at the first
+# match, ldconfig die of SIGPIPE and, under pipefail, the check fail now and then
+libs=$(ldconfig -p 2>/dev/null || true)
+if [[ "$libs" != *libusb-1.0.so.0* ]]; then
   echo "setup: installing libusb-1.0-0 (needed by open3d)" >&2
   if [ "$(id -u)" = 0 ]; then SUDO=""; else SUDO="sudo"; fi
   log=$(mktemp)
