@@ -8,7 +8,7 @@ from pathlib import Path
 
 import click
 
-from egonav_data.config import WORLD_UP_AXES, IngestConfig
+from egonav_data.config import FLOOR_UP, WORLD_UP_AXES, IngestConfig
 from egonav_data.pipeline.ingest import ingest
 
 from .common import EXIT_FAILED, EXIT_USAGE, fail, handle_errors, parse_settings, parse_topics
@@ -66,8 +66,9 @@ from .common import EXIT_FAILED, EXIT_USAGE, fail, handle_errors, parse_settings
 )
 @click.option(
     "--world-up",
-    type=click.Choice([*WORLD_UP_AXES, "x", "y", "z"]),
-    help="Axis of the pose source's world that points up, e.g. -y for 7-Scenes (TUM is +z).",
+    type=click.Choice([*WORLD_UP_AXES, "x", "y", "z", FLOOR_UP]),
+    help="Axis of the pose source's world that points up, e.g. -y for 7-Scenes (TUM is +z); "
+    "floor: level the world by the floor in the depth images (a SLAM world, a tilted one).",
 )
 @click.option(
     "--workers",

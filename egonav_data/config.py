@@ -20,6 +20,8 @@ from .errors import ConfigError
 
 ROLES = ("pose", "color", "depth", "color_info", "depth_info", "semantic", "joints")
 WORLD_UP_AXES = ("+x", "-x", "+y", "-y", "+z", "-z")
+FLOOR_UP = "floor"
+"""world_up that levels the world by the floor in the depth images (docs/ingest.md)."""
 TIME_SOURCES = ("header", "log")
 SPLITS = ("train", "val", "test")
 
@@ -117,9 +119,10 @@ class IngestConfig:
         up = self.world_up.strip().lower()
         if up in ("x", "y", "z"):
             up = "+" + up
-        if up not in WORLD_UP_AXES:
+        if up not in (*WORLD_UP_AXES, FLOOR_UP):
             raise ConfigError(
-                f"world_up must be one of {', '.join(WORLD_UP_AXES)}, got {self.world_up!r}"
+                f"world_up must be one of {', '.join(WORLD_UP_AXES)} or {FLOOR_UP} (level the "
+                f"world by the floor in the depth images), got {self.world_up!r}"
             )
         object.__setattr__(self, "world_up", up)
         unknown = sorted(set(self.topics) - set(ROLES))

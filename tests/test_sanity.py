@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation, Slerp
 
-from egonav_data import IngestConfig, ingest, load_frames
+from egonav_data import Dataset, IngestConfig, ingest, load_frames, load_keyframes
 from egonav_data.recording.folders import TumTrajectoryRecording
 from egonav_data.stages.sanity import (
     check_walk,
@@ -352,3 +352,81 @@ def test_a_synthetic_walk_raises_no_warning(tiny_mcap: Path, tmp_path: Path) -> 
     r = ingest([tiny_mcap], tmp_path / "ds").recordings[0]
     assert r.status == "done", r.reason
     assert r.warnings == []
+
+
+# --------------------------------------------------------------------------- world_up floor
+def _floor_in(ds: Path) -> np.ndarray:
+    """Up as the dataset's keyframes' floors show it, in the dataset's world."""
+    kf = load_keyframes(ds, decode=True)
+    normals = []
+    for i in range(len(kf["t_ns"])):
+        d = kf["depth_m"][i]
+        cam = CameraIntrinsics(
+            kf["fx"][i], kf["fy"][i], kf["cx"][i], kf["cy"][i], d.shape[1], d.shape[0]
+        )
+        n = floor_normal(d, cam, kf["T_world_camera"][i])
+        if n is not None:
+            normals.append(n)
+    est = up_from_floors(normals, len(kf["t_ns"]))
+    assert est is not None
+    return est.up
+
+
+def test_world_up_floor_levels_a_tilted_world(tmp_path: Path) -> None:
+    """7-Scenes' world is its first camera's, pitched 26 degrees: -y leaves the floor 26
+    degrees off level, `floor` turns it level (the keyframes' floor within a degree of +Z)."""
+    src = real("sevenscenes_redkitchen")
+    r = ingest([src], tmp_path / "floor", IngestConfig(world_up="floor")).recordings[0]
+    assert r.status == "done", r.reason
+    (told,) = [w for w in r.warnings if w.startswith("world levelled by the floor")]
+    assert "from its -y axis" in told
+    assert not [w for w in r.warnings if w.startswith("world_up")]
+    lv = Dataset.open(tmp_path / "floor").markers()["sevenscenes_redkitchen"]["world_levelling"]
+    assert lv["nearest_axis"] == "-y" and 20.0 < lv["degrees_from_axis"] < 33.0
+    z = np.array([0.0, 0.0, 1.0])
+    assert _angle_deg(_floor_in(tmp_path / "floor"), z) < 1.5
+    ingest([src], tmp_path / "axis", IngestConfig(world_up="-y"))
+    assert _angle_deg(_floor_in(tmp_path / "axis"), z) > 20.0
+
+
+def test_world_up_floor_on_a_level_world_changes_nothing_that_matters(tmp_path: Path) -> None:
+    """A synthetic walk (Z up, level): the levelling turns it by under a degree, said in its
+    json and not warned of."""
+    rec = tmp_path / "walk.mcap"
+    write_synthetic_recording(
+        rec, SynthConfig(duration_s=8.0, width=212, height=120, rgbd_hz=10.0, pose_hz=100.0)
+    )
+    r = ingest([rec], tmp_path / "floor", IngestConfig(world_up="floor")).recordings[0]
+    assert r.status == "done", r.reason
+    assert not [w for w in r.warnings if "level" in w or w.startswith("world_up")]
+    lv = Dataset.open(tmp_path / "floor").markers()["walk"]["world_levelling"]
+    assert lv["nearest_axis"] == "+z" and lv["degrees_from_axis"] < 1.0
+    ingest([rec], tmp_path / "z", IngestConfig(world_up="+z"))
+    a, b = load_frames(tmp_path / "floor"), load_frames(tmp_path / "z")
+    za = Rotation.from_quat(a["orientation_xyzw"]).as_matrix()[:, :, 2]
+    zb = Rotation.from_quat(b["orientation_xyzw"]).as_matrix()[:, :, 2]
+    assert np.degrees(np.arccos(np.clip((za * zb).sum(1), -1, 1))).max() < 1.0
+
+
+def test_world_up_floor_needs_depth(tmp_path: Path) -> None:
+    src = real("sevenscenes_redkitchen")
+    cfg = IngestConfig(world_up="floor", pose_only=True)
+    r = ingest([src], tmp_path / "ds", cfg).recordings[0]
+    assert r.status == "failed"
+    assert "levels the world by the floor in the depth images" in r.reason
+    assert "pose only" in r.reason and "--world-up +z, -y" in r.reason
+
+
+def test_the_least_rotation_to_z() -> None:
+    from egonav_data.pipeline.ingest import _to_z
+
+    rng = np.random.default_rng(1)
+    for up in [*rng.normal(size=(20, 3)), [0, 0, 1.0], [0, 0, -1.0], [1e-14, 0, 1.0]]:
+        u = np.asarray(up, float) / np.linalg.norm(up)
+        r = _to_z(u)
+        np.testing.assert_allclose(r @ u, [0, 0, 1], atol=1e-12)
+        np.testing.assert_allclose(r @ r.T, np.eye(3), atol=1e-12)
+        assert np.linalg.det(r) > 0
+        axis = np.cross(u, [0, 0, 1.0])
+        if np.linalg.norm(axis) > 1e-9:  # least: it turns about u x z, which it keeps
+            np.testing.assert_allclose(r @ axis, axis, atol=1e-9)

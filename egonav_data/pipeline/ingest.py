@@ -33,7 +33,7 @@ from scipy.spatial.transform import Rotation
 from tqdm import tqdm
 
 from .._version import __version__
-from ..config import SPLITS, IngestConfig, check_split
+from ..config import FLOOR_UP, SPLITS, IngestConfig, check_split
 from ..errors import ConfigError, DecodeError, EgonavDataError, RecordingError, RoleError
 from ..geometry import matrix, world_up_rotation
 from ..recording import Recording, discover_sources, open_recording, sha256_of
@@ -57,6 +57,7 @@ from ..recording.tf import TfTree
 from ..stages.depth import clean_depth, encode_depth_png, register_depth
 from ..stages.keyframes import latest_keyframe_index, select_keyframes
 from ..stages.sanity import (
+    AXES,
     UpEstimate,
     check_walk,
     check_world_up,
@@ -259,9 +260,15 @@ def _tracks(
             f"({drops.invalid_pose} invalid, {drops.out_of_order} out of order)"
         )
     pose_up = None if cfg.static_pose else _up_estimate(cleaned)
-    r_up = world_up_rotation(cfg.world_up)
+    if cfg.world_up == FLOOR_UP:  # levelled once the depth images are read (_level_by_floor)
+        return cleaned, body.lstrip("/"), pose_up
+    return _rotated(cleaned, world_up_rotation(cfg.world_up)), body.lstrip("/"), pose_up
+
+
+def _rotated(tracks: list[PoseTrack], r_up: NDArray[np.float64]) -> list[PoseTrack]:
+    """The tracks in the world that `r_up` (3, 3) takes the source's to."""
     up = Rotation.from_matrix(r_up)
-    tracks = [
+    return [
         PoseTrack(
             tr.t_ns,
             tr.position_m @ r_up.T,
@@ -269,9 +276,93 @@ def _tracks(
         )
         if len(tr)
         else tr
-        for tr in cleaned
+        for tr in tracks
     ]
-    return tracks, body.lstrip("/"), pose_up
+
+
+def _to_z(up: NDArray[np.float64]) -> NDArray[np.float64]:
+    """The least rotation (3, 3) that takes the unit vector `up` to +Z."""
+    z = np.array([0.0, 0.0, 1.0])
+    axis = np.cross(up, z)
+    s, c = float(np.linalg.norm(axis)), float(up @ z)
+    if s < 1e-12:
+        return np.eye(3) if c > 0 else np.diag([1.0, -1.0, -1.0])
+    return Rotation.from_rotvec(axis / s * math.atan2(s, c)).as_matrix()
+
+
+def _pose_at(
+    tracks: list[PoseTrack], t_ns: int, gap_ns: int
+) -> tuple[NDArray[np.float64], NDArray[np.float64]] | None:
+    """T_W_B at t_ns from the track and gap-free stretch that hold it; None outside them."""
+    for tr in tracks:
+        if len(tr) and tr.t_ns[0] <= t_ns <= tr.t_ns[-1]:
+            seg = segment_around(tr, t_ns, gap_ns)
+            if seg.t_ns[0] <= t_ns <= seg.t_ns[-1]:
+                return interpolate_pose(seg, t_ns)
+    return None
+
+
+def _level_by_floor(
+    rec: Recording,
+    cfg: IngestConfig,
+    cams: _Cameras | None,
+    stamps: dict[str, list[ImageStamp]],
+    roles: Roles,
+    tracks: list[PoseTrack],
+    path: str,
+) -> tuple[list[PoseTrack], dict[str, Any]]:
+    """world_up floor: the tracks turned by the least rotation that takes up, as the floor
+    in FLOOR_SAMPLES depth images spread over the recording shows it (`floor_normal`,
+    `up_from_floors`), to +Z; and what was found, for the recording's json."""
+    if cams is None:
+        why = "it is ingested pose only" if cfg.pose_only else "it has no depth topic"
+        raise RecordingError(
+            f"{path}: world_up {FLOOR_UP} levels the world by the floor in the depth images, "
+            f"and {why}; give the source's up axis instead (--world-up +z, -y, ...)"
+        )
+    depth_imgs, _, _ = _pair_images(stamps, roles, cfg)
+    picks = np.unique(np.linspace(0, len(depth_imgs) - 1, FLOOR_SAMPLES).round().astype(int))
+    wanted = (
+        {depth_imgs[int(i)].locator: depth_imgs[int(i)].t_ns for i in picks}
+        if len(depth_imgs)
+        else {}
+    )
+    gap = _gap_ns(cfg, rec)
+    normals: list[NDArray[np.float64]] = []
+    looked = 0
+    for msg in rec.fetch(wanted):
+        pose = _pose_at(tracks, wanted[msg.locator], gap) if msg.data is not None else None
+        if pose is None:
+            continue
+        looked += 1
+        t_wc = matrix(*pose) @ cams.t_body_camera
+        n = floor_normal(_depth_image(msg, cfg, cams), cams.camera, t_wc)
+        if n is not None:
+            normals.append(n)
+    est = up_from_floors(normals, looked, "depth images")
+    if est is None:
+        raise RecordingError(
+            f"{path}: world_up {FLOOR_UP}: the floor shows in {len(normals)} of {looked} "
+            "depth images looked at, too few to level the world by (at least 3, and a third of "
+            "them, must agree within 15 degrees); give the source's up axis instead "
+            "(--world-up +z, -y, ...)"
+        )
+    axis = min(AXES, key=lambda a: float(-(AXES[a] @ est.up)))
+    off = math.degrees(math.acos(float(np.clip(AXES[axis] @ est.up, -1.0, 1.0))))
+    if off > 5.0:
+        rec.warn(
+            f"world levelled by the floor: the source's up is "
+            f"({', '.join(f'{v:+.3f}' for v in est.up)}), {off:.1f} degrees from its "
+            f"{axis} axis ({est.how})"
+        )
+    r_up = _to_z(est.up)
+    return _rotated(tracks, r_up), {
+        "up_in_source": [round(float(v), 6) for v in est.up],
+        "nearest_axis": axis,
+        "degrees_from_axis": round(off, 3),
+        "from": est.how,
+        "rotation": [[round(float(v), 9) for v in row] for row in r_up],
+    }
 
 
 UP_SAMPLES = 100_000
@@ -864,6 +955,15 @@ def _process(
     require_roles(roles, cfg, topics, path)
     scan = _scan(rec, roles, cfg, drops, progress)
     tracks, body, pose_up = _tracks(scan, roles, cfg, drops, rec)
+    stamps = {role: _sorted_unique(lst, drops) for role, lst in scan.stamps.items()}
+    cams = None
+    if not cfg.pose_only and roles.depth:
+        if not stamps.get("depth"):
+            raise RecordingError(f"{path}: the depth topic {roles.depth!r} has no message")
+        cams = _cameras(scan, roles, cfg, rec, body, path)
+    levelling = None
+    if cfg.world_up == FLOOR_UP:
+        tracks, levelling = _level_by_floor(rec, cfg, cams, stamps, roles, tracks, path)
     grid, track_id = _grid(tracks, cfg, rec)
     too_slow = _count_unframed(tracks, roles, cfg, rec, drops)
     if len(grid) == 0:
@@ -875,15 +975,10 @@ def _process(
         spans = span_ids(grid.segment_id, track_id)
         for w in check_walk(grid.t_ns, spans, grid.position_m, grid.orientation_xyzw):
             rec.warn(w)
-    stamps = {role: _sorted_unique(lst, drops) for role, lst in scan.stamps.items()}
     is_kf = np.zeros(len(grid), dtype=bool)
     jobs: list[_KeyframeJob] = []
     locs: dict[str, list[Hashable]] = {}
-    cams = None
-    if not cfg.pose_only and roles.depth:
-        if not stamps.get("depth"):
-            raise RecordingError(f"{path}: the depth topic {roles.depth!r} has no message")
-        cams = _cameras(scan, roles, cfg, rec, body, path)
+    if cams is not None:
         # each depth image with the colour (and labels) taken with it; a frame takes the
         # nearest such depth image, and the keyframe's pose is at that depth image's stamp
         depth_imgs, partner, report.unpaired_depth = _pair_images(stamps, roles, cfg)
@@ -929,7 +1024,8 @@ def _process(
             written, floors = _write_keyframes(
                 rec, roles, cfg, cams, jobs, locs, kf_tmp, recording_id
             )
-            depth_up = None if cfg.static_pose else floors.estimate(world_up_rotation(cfg.world_up))
+            levelled = cfg.static_pose or cfg.world_up == FLOOR_UP
+            depth_up = None if levelled else floors.estimate(world_up_rotation(cfg.world_up))
             if len(written) < len(jobs):  # the frames name only the keyframes that exist
                 is_kf = np.zeros(len(grid), dtype=bool)
                 is_kf[written] = True
@@ -948,9 +1044,10 @@ def _process(
         ds.marker_path(recording_id).unlink(missing_ok=True)
         _remove_vm(ds, recording_id)
     # up: the floor in the keyframes' depth where it shows, else what the poses suggest
-    told = check_world_up(cfg.world_up, depth_up or pose_up)
-    if told:
-        rec.warn(told)
+    if cfg.world_up != FLOOR_UP:
+        told = check_world_up(cfg.world_up, depth_up or pose_up)
+        if told:
+            rec.warn(told)
     report.frames, report.keyframes = len(grid), n_kf
     # segments = tracks + gaps: a gap is a pause between two segments of one track (pauses
     # around stretches that made no frame are counted with those, as short_stretch)
@@ -986,6 +1083,7 @@ def _process(
             "depth_registered": cams.t_camera_depth is not None,
             "depth_unit_m": cams.depth_unit_m,
         },
+        **({"world_levelling": levelling} if levelling else {}),
         "tracks": len(tracks),
         # track_id -> its pose topic (ETH/UCY: /ped/<pedestrian id>)
         **({"track_topics": list(roles.pose_tracks)} if len(tracks) > 1 else {}),

@@ -154,7 +154,9 @@ def floor_normal(
     return np.asarray(t_world_camera, np.float64)[:3, :3] @ up
 
 
-def up_from_floors(normals: list[NDArray[np.float64]], looked: int) -> UpEstimate | None:
+def up_from_floors(
+    normals: list[NDArray[np.float64]], looked: int, what: str = "keyframes' depth"
+) -> UpEstimate | None:
     """The up that the keyframes' floors agree on (`floor_normal` of each, None left out of
     `normals`; `looked`: how many keyframes were tried), or None where under
     FLOOR_MIN_KEYFRAMES or a third of them agree within FLOOR_AGREE_DEG."""
@@ -171,7 +173,7 @@ def up_from_floors(normals: list[NDArray[np.float64]], looked: int) -> UpEstimat
         mean /= np.linalg.norm(mean)
     if len(agree) < max(FLOOR_MIN_KEYFRAMES, looked / 3):
         return None
-    how = f"the normal of the horizontal surfaces in {len(agree)} of {looked} keyframes' depth"
+    how = f"the normal of the horizontal surfaces in {len(agree)} of {looked} {what}"
     return UpEstimate(mean, how, by="the depth images")
 
 
