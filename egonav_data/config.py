@@ -85,6 +85,11 @@ class IngestConfig:
     """Ingest the trajectory alone (no keyframes) when the recording has no images."""
     static_pose: bool = False
     """The recording has images but no pose: treat the camera as still at the origin."""
+    tum_camera_poses: bool = True
+    """A TUM trajectory file (`t tx ty tz qx qy qz qw`) holds camera poses in the optical
+    frame, as the TUM RGB-D benchmark's ground truth does: turned into the body's. False: the
+    file holds body poses (x forward, z up), read as they are (evo and SLAM tools write
+    either)."""
     verify_checksums: bool = False
     """Decompress every MCAP chunk in full and check its CRC on the first pass (slower: by
     default image payloads past their header are not decompressed, and only the chunks of
@@ -157,6 +162,9 @@ class IngestConfig:
             raise ConfigError(f"canny_dilate_px must be in 0..100, got {self.canny_dilate_px}")
         if not (1 <= self.jpeg_quality <= 100):
             raise ConfigError(f"jpeg_quality must be in 1..100, got {self.jpeg_quality}")
+        for name in ("pose_only", "static_pose", "tum_camera_poses", "verify_checksums"):
+            if not isinstance(getattr(self, name), bool):
+                raise ConfigError(f"{name} must be true or false, got {getattr(self, name)!r}")
         if self.pose_only and self.static_pose:
             raise ConfigError("pose_only and static_pose exclude each other; choose one")
 
@@ -177,6 +185,9 @@ class IngestConfig:
         checks of `CHECKS_ONLY` are hashed at their defaults, so that a re-run with them
         skips the recordings already done and hashes stay those of earlier versions."""
         settings = {**self.to_dict(), **_CHECK_DEFAULTS}
+        for key, default in _LATER_DEFAULTS.items():  # added since: at their default, unhashed
+            if settings.get(key) == default:
+                del settings[key]
         blob = json.dumps(settings, sort_keys=True, separators=(",", ":"))
         return hashlib.sha256(blob.encode()).hexdigest()[:16]
 
@@ -214,6 +225,9 @@ class IngestConfig:
 
 CHECKS_ONLY = ("verify_checksums",)
 """Settings that only check what is read: they change no byte of what ingest writes."""
+_LATER_DEFAULTS = {"tum_camera_poses": True}
+"""Settings added after datasets were made: left out of the hash at their default, so that
+those datasets' recordings keep their hashes (and are not ingested again)."""
 _CHECK_DEFAULTS = {
     f.name: f.default for f in dataclasses.fields(IngestConfig) if f.name in CHECKS_ONLY
 }

@@ -45,7 +45,10 @@ def _check_panorama(panorama: Tensor) -> None:
             f"{PANORAMA_SHAPE[1]}, {PANORAMA_SHAPE[2]}) uint8"
         )
     if panorama.dtype != torch.uint8:
-        raise ShapeError(f"panorama must be uint8 (SPEC §3.4), got {panorama.dtype}")
+        raise ShapeError(
+            f"panorama must be uint8 (5, 180, 360) as the dataset stores it (docs/vm.md), got "
+            f"{panorama.dtype}"
+        )
 
 
 def _fill_input(out: Tensor, pixels: Tensor, use_semantics: bool, dim: int) -> Tensor:

@@ -30,7 +30,7 @@ from egonav_data.recording.writers import Messages
 from egonav_data.stages.pointcloud import PointCloud
 from egonav_data.store.reads import DatasetReader
 
-from .conftest import copy_dataset, real
+from .conftest import copy_dataset, real, snapshot
 from .rigs import IDENT, OPT, T0
 
 S = 1_000_000_000
@@ -149,6 +149,24 @@ def test_the_dry_run_chooses_what_ingest_records(tiny_mcap: Path, tmp_path: Path
         if v
     }
     assert dry.semantic is not None and dry.color is not None  # the rich case, not pose alone
+
+
+def test_the_dry_run_writes_nothing(
+    tiny_mcap: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """egonav-info on a recording, in text and JSON: the recording's folder and the working
+    folder hold the same files, byte for byte, before and after."""
+    src = tmp_path / "rec"
+    src.mkdir()
+    shutil.copy(tiny_mcap, src / tiny_mcap.name)
+    work = tmp_path / "work"
+    work.mkdir()
+    monkeypatch.chdir(work)
+    before = snapshot(tmp_path)
+    for args in ([str(src / tiny_mcap.name)], [str(src / tiny_mcap.name), "--json"], [str(src)]):
+        result = CliRunner().invoke(info_main, args)
+        assert result.exit_code == 0, result.output
+    assert snapshot(tmp_path) == before
 
 
 def _mcap_times(path: Path) -> dict[str, list[int]]:

@@ -91,3 +91,20 @@ def test_the_bound_is_checked() -> None:
     with pytest.raises(ConfigError, match="color_depth_tolerance_s must be a positive number"):
         IngestConfig(color_depth_tolerance_s=0)
     assert IngestConfig().color_depth_tolerance_s == 0.02
+
+
+def test_no_pair_within_the_bound_names_the_setting_that_pairs_them(
+    rig: Path, tmp_path: Path
+) -> None:
+    """A bound under the rig's 12 ms: no keyframe, and the warning gives the value to pass;
+    passed, it makes keyframes."""
+    cfg = IngestConfig(color_depth_tolerance_s=0.01)
+    rec = ingest([rig], tmp_path / "tight", cfg).recordings[0]
+    (told,) = [w for w in rec.warnings if w.startswith("no keyframe")]
+    assert "0.012 s apart" in told
+    value = told.rsplit("--set color_depth_tolerance_s=", 1)[1]
+    assert float(value) == pytest.approx(0.024)
+    rec = ingest(
+        [rig], tmp_path / "fixed", IngestConfig(color_depth_tolerance_s=float(value))
+    ).recordings[0]
+    assert rec.status == "done" and rec.keyframes > 0

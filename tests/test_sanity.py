@@ -11,6 +11,7 @@ import pytest
 from scipy.spatial.transform import Rotation, Slerp
 
 from egonav_data import Dataset, IngestConfig, ingest, load_frames, load_keyframes
+from egonav_data.errors import ConfigError
 from egonav_data.recording.folders import TumTrajectoryRecording
 from egonav_data.stages.sanity import (
     check_walk,
@@ -430,3 +431,28 @@ def test_the_least_rotation_to_z() -> None:
         axis = np.cross(u, [0, 0, 1.0])
         if np.linalg.norm(axis) > 1e-9:  # least: it turns about u x z, which it keeps
             np.testing.assert_allclose(r @ axis, axis, atol=1e-9)
+
+
+def test_a_tum_file_of_body_poses_is_read_as_it_is(tmp_path: Path) -> None:
+    """tum_camera_poses false: a TUM-format file of body poses (x forward, z up: a walk along
+    a circle) comes out with those orientations; by default it is taken for optical camera
+    poses and turned (the body's x is then the file's z)."""
+    t_ns, pos, quat = loop_walk(seconds=10.0)
+    src = tmp_path / "body.txt"
+    rows = np.column_stack([t_ns / 1e9, pos, quat])
+    np.savetxt(src, rows, fmt="%.9f", header="timestamp tx ty tz qx qy qz qw")
+    body = ingest([src], tmp_path / "body", IngestConfig(tum_camera_poses=False))
+    assert body.ok, body.summary()
+    f = load_frames(tmp_path / "body")
+    want = Slerp(t_ns / 1e9, Rotation.from_quat(quat))(f["t_ns"] / 1e9)
+    got = Rotation.from_quat(f["orientation_xyzw"])
+    assert np.degrees((got.inv() * want).magnitude()).max() < 1e-4
+    camera = ingest([src], tmp_path / "camera", IngestConfig())
+    assert camera.ok
+    g = Rotation.from_quat(load_frames(tmp_path / "camera")["orientation_xyzw"]).as_matrix()
+    np.testing.assert_allclose(g[:, :, 0], want.as_matrix()[:, :, 2], atol=1e-6)
+    # the new setting leaves the hash of every config at its default as it was
+    assert IngestConfig().hash() == "8773f037ca526ce2"
+    assert IngestConfig(tum_camera_poses=False).hash() != IngestConfig().hash()
+    with pytest.raises(ConfigError, match="tum_camera_poses must be true or false"):
+        IngestConfig(tum_camera_poses="no")  # type: ignore[arg-type]

@@ -36,7 +36,13 @@ from .._version import __version__
 from ..config import FLOOR_UP, SPLITS, IngestConfig, check_split
 from ..errors import ConfigError, DecodeError, EgonavDataError, RecordingError, RoleError
 from ..geometry import matrix, world_up_rotation
-from ..recording import Recording, discover_sources, open_recording, sha256_of
+from ..recording import (
+    Recording,
+    TumTrajectoryRecording,
+    discover_sources,
+    open_recording,
+    sha256_of,
+)
 from ..recording.decode import (
     Deserializer,
     PoseSample,
@@ -397,9 +403,10 @@ def _unused_poses(s: _Scan, roles: Roles) -> str:
 def _single(names: list[str], key: str, what: str, tf: TfTree) -> str:
     if len(names) == 1:
         return names[0]
+    flag = "--pose-frame FRAME" if key == "pose_frame" else f"--set {key}=FRAME"
     raise RoleError(
-        f"the tf tree has {len(names)} {what} frames ({', '.join(names) or 'none'}); set {key} "
-        f"in the config. Frames: {', '.join(sorted(tf.frames()))}"
+        f"the tf tree has {len(names)} {what} frames ({', '.join(names) or 'none'}); name one "
+        f"with {flag} ({key} in a config). Frames: {', '.join(sorted(tf.frames()))}"
     )
 
 
@@ -570,8 +577,9 @@ def _cameras(
         depth_cam = color_cam
     if depth_cam is None:
         raise RoleError(
-            f"{path}: no camera_info for the depth topic {roles.depth!r} (nor for colour); set "
-            "intrinsics = [fx, fy, cx, cy] in the config or map one with --topic depth_info=TOPIC"
+            f"{path}: no camera_info for the depth topic {roles.depth!r} (nor for colour); give "
+            "the intrinsics with --set intrinsics=FX,FY,CX,CY (intrinsics = [fx, fy, cx, cy] in "
+            "a config) or map a camera_info topic with --topic depth_info=TOPIC"
         )
     if roles.color and color_cam is None:
         color_cam = depth_cam
@@ -691,14 +699,14 @@ def _no_keyframe_reason(
             return (
                 "no keyframe: no depth image has a colour image within "
                 f"color_depth_tolerance_s={cfg.color_depth_tolerance_s} s of its stamp (the "
-                f"closest colour and depth images are {gap:.3f} s apart); raise "
-                "color_depth_tolerance_s in the config if they were taken together"
+                f"closest colour and depth images are {gap:.3f} s apart); if they were taken "
+                f"together, raise it: --set color_depth_tolerance_s={2 * gap:.3g}"
             )
     if not color.size and roles.color:
         return f"no keyframe: the colour topic {roles.color!r} has no message"
     return (
-        f"no keyframe: no frame has its images within image_tolerance_s={tol} s, or the "
-        "images lie outside the pose stream's time span"
+        f"no keyframe: no frame has its images within image_tolerance_s={tol} s (raise it: "
+        "--image-tolerance SECONDS), or the images lie outside the pose stream's time span"
     )
 
 
@@ -761,7 +769,8 @@ def _fit(img: NDArray[Any], cam: CameraIntrinsics, what: str, topic: str) -> NDA
     if (cam.width, cam.height) not in ((w, h), (0, 0)):
         raise DecodeError(
             f"{what} image on {topic!r} is {w}x{h} but its camera model says "
-            f"{cam.width}x{cam.height}; fix camera_info or the intrinsics in the config"
+            f"{cam.width}x{cam.height}; fix camera_info, or give the image's own with --set "
+            "intrinsics=FX,FY,CX,CY"
         )
     return img
 
@@ -1190,6 +1199,8 @@ def _ingest_recording(
                 write_json_atomic(ds.marker_path(rid), marker)
             return report
         with open_recording(src, threaded_hash=threaded_hash) as rec:
+            if isinstance(rec, TumTrajectoryRecording) and not cfg.tum_camera_poses:
+                rec = TumTrajectoryRecording(Path(src), camera_poses=False)  # body poses
             opened = rec
             details = _process(rec, ds, cfg, rid, report, progress, not topic_fallback)
             digest = rec.sha256()
