@@ -23,6 +23,8 @@ import pytest
 from foxglove_schemas_protobuf.CameraCalibration_pb2 import CameraCalibration
 from foxglove_schemas_protobuf.CompressedImage_pb2 import CompressedImage
 from foxglove_schemas_protobuf.FrameTransform_pb2 import FrameTransform
+from foxglove_schemas_protobuf.FrameTransforms_pb2 import FrameTransforms
+from foxglove_schemas_protobuf.Odometry_pb2 import Odometry
 from foxglove_schemas_protobuf.Pose_pb2 import Pose
 from foxglove_schemas_protobuf.PoseInFrame_pb2 import PoseInFrame
 from foxglove_schemas_protobuf.Quaternion_pb2 import Quaternion
@@ -33,7 +35,7 @@ from mcap.writer import CompressionType, Writer
 from mcap_protobuf.schema import build_file_descriptor_set
 from scipy.spatial.transform import Rotation
 
-from egonav_data import ingest
+from egonav_data import IngestConfig, ingest
 from egonav_data.geometry import matrix
 from egonav_data.recording import open_recording
 from egonav_data.store.layout import Dataset, load_frames, load_keyframes
@@ -267,20 +269,28 @@ def _to_proto(cls: Any, fields: dict[str, Any]) -> Any:
     return cls(**out)
 
 
-def write_foxglove(path: Path, encoding: str, depth_encoding: str, compressed_color: bool) -> Path:
+def write_foxglove(
+    path: Path,
+    encoding: str,
+    depth_encoding: str,
+    compressed_color: bool,
+    pose_as: str = "pose_in_frame",
+) -> Path:
+    """`pose_as`: the body's pose as PoseInFrame on /body/pose, as Odometry on /body/odom, or
+    (JSON only) as FrameTransforms world -> base_link on /tf, the extrinsic then a
+    FrameTransforms on /tf_static."""
     fox = _Fox(path, encoding)
-    fox.add(
-        "/tf",
-        START_NS,
-        FrameTransform,
-        {
-            "timestamp": _stamp(START_NS),
-            "parent_frame_id": "base_link",
-            "child_frame_id": "camera",
-            "translation": _xyz(T_BC_POSITION),
-            "rotation": _xyzw(T_BC_ROTATION.as_quat()),
-        },
-    )
+    extrinsic = {
+        "timestamp": _stamp(START_NS),
+        "parent_frame_id": "base_link",
+        "child_frame_id": "camera",
+        "translation": _xyz(T_BC_POSITION),
+        "rotation": _xyzw(T_BC_ROTATION.as_quat()),
+    }
+    if pose_as == "frame_transforms":
+        fox.add("/tf_static", START_NS, FrameTransforms, {"transforms": [extrinsic]})
+    else:
+        fox.add("/tf", START_NS, FrameTransform, extrinsic)
     for role in ("color", "depth"):
         fox.add(
             f"/camera/{role}/calibration",
@@ -308,16 +318,26 @@ def write_foxglove(path: Path, encoding: str, depth_encoding: str, compressed_co
     for i in range(round(SECONDS * POSE_HZ) + 1):
         t = START_NS + i * pose_step
         q = Rotation.from_euler("z", yaw_at(t)).as_quat()
-        fox.add(
-            "/body/pose",
-            t,
-            PoseInFrame,
-            {
+        pose = {"position": _xyz(position_at(t)), "orientation": _xyzw(q)}
+        if pose_as == "odometry":
+            odom = {"timestamp": _stamp(t), "frame_id": "world", "body_frame_id": "base_link"}
+            fox.add("/body/odom", t, Odometry, {**odom, "pose": pose})
+        elif pose_as == "frame_transforms":
+            edge = {
                 "timestamp": _stamp(t),
-                "frame_id": "world",
-                "pose": {"position": _xyz(position_at(t)), "orientation": _xyzw(q)},
-            },
-        )
+                "parent_frame_id": "world",
+                "child_frame_id": "base_link",
+                "translation": pose["position"],
+                "rotation": pose["orientation"],
+            }
+            fox.add("/tf", t, FrameTransforms, {"transforms": [edge]})
+        else:
+            fox.add(
+                "/body/pose",
+                t,
+                PoseInFrame,
+                {"timestamp": _stamp(t), "frame_id": "world", "pose": pose},
+            )
         if i % image_every:
             continue
         if compressed_color:
@@ -367,12 +387,17 @@ VARIANTS = [
 ]
 
 
-@pytest.mark.parametrize(("encoding", "depth_encoding", "compressed_color"), VARIANTS)
+@pytest.mark.parametrize(
+    ("encoding", "depth_encoding", "compressed_color", "pose_as"),
+    [(*v, "pose_in_frame") for v in VARIANTS]
+    + [("protobuf", "16UC1", False, "odometry"), ("json", "32FC1", True, "frame_transforms")],
+)
 def test_foxglove_recording_ingests_as_written(
-    tmp_path: Path, encoding: str, depth_encoding: str, compressed_color: bool
+    tmp_path: Path, encoding: str, depth_encoding: str, compressed_color: bool, pose_as: str
 ) -> None:
-    src = write_foxglove(tmp_path / "fox.mcap", encoding, depth_encoding, compressed_color)
-    report = ingest([src], tmp_path / "ds")
+    src = write_foxglove(tmp_path / "fox.mcap", encoding, depth_encoding, compressed_color, pose_as)
+    cfg = IngestConfig(pose_frame="base_link") if pose_as == "frame_transforms" else None
+    report = ingest([src], tmp_path / "ds", cfg)
     (r,) = report.recordings
     assert r.status == "done", r.reason
     assert r.dropped.total() == 0

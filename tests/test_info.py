@@ -401,6 +401,35 @@ def test_plot_of_a_pose_only_dataset(pose_only_dataset: Path, tmp_path: Path) ->
     assert [p.name for p in out.parent.iterdir()] == ["trajectories.png"]  # no temporaries
 
 
+def test_plot_draws_each_recordings_path_from_above(
+    pose_only_dataset: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """The lines drawn are the frames' x and y (m, not x and z, nor against the frame
+    index), one a recording, broken where a segment ends (the `gap` walk has two)."""
+    import matplotlib.figure
+
+    drawn: list[matplotlib.figure.Figure] = []
+    save = matplotlib.figure.Figure.savefig
+
+    def keep(self: matplotlib.figure.Figure, *args: object, **kwargs: object) -> None:
+        drawn.append(self)
+        save(self, *args, **kwargs)
+
+    monkeypatch.setattr(matplotlib.figure.Figure, "savefig", keep)
+    plot_trajectories(pose_only_dataset, tmp_path / "t.png")
+    (fig,) = drawn
+    lines = {ln.get_label(): ln for ln in fig.axes[0].get_lines()}
+    reader = DatasetReader(pose_only_dataset)
+    for rid in ("line", "gap"):
+        f = reader.frames(rid)
+        x, y = (np.asarray(v, float) for v in lines[rid].get_data())
+        breaks = np.isnan(x)
+        assert breaks.sum() == len(np.unique(f["segment_id"])) - 1
+        np.testing.assert_allclose(x[~breaks], f["position_m"][:, 0])
+        np.testing.assert_allclose(y[~breaks], f["position_m"][:, 1])
+    assert np.ptp(reader.frames("gap")["position_m"][:, 1]) > 0.5  # a path that uses y
+
+
 def test_plot_refuses_an_unknown_format_and_an_empty_dataset(
     pose_only_dataset: Path, tmp_path: Path
 ) -> None:

@@ -369,3 +369,43 @@ def test_image_tolerance_decides_which_frame_takes_the_images(
     assert k["frame_index"].tolist() == want
     gap = np.abs(k["image_t_ns"] - f["t_ns"][k["frame_index"]])
     assert np.all(gap <= round(cfg.image_tolerance_s * 1e9))
+
+
+# --------------------------------------------------------------------------- grid, reorder
+def test_fps_sets_the_grid(tmp_path: Path) -> None:
+    src = _walk(tmp_path / "walk.mcap")
+    rec = _done(src, tmp_path / "ds", IngestConfig(fps=10.0))
+    f = load_frames(tmp_path / "ds")
+    assert rec.frames == len(f["t_ns"]) == 31  # 3 s at 10 Hz, both ends
+    assert np.all(np.diff(f["t_ns"]) == 100_000_000)
+    np.testing.assert_allclose(f["position_m"][:, 0], (f["t_ns"] - T0) / 1e9, atol=1e-9)
+
+
+def _late_poses(path: Path) -> Path:
+    """Odometry at 100 Hz for 4 s (1 m/s along x), header stamps the true times; the 10
+    messages of 2.20-2.29 s held by the transport and logged together at 2.60 s, 0.31-0.40 s
+    behind the newest stamp by then."""
+    with RecordingWriter(path, "mcap") as w:
+        m = w.msgs
+        for i in range(401):
+            t = T0 + i * 10_000_000
+            odom = m.odometry(t, "odom", "base_link", np.array([i / 100, 0.0, 1.2]), IDENT,
+                              np.zeros(3), np.zeros(3))  # fmt: skip
+            log = T0 + 2_600_000_000 + i if 220 <= i < 230 else t
+            w.add("/odom", "nav_msgs/msg/Odometry", log, odom)
+    return path
+
+
+def test_reorder_window_puts_late_poses_back_or_counts_them(tmp_path: Path) -> None:
+    """Within the default 0.5 s window the late poses go back in their place (no drop, the
+    frames on the line); with a 0.3 s window all ten (0.31-0.40 s behind) are dropped and
+    counted, with 0.35 s the five more than 0.35 s behind."""
+    src = _late_poses(tmp_path / "late.mcap")
+    kept = _done(src, tmp_path / "kept", IngestConfig(pose_only=True))
+    assert kept.dropped.out_of_order == 0 and kept.dropped.total() == 0
+    f = load_frames(tmp_path / "kept")
+    np.testing.assert_allclose(f["position_m"][:, 0], (f["t_ns"] - T0) / 1e9, atol=1e-9)
+    dropped = _done(src, tmp_path / "dropped", IngestConfig(pose_only=True, reorder_window_s=0.3))
+    assert dropped.dropped.out_of_order == 10
+    tight = _done(src, tmp_path / "tight", IngestConfig(pose_only=True, reorder_window_s=0.35))
+    assert tight.dropped.out_of_order == 5  # 0.36-0.40 s behind: 2.20-2.24 s
