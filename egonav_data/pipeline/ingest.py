@@ -313,12 +313,12 @@ def _level_by_floor(
     cfg: IngestConfig,
     cams: _Cameras | None,
     stamps: dict[str, list[ImageStamp]],
-    roles: Roles,
     tracks: list[PoseTrack],
     path: str,
 ) -> tuple[list[PoseTrack], dict[str, Any]]:
     """world_up floor: the tracks turned by the least rotation that takes up, as the floor
-    in FLOOR_SAMPLES depth images spread over the recording shows it (`floor_normal`,
+    in FLOOR_SAMPLES depth images spread over the recording (paired with colour or not)
+    shows it (`floor_normal`,
     `up_from_floors`), to +Z; and what was found, for the recording's json."""
     if cams is None:
         why = "it is ingested pose only" if cfg.pose_only else "it has no depth topic"
@@ -326,7 +326,7 @@ def _level_by_floor(
             f"{path}: world_up {FLOOR_UP} levels the world by the floor in the depth images, "
             f"and {why}; give the source's up axis instead (--world-up +z, -y, ...)"
         )
-    depth_imgs, _, _ = _pair_images(stamps, roles, cfg)
+    depth_imgs = stamps.get("depth", [])  # every depth image: the floor needs no colour
     picks = np.unique(np.linspace(0, len(depth_imgs) - 1, FLOOR_SAMPLES).round().astype(int))
     wanted = (
         {depth_imgs[int(i)].locator: depth_imgs[int(i)].t_ns for i in picks}
@@ -972,7 +972,7 @@ def _process(
         cams = _cameras(scan, roles, cfg, rec, body, path)
     levelling = None
     if cfg.world_up == FLOOR_UP:
-        tracks, levelling = _level_by_floor(rec, cfg, cams, stamps, roles, tracks, path)
+        tracks, levelling = _level_by_floor(rec, cfg, cams, stamps, tracks, path)
     grid, track_id = _grid(tracks, cfg, rec)
     too_slow = _count_unframed(tracks, roles, cfg, rec, drops)
     if len(grid) == 0:
