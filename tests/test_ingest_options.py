@@ -409,3 +409,39 @@ def test_reorder_window_puts_late_poses_back_or_counts_them(tmp_path: Path) -> N
     assert dropped.dropped.out_of_order == 10
     tight = _done(src, tmp_path / "tight", IngestConfig(pose_only=True, reorder_window_s=0.35))
     assert tight.dropped.out_of_order == 5  # 0.36-0.40 s behind: 2.20-2.24 s
+
+
+def test_late_poses_among_on_time_ones_cost_only_themselves(tmp_path: Path) -> None:
+    """The 30 messages of 2.0-2.3 s logged 0.35 s late, each among the on-time ones, with a
+    0.2 s window: those 30 are dropped, no more. The late ones pull the ten neighbours'
+    median back, so the on-time ones look ahead of it; their own log times say they are
+    not (before that second test, 14 on-time poses went with them)."""
+    path = tmp_path / "interleaved.mcap"
+    with RecordingWriter(path, "mcap") as w:
+        m = w.msgs
+        for i in range(401):
+            t = T0 + i * 10_000_000
+            odom = m.odometry(t, "odom", "base_link", np.array([i / 100, 0.0, 1.2]), IDENT,
+                              np.zeros(3), np.zeros(3))  # fmt: skip
+            late = 350_000_000 if 200 <= i < 230 else 0
+            w.add("/odom", "nav_msgs/msg/Odometry", t + late, odom)
+    rec = _done(path, tmp_path / "ds", IngestConfig(pose_only=True, reorder_window_s=0.2))
+    assert rec.dropped.out_of_order == 30 and rec.dropped.total() == 30
+    f = load_frames(tmp_path / "ds")
+    np.testing.assert_allclose(f["position_m"][:, 0], (f["t_ns"] - T0) / 1e9, atol=1e-9)
+
+
+def test_a_header_from_the_future_is_dropped_where_log_times_say_so(tmp_path: Path) -> None:
+    """One odometry header an hour ahead of the others and of its own log time: dropped and
+    counted, the rest kept."""
+    path = tmp_path / "future.mcap"
+    with RecordingWriter(path, "mcap") as w:
+        m = w.msgs
+        for i in range(301):
+            t = T0 + i * 10_000_000
+            stamp = t + (3600 * 10**9 if i == 150 else 0)
+            odom = m.odometry(stamp, "odom", "base_link", np.array([i / 100, 0.0, 1.2]), IDENT,
+                              np.zeros(3), np.zeros(3))  # fmt: skip
+            w.add("/odom", "nav_msgs/msg/Odometry", t, odom)
+    rec = _done(path, tmp_path / "ds", IngestConfig(pose_only=True))
+    assert rec.dropped.out_of_order == 1 and rec.frames == 61

@@ -106,15 +106,18 @@ KEYFRAME_BATCH = 8
 
 # --------------------------------------------------------------------------- pass 1
 class _PoseColumns:
-    """Pose samples as flat typed arrays: 64 bytes a sample, an hour at 200 Hz in 46 MB."""
+    """Pose samples as flat typed arrays, with their log times: 72 bytes a sample, an hour at
+    200 Hz in 52 MB."""
 
     def __init__(self) -> None:
         self.t = array("q")
+        self.log = array("q")
         self.values = array("d")
         self.child_frame_id = ""
 
-    def add(self, p: PoseSample) -> None:
+    def add(self, p: PoseSample, log_ns: int) -> None:
         self.t.append(p.t_ns)
+        self.log.append(log_ns)
         self.values.extend(p.position_m)
         self.values.extend(p.orientation_xyzw)
         if not self.child_frame_id and p.child_frame_id:
@@ -123,6 +126,9 @@ class _PoseColumns:
     def arrays(self) -> tuple[NDArray[np.int64], NDArray[np.float64], NDArray[np.float64]]:
         v = np.frombuffer(self.values, dtype=np.float64).reshape(-1, 7)
         return np.frombuffer(self.t, dtype=np.int64).copy(), v[:, :3].copy(), v[:, 3:].copy()
+
+    def log_times(self) -> NDArray[np.int64]:
+        return np.frombuffer(self.log, dtype=np.int64).copy()
 
 
 @dataclass
@@ -178,7 +184,7 @@ def _scan(
                 t = message_time(msg, hdr.t_ns, cfg.time_source)
                 s.stamps[role].append(ImageStamp(t, msg.locator))
             elif topic in pose_topics:
-                s.poses[topic].add(decode_pose(de, msg, cfg.time_source))
+                s.poses[topic].add(decode_pose(de, msg, cfg.time_source), msg.log_time_ns)
             elif (
                 topic == roles.tf
                 or topic == roles.tf_static
@@ -234,6 +240,7 @@ def _tracks(
     path = str(rec.path)
     window = round(cfg.reorder_window_s * 1e9)
     raw: list[tuple[NDArray[np.int64], NDArray[np.float64], NDArray[np.float64]]] = []
+    logs: list[NDArray[np.int64] | None] = []  # each track's log times, where it has them
     body = cfg.pose_frame
     if cfg.static_pose:
         t_all = [st.t_ns for lst in s.stamps.values() for st in lst]
@@ -241,6 +248,7 @@ def _tracks(
             raise RoleError(f"{path}: --static-pose needs images to set the time span; none found")
         t = np.arange(min(t_all), max(t_all) + cfg.grid_step_ns, cfg.grid_step_ns, dtype=np.int64)
         raw.append((t, np.zeros((t.size, 3)), np.tile([0.0, 0.0, 0.0, 1.0], (t.size, 1))))
+        logs.append(None)
         unused = _unused_poses(s, roles)
         if unused:
             rec.warn(
@@ -254,12 +262,17 @@ def _tracks(
         for note in s.tf.warnings:
             rec.warn(note)
         raw.append((tr.t_ns, tr.position_m, tr.orientation_xyzw))
+        logs.append(None)
     else:
         for topic in roles.pose_tracks:
             cols = s.poses.get(topic, _PoseColumns())
             body = body or cols.child_frame_id
             raw.append(cols.arrays())
-    cleaned = [clean_track(t, pos, quat, window, drops) for t, pos, quat in raw]
+            logs.append(cols.log_times())
+    cleaned = [
+        clean_track(t, pos, quat, window, drops, log)
+        for (t, pos, quat), log in zip(raw, logs, strict=True)
+    ]
     if sum(len(t) for t in cleaned) == 0:
         raise RecordingError(
             f"{path}: the pose topic(s) {', '.join(roles.pose_tracks)} hold no valid pose "

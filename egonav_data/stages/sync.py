@@ -13,6 +13,10 @@ from scipy.spatial.transform import Rotation, Slerp
 
 from ..types import DropCounts, PoseTrack
 
+FUTURE_SPAN = 201
+"""Samples around each (about 1 s at 200 Hz) whose median lead of stamp over log time is
+the present's (`clean_track`)."""
+
 
 def clean_track(
     t_ns: NDArray[np.int64],
@@ -20,17 +24,24 @@ def clean_track(
     orientation_xyzw: NDArray[np.float64],
     reorder_window_ns: int,
     drops: DropCounts,
+    log_ns: NDArray[np.int64] | None = None,
 ) -> PoseTrack:
     """Pose samples in the order the reader gives them (log-time order: readers put messages
     stored out of order back in time order) to a clean track, ordered by `t_ns`, which is
     the header stamp by default and may still run backwards where the log time does not.
 
-    Drops (and counts in `drops`): non-finite or zero quaternions; a sample more than
-    `reorder_window_ns` ahead of the median of its ten neighbours (a stamp from the future,
-    up to five in a row); samples that
-    arrive more than `reorder_window_ns` behind the newest one seen (time running backwards);
-    repeated stamps (the first is kept). Samples within the window are put back in order.
-    """
+    Drops (and counts in `drops`): non-finite or zero quaternions; a stamp from the future;
+    samples that arrive more than `reorder_window_ns` behind the newest one seen (time
+    running backwards); repeated stamps (the first is kept). Samples within the window are
+    put back in order.
+
+    A stamp from the future: more than `reorder_window_ns` ahead of the median of its ten
+    neighbours (up to five in a row), and, where the samples' log times `log_ns` (N,) are
+    given, also more than the window ahead of its own log time against the median lead of
+    stamp over log time among the FUTURE_SPAN samples around it. The second test keeps the
+    on-time samples among late ones (a transport that held some, interleaved with the rest:
+    the late ones pull the neighbours' median back, but they lag their own log times); tf
+    chains and folder formats have the first test alone."""
     t = np.asarray(t_ns, dtype=np.int64)
     pos = np.asarray(position_m, dtype=np.float64).reshape(-1, 3)
     quat = np.asarray(orientation_xyzw, dtype=np.float64).reshape(-1, 4)
@@ -47,8 +58,11 @@ def clean_track(
         # a lone stamp far in the future (its successor is far behind it) is an outlier, not
         # the new present: were it taken as the newest, everything after it would be dropped
         rel = (t - t.min()).astype(np.float64)
-        typical = median_filter(rel, size=11, mode="nearest")
-        ahead = rel > typical + reorder_window_ns
+        ahead = rel > median_filter(rel, size=11, mode="nearest") + reorder_window_ns
+        if log_ns is not None and ahead.any():  # and ahead of its own log time too
+            lead = (t - np.asarray(log_ns, dtype=np.int64)[valid]).astype(np.float64)
+            typical = median_filter(lead, size=min(FUTURE_SPAN, lead.size), mode="nearest")
+            ahead &= lead > typical + reorder_window_ns
         drops.out_of_order += int(ahead.sum())
         t, pos, quat, norm = t[~ahead], pos[~ahead], quat[~ahead], norm[~ahead]
     if t.size:
