@@ -287,15 +287,30 @@ def read_log(path: str | Path) -> list[dict[str, float]]:
 
 # --------------------------------------------------------------------------- one stage
 class _VaeLoss(nn.Module):
-    """The VAE's loss as a module's forward, so that DDP sees the forward it averages."""
+    """The VAE's loss as a module's forward, so that DDP sees the forward it averages: this
+    rank's slice of the whole batch's draws, and the MMD over every rank's latents (so that
+    N ranks give the one-process gradient of the same batch, as `_ModelLoss`)."""
 
-    def __init__(self, vae: PanoramaVAE) -> None:
+    def __init__(self, vae: PanoramaVAE, ranks: _Ranks | None = None) -> None:
         super().__init__()
         self.vae = vae
+        self.ranks = ranks or _Ranks()
 
-    def forward(self, panoramas: Tensor) -> Tensor:
-        """panoramas: (B, 5, 180, 360) uint8 -> the loss ()."""
-        return self.vae.loss(panoramas).total
+    def forward(
+        self, panoramas: Tensor, noise: Tensor | None = None, prior: Tensor | None = None
+    ) -> Tensor:
+        """panoramas: (b, 5, 180, 360) uint8, this rank's; noise (b, L), its part of the
+        batch's reparameterisation draws; prior (B, L), the whole batch's -> the loss ()."""
+        gather = _gather_over_ranks if self.ranks.world > 1 else None
+        return self.vae.loss(panoramas, noise, prior, gather).total
+
+
+def _gather_over_ranks(z: Tensor) -> Tensor:
+    """Every rank's z, concatenated (an MMD does not depend on the order), with the gradient
+    of this rank's own part (torch.distributed.nn's all_gather)."""
+    from torch.distributed.nn.functional import all_gather
+
+    return torch.cat(list(all_gather(z)), dim=0)
 
 
 class _ModelLoss(nn.Module):
@@ -573,7 +588,11 @@ def _train_vae(
     val_panos = _vae_val_panoramas(val_w)
 
     def batch_loss(m: nn.Module, step: int, gen: torch.Generator) -> Tensor:
-        return m(torch.from_numpy(batches.get(step)).to(device))
+        # the whole batch's draws from the step's generator, this rank's part of the noise
+        shape = (cfg.vae.batch_size, cfg.latent_dim)
+        noise = torch.randn(shape, generator=gen)[ranks.rank :: ranks.world].to(device)
+        prior = torch.randn(shape, generator=gen).to(device)
+        return m(torch.from_numpy(batches.get(step)).to(device), noise, prior)
 
     @torch.no_grad()
     def val_loss(m: nn.Module) -> float:
@@ -602,7 +621,7 @@ def _train_vae(
         "vae",
         folder,
         vae,
-        _VaeLoss(vae),
+        _VaeLoss(vae, ranks),
         cfg.vae.lr,
         0.0,
         0,

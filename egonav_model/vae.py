@@ -23,6 +23,7 @@ finite; the weights come from `VAEConfig`.
 from __future__ import annotations
 
 import typing
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import torch
@@ -290,8 +291,21 @@ class PanoramaVAE(nn.Module):
     def _sample(mu: Tensor, logvar: Tensor) -> Tensor:
         return mu + torch.randn_like(mu) * (0.5 * logvar).exp()
 
-    def loss(self, panorama: Tensor) -> VAELoss:
+    def loss(
+        self,
+        panorama: Tensor,
+        noise: Tensor | None = None,
+        prior: Tensor | None = None,
+        gather: Callable[[Tensor], Tensor] | None = None,
+    ) -> VAELoss:
         """InfoVAE loss of a batch (B >= 2) of (B, 5, 180, 360) uint8 panoramas.
+
+        `noise` (B, L): the reparameterisation's standard normal draws (None: drawn here);
+        `prior` (M, L): the prior's samples for the MMD (None: drawn here, as many as z);
+        `gather`: takes this process's z (B, L) to the whole batch's (all ranks', with the
+        gradient of each rank's own part), so that under DDP the MMD is the whole batch's,
+        as in one process (the other terms are means over the batch, which DDP's average
+        of the ranks' gradients makes the whole batch's).
 
         With patches the reconstruction terms are taken in patch order, the head's output
         against the input's own channels: the same means over the same pixels, with nothing at
@@ -299,7 +313,10 @@ class PanoramaVAE(nn.Module):
         vc = self.config.vae
         x, pixels = self._input(panorama)
         mu, logvar = self._posterior(x, panorama.shape[0])
-        z = self._sample(mu, logvar)
+        if noise is None:
+            z = self._sample(mu, logvar)
+        else:
+            z = mu + noise.to(mu.dtype) * (0.5 * logvar).exp()
         out = self._decode(z)
         if pixels is not None:  # channel planes (1, C, M), M = every pixel in patch order
             out, x = out.view(1, self.channels, -1), x.view(1, self.channels, -1)
@@ -314,8 +331,10 @@ class PanoramaVAE(nn.Module):
             ce = nn.functional.cross_entropy(logits[0], classes.long().clamp(max=_EMPTY_CLASS))
         else:
             ce = torch.zeros((), device=out.device)
-        prior = torch.randn_like(z)
-        m = mmd(z, prior, vc.mmd_kernel)
+        z_all = z if gather is None else gather(z)
+        if prior is None:
+            prior = torch.randn_like(z_all)
+        m = mmd(z_all, prior.to(z_all.dtype), vc.mmd_kernel)
         kl = 0.5 * (mu.square() + logvar.exp() - 1.0 - logvar).mean()
         total = vc.l1_weight * l1 + vc.ce_weight * ce + vc.mmd_weight * m + vc.kl_weight * kl
         values = torch.stack([l1, ce, m, kl]).detach().tolist()

@@ -16,11 +16,14 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 import pytest
+import torch
 from click.testing import CliRunner
 from egonav_cli.train import main as train_main
 
-from egonav_model.checkpoint import load_checkpoint
+from egonav_data import DatasetReader
+from egonav_model.checkpoint import load_checkpoint, load_into
 from egonav_model.train import read_log
+from egonav_model.vae import PanoramaVAE
 
 from .conftest import SHORT_TOML, copy_dataset
 
@@ -222,25 +225,49 @@ def test_bad_input_is_one_line_and_writes_nothing(
 
 
 @pytest.mark.slow
+@pytest.mark.parametrize(("model", "port"), [("traj_only", 29533), ("diffusion", 29534)])
 def test_ddp_on_two_cpu_processes_matches_one(
-    split_dataset: Path, short_toml: Path, tmp_path: Path
+    split_dataset: Path, short_toml: Path, tmp_path: Path, model: str, port: int
 ) -> None:
     """torchrun with 2 gloo ranks, each half of every batch: the averaged gradient is the
-    whole batch's, so the loss curve matches the one-process run's."""
+    whole batch's, so the loss curve matches the one-process run's. The full model trains
+    its VAE first: its MMD is taken over both ranks' latents (gathered) and its draws are
+    the whole batch's, sliced, so that stage matches too (per-rank MMDs of half batches and
+    each rank's own draws would give another curve), and with it the latents the diffusion
+    model learns from."""
     steps = 6
     env = os.environ | {"OMP_NUM_THREADS": "1"}
     one, two = tmp_path / "one", tmp_path / "two"
-    subprocess.run(_cmd(split_dataset, one, short_toml, steps), check=True, env=env)
+    cmd = [*_cmd(split_dataset, one, short_toml, steps), "--vae-steps", str(steps)]
+    cmd[cmd.index("traj_only")] = model
+    subprocess.run(cmd, check=True, env=env)
     torchrun = [sys.executable, "-m", "torch.distributed.run", "--nproc_per_node", "2",
-                "--master_port", "29533", "-m", "egonav_cli.train"]  # fmt: skip
-    subprocess.run(torchrun + _cmd(split_dataset, two, short_toml, steps)[3:], check=True, env=env)
-    a, b = read_log(one / "model" / "log.csv"), read_log(two / "model" / "log.csv")
-    assert [r["step"] for r in b] == list(range(1, steps + 1))
-    np.testing.assert_allclose([r["loss"] for r in b], [r["loss"] for r in a], rtol=1e-4)
+                "--master_port", str(port), "-m", "egonav_cli.train"]  # fmt: skip
+    cmd2 = [*cmd[3:]]
+    cmd2[cmd2.index("-o") + 1] = str(two)
+    subprocess.run(torchrun + cmd2, check=True, env=env)
+    stages = ("vae", "model") if model == "diffusion" else ("model",)
+    for stage in stages:
+        a, b = read_log(one / stage / "log.csv"), read_log(two / stage / "log.csv")
+        assert [r["step"] for r in b] == list(range(1, steps + 1))
+        np.testing.assert_allclose([r["loss"] for r in b], [r["loss"] for r in a], rtol=1e-4)
     ck1 = load_checkpoint(one / "model" / "last.safetensors")
     ck2 = load_checkpoint(two / "model" / "last.safetensors")
+    # the full model learns from the VAE's latents, which carry the VAE's rounding (below)
+    tol = 1e-3 if model == "diffusion" else 1e-4
     for k in ck1.model:
-        np.testing.assert_allclose(ck2.model[k].numpy(), ck1.model[k].numpy(), atol=1e-4)
+        np.testing.assert_allclose(ck2.model[k].numpy(), ck1.model[k].numpy(), atol=tol)
+    if model == "diffusion":  # the two VAEs as functions: the same latents
+        # (not weight by weight: a conv bias just before a GroupNorm has a gradient of
+        # rounding noise, which Adam turns into full steps, differently in each run)
+        panos = torch.from_numpy(DatasetReader(split_dataset).panoramas("train", [0, 40, 80]))
+        encoded = []
+        for run in (one, two):
+            vae = PanoramaVAE(load_checkpoint(run / "vae" / "last.safetensors").config)
+            load_into(vae, load_checkpoint(run / "vae" / "last.safetensors").model, "vae")
+            with torch.no_grad():
+                encoded.append(vae.eval().encode(panos).numpy())
+        np.testing.assert_allclose(encoded[1], encoded[0], atol=1e-3)
 
 
 def test_vae_batches_from_memory_are_those_decoded_from_the_dataset(built_dataset: Path) -> None:
