@@ -448,7 +448,8 @@ class TrainConfig:
     val_every: int = 1000
     checkpoint_every: int = 1000
     mixed_precision: bool = True
-    """bf16 autocast on CUDA; ignored on the CPU."""
+    """bf16 autocast on CUDA (the diffusion model and the VAE; the loss terms in float32);
+    ignored on the CPU."""
     num_workers: int = 2
     """VAE batches decoded ahead, each on its own thread, when the training panoramas are
     not held in memory (see `TrainRequest.panorama_cache_mb`); 0 decodes in the loop. The

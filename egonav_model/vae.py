@@ -30,6 +30,7 @@ import torch
 from torch import Tensor, nn
 
 from .config import NUM_CLASSES, PANORAMA_SHAPE, ModelConfig
+from .diffusion import autocast
 from .errors import ShapeError
 from .unet1d import activation
 
@@ -312,12 +313,15 @@ class PanoramaVAE(nn.Module):
         full resolution put into image order (or its gradient back)."""
         vc = self.config.vae
         x, pixels = self._input(panorama)
-        mu, logvar = self._posterior(x, panorama.shape[0])
-        if noise is None:
-            z = self._sample(mu, logvar)
-        else:
-            z = mu + noise.to(mu.dtype) * (0.5 * logvar).exp()
-        out = self._decode(z)
+        # the networks in bf16 on CUDA (train.mixed_precision), the loss terms in float32
+        with autocast(panorama.device, self.config.train.mixed_precision):
+            mu, logvar = self._posterior(x, panorama.shape[0])
+            if noise is None:
+                z = self._sample(mu, logvar)
+            else:
+                z = mu + noise.to(mu.dtype) * (0.5 * logvar).exp()
+            out = self._decode(z)
+        mu, logvar, z, out = mu.float(), logvar.float(), z.float(), out.float()
         if pixels is not None:  # channel planes (1, C, M), M = every pixel in patch order
             out, x = out.view(1, self.channels, -1), x.view(1, self.channels, -1)
             classes = pixels[4].view(1, -1)

@@ -292,3 +292,36 @@ def test_the_smoothing_band_sets_the_components_and_the_noise_model_has_none() -
     model = TrajectoryDiffusion(model_config("traj_only", named_config("tiny").override(
         {"diffusion": {"prediction_type": "epsilon"}})))  # fmt: skip
     assert model.unet.projection is None and model.unet.input_skip is None
+
+
+def test_the_loss_and_sampling_under_bf16_autocast(monkeypatch: pytest.MonkeyPatch) -> None:
+    """The mixed-precision path (CUDA's bf16 autocast, emulated by the CPU's): the UNet runs
+    in bf16, the loss comes out float32 within a few per cent of the float32 one with finite
+    gradients, and a sampler's output is float32 and finite."""
+    import egonav_model.diffusion as diffusion_module
+
+    cfg = named_config("tiny")
+    model = TrajectoryDiffusion(cfg)
+    torch.nn.init.normal_(model.unet.out.weight, std=0.1)
+    x, past, latent = inputs(cfg)
+    gen = torch.Generator().manual_seed(3)
+    draws = model.draw(3, gen, torch.device("cpu"))
+    full = model.loss(x, past, latent, draws=draws)
+    seen: list[torch.dtype] = []
+    hook = model.unet.out.register_forward_hook(lambda m, i, o: seen.append(o.dtype))
+    monkeypatch.setattr(
+        diffusion_module,
+        "autocast",
+        lambda device, enabled=True: torch.autocast("cpu", torch.bfloat16),
+    )
+    half = model.loss(x, past, latent, draws=draws)
+    assert seen == [torch.bfloat16]
+    assert half.dtype == torch.float32 and torch.isfinite(half)
+    a, b = float(half.detach()), float(full.detach())
+    assert abs(a - b) < 0.05 * abs(b)
+    half.backward()
+    assert all(bool(torch.isfinite(p.grad).all()) for p in model.parameters() if p.grad is not None)
+    hook.remove()
+    with torch.no_grad():
+        out = model.eval().sample(past, latent, n_samples=2, sampler="ddim", steps=3)
+    assert out.dtype == torch.float32 and bool(torch.isfinite(out).all())

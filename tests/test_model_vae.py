@@ -197,3 +197,31 @@ def test_the_patch_products_are_the_convolutions_they_replace() -> None:
     torch.testing.assert_close(rgbd, torch.sigmoid(image[:, :4]), rtol=1e-4, atol=1e-5)
     assert logits is not None
     torch.testing.assert_close(logits, image[:, 4:], rtol=1e-4, atol=1e-5)
+
+
+def test_the_loss_under_bf16_autocast(monkeypatch: pytest.MonkeyPatch) -> None:
+    """The mixed-precision path (CUDA's bf16 autocast, emulated here by the CPU's): the
+    convolutions run in bf16, the loss comes out float32, finite and within a few per cent
+    of the float32 loss, and the gradients are finite (a dtype clash between the bf16
+    networks and the float32 draws would raise here)."""
+    import egonav_model.vae as vae_module
+
+    torch.manual_seed(0)
+    vae = PanoramaVAE(named_config("tiny")).train()
+    x = scenes(4)
+    noise, prior = torch.randn(4, 64), torch.randn(4, 64)
+    full = vae.loss(x, noise, prior)
+    seen: list[torch.dtype] = []
+    hook = vae.encoder[0].conv.register_forward_hook(lambda m, i, o: seen.append(o.dtype))
+    monkeypatch.setattr(
+        vae_module, "autocast", lambda device, enabled=True: torch.autocast("cpu", torch.bfloat16)
+    )
+    half = vae.loss(x, noise, prior)
+    hook.remove()
+    assert seen == [torch.bfloat16]
+    assert half.total.dtype == torch.float32 and torch.isfinite(half.total)
+    a, b = float(half.total.detach()), float(full.total.detach())
+    assert abs(a - b) < 0.05 * abs(b)
+    half.total.backward()
+    grads = [p.grad for p in vae.parameters() if p.grad is not None]
+    assert grads and all(bool(torch.isfinite(g).all()) for g in grads)
