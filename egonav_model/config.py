@@ -61,6 +61,8 @@ NUM_CLASSES = 8
 BETA_SCHEDULES = ("linear", "scaled_linear", "squaredcos_cap_v2")
 PREDICTION_TYPES = ("epsilon", "sample")
 LOSS_BALANCES = ("channels", "groups")
+STATE_TARGETS = ("states", "cv_offset")
+OFFSET_NORMS = ("channel", "step")
 MMD_KERNELS = ("imq", "rbf")
 CONDITIONING = ("add", "film")
 ACTIVATIONS = ("mish", "silu")
@@ -318,6 +320,23 @@ class DiffusionConfig:
     5 s futures to 1.6 cm on average (the 2 Hz gait bob is what goes) and, on the `cpu`
     model, cut the samples' jitter four-fold against 2.4 Hz at the same error
     (docs/training.md). 1.2 in the `tiny` and `cpu` configs."""
+    state_target: str = "cv_offset"
+    """What is denoised of the future states: `states` (the future in E(t) itself, as the
+    paper; the `paper` and `ethucy` configs) or `cv_offset` (its offset from constant
+    velocity: each future position less the current one plus i steps of the past's mean
+    velocity over its last `cv_velocity_s`; the orientation channels as they are; the `tiny`
+    and `cpu` configs). The predictor adds constant velocity back, so samples are in E(t)
+    either way. On the full bench's data at 2,500 steps, with `offset_norm = step`, best of
+    15 went from 0.591 to 0.360 m and the branch taken at forks from 73% to 82%
+    (docs/training.md)."""
+    offset_norm: str = "step"
+    """`cv_offset` only: how the offsets are normalised: `channel` (one offset and scale a
+    channel over every step, as the states) or `step` (one a channel and future step, so
+    that the first steps' centimetres fill the denoiser's range as the last steps' metres
+    do, and a sample cannot surge off at its start)."""
+    cv_velocity_s: float = 0.5
+    """`cv_offset` only: the span of the last past steps whose mean velocity is continued
+    (0.5 s is a stride pair at a walk, so the gait's sway averages out)."""
     clip_sample: bool = True
     """Clamp the predicted clean sample to [-clip_sample_range, clip_sample_range] at each
     step, as Diffusion Policy: it keeps an imperfect eps model from running away at the noisy
@@ -349,6 +368,9 @@ class DiffusionConfig:
         _one_of(self, p, "beta_schedule", BETA_SCHEDULES)
         _one_of(self, p, "prediction_type", PREDICTION_TYPES)
         _one_of(self, p, "loss_balance", LOSS_BALANCES)
+        _one_of(self, p, "state_target", STATE_TARGETS)
+        _one_of(self, p, "offset_norm", OFFSET_NORMS)
+        _positive(self, p, "cv_velocity_s")
         if not 0.0 < self.state_weight < 1.0:
             _fail(p + "state_weight", self.state_weight, "between 0 and 1 (exclusive)")
         _positive(self, p, "skip_data_std")
@@ -554,6 +576,12 @@ class ModelConfig:
                 f"so it needs a multiple of {factor}); use unet.widths with at most {best} "
                 f"entries, or future_steps = {up}"
             )
+        offsets = self.family == "diffusion" and self.diffusion.state_target == "cv_offset"
+        if offsets and self.past_steps < 2:
+            raise ConfigError(
+                f"diffusion.state_target = cv_offset needs past_steps >= 2 (a velocity), got "
+                f"past_steps={self.past_steps}; use a longer past or state_target = states"
+            )
         if self.predict_latents and not self.use_panorama:
             raise ConfigError(
                 "predict_latents = true needs use_panorama = true (future latents come from the "
@@ -607,6 +635,13 @@ class ModelConfig:
         return 4 + (NUM_CLASSES if self.use_semantics else 0)
 
     @property
+    def cv_velocity_steps(self) -> int:
+        """Past steps whose mean velocity `cv_offset` continues: `diffusion.cv_velocity_s` at
+        `rate_hz`, at least 1 and at most past_steps - 1."""
+        k = round(self.diffusion.cv_velocity_s * self.rate_hz)
+        return max(1, min(k, self.past_steps - 1))
+
+    @property
     def dt_s(self) -> float:
         return 1.0 / self.rate_hz
 
@@ -658,9 +693,12 @@ SAVED_BEFORE: dict[str, Any] = {
     "diffusion.smooth_hz": 0.0,
     "train.scale_augment": (1.0, 1.0),
     "train.mirror_augment": False,
+    "diffusion.state_target": "states",
+    "diffusion.offset_norm": "channel",
 }
 """Fields added after configs were first saved, with the value that gives the behaviour a
-saved config had before them (the plain mean loss, the constant input skip, no smoothing)."""
+saved config had before them (the plain mean loss, the constant input skip, no smoothing,
+the future states denoised as they are)."""
 
 
 def _diff(a: Mapping[str, Any], b: Mapping[str, Any], prefix: str) -> list[str]:
@@ -795,7 +833,11 @@ def _paper() -> ModelConfig:
     return ModelConfig(
         name="paper",
         diffusion=DiffusionConfig(
-            prediction_type="epsilon", loss_balance="channels", scaled_skip=False, smooth_hz=0.0
+            prediction_type="epsilon",
+            loss_balance="channels",
+            scaled_skip=False,
+            smooth_hz=0.0,
+            state_target="states",
         ),
         vae=VAEConfig(widths=(64, 128, 256, 256), batch_size=64, max_steps=100_000),
         unet=UNetConfig(
@@ -847,6 +889,7 @@ def _ethucy() -> ModelConfig:
             prediction_type="sample",
             scaled_skip=False,
             smooth_hz=0.0,
+            state_target="states",
             clip_sample=False,
             hybrid_ddim_steps=20,
             hybrid_ddpm_steps=0,

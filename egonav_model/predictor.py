@@ -30,6 +30,7 @@ from .ego import ortho6d_to_rotation
 from .errors import CheckpointError, ShapeError
 from .models import FAMILIES, build_model
 from .normalize import Normalizer
+from .targets import decode_future
 from .vae import PanoramaVAE
 from .windows import ego_states_batch
 
@@ -125,8 +126,13 @@ class Predictor:
         model = build_model(ck.config)
         weights = ck.ema if (ema and ck.ema is not None) else ck.model
         load_into(model, weights, f"{ck.kind} weights")
-        if "state" not in ck.normalizers or (
-            ck.config.use_panorama and "latent" not in ck.normalizers
+        offsets = (
+            ck.config.family == "diffusion" and ck.config.diffusion.state_target == "cv_offset"
+        )
+        if (
+            "state" not in ck.normalizers
+            or (ck.config.use_panorama and "latent" not in ck.normalizers)
+            or (offsets and "future" not in ck.normalizers)
         ):
             raise CheckpointError(
                 f"checkpoint {p} has no normalisers; it was not made by egonav-train"
@@ -281,7 +287,9 @@ class Predictor:
             latent_std=std_t, **options,
         ).float().cpu()  # fmt: skip
         s_dim = self.config.state_dim
-        states = state.denormalize(x[..., :s_dim].numpy())  # (B, n, F, 9)
+        states = decode_future(
+            x[..., :s_dim].numpy(), past_states[:, None], self.normalizers, self.config
+        )  # (B, n, F, 9)
         latents = None
         if self.config.predict_latents:
             latents = (

@@ -52,6 +52,7 @@ from .diffusion import EMA
 from .errors import ConfigError, EgonavModelError
 from .models import build_model
 from .normalize import Normalizer
+from .targets import encode_future, future_normalizer
 from .vae import PanoramaVAE
 from .windows import (
     LatentCache,
@@ -687,11 +688,15 @@ def _encoder(vae: PanoramaVAE, device: torch.device) -> Callable[[NDArray[np.uin
 
 # --------------------------------------------------------------------------- the model stage
 def fit_normalizers(windows: Windows, cfg: ModelConfig) -> dict[str, Normalizer]:
-    """State (and latent) statistics over the training windows, past and future together."""
+    """State (and latent) statistics over the training windows, past and future together;
+    with `diffusion.state_target = cv_offset` also the `future` offsets' own."""
     s = windows.state_sample()
     # samples are clipped to [-1, 1] (diffusion.clip_sample): the training range must map there
     mode = "minmax" if cfg.diffusion.clip_sample else "standard"
     out = {"state": Normalizer.fit(np.concatenate([s["past"], s["future"]], axis=1), mode)}
+    future = future_normalizer(s["future"], s["past"], cfg, mode)
+    if future is not None:  # diffusion.state_target = cv_offset
+        out["future"] = future
     if "latent" in s:
         lat = np.concatenate([s["latent"][:, None], s["future_latents"]], 1)
         out["latent"] = Normalizer.fit(lat, mode)
@@ -711,7 +716,7 @@ def model_inputs(
         return torch.from_numpy(np.ascontiguousarray(x, np.float32)).to(device)
 
     past = t(state.normalize(batch["past"]))
-    target = t(state.normalize(batch["future"]))
+    target = t(encode_future(batch["future"], batch["past"], norms, cfg))
     latent = None
     if cfg.use_panorama:
         assert lat is not None

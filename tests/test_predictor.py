@@ -14,6 +14,7 @@ from scipy.spatial.transform import Rotation
 from egonav_data import DatasetReader
 from egonav_model.errors import CheckpointError, ShapeError
 from egonav_model.predictor import Predictor, StreamingPredictor
+from egonav_model.targets import encode_future
 from egonav_model.train import TrainRequest, train
 from egonav_model.windows import Windows, WindowSpec
 
@@ -54,8 +55,8 @@ def test_outputs_are_the_models_states_taken_back_to_the_world(
     item = w[3]
     t = int(item["frame_index"])
     f = DatasetReader(split_dataset).frames("test")
-    state = p.normalizers["state"]
-    truth = torch.from_numpy(state.normalize(item["future"]).astype(np.float32))
+    enc = encode_future(item["future"], item["past"], p.normalizers, p.config)
+    truth = torch.from_numpy(enc.astype(np.float32))
 
     def fake_sample(past, latent, n_samples, sampler, **kw):  # (B, n, F, C)
         c = p.config.target_channels

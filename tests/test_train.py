@@ -121,7 +121,7 @@ def test_resume_refuses_another_config_and_force_starts_over(
                        "--model", "traj_only", "--max-steps", "6")  # fmt: skip
     assert code == 0, out
     ck = load_checkpoint(run / "model" / "last.safetensors")
-    assert ck.step == 6 and set(ck.normalizers) == {"state"}
+    assert ck.step == 6 and set(ck.normalizers) == {"state", "future"}
     record = json.loads((run / "run.json").read_text())
     assert [k[1] for k in record["splits"]["val"]] == ["val"]
     assert [k[1] for k in record["splits"]["train"]] == ["train"]
@@ -168,7 +168,7 @@ def test_vae_then_latents_then_diffusion(
     vae = load_checkpoint(run / "vae" / "best.safetensors", kind="vae")
     model = load_checkpoint(run / "model" / "best.safetensors", kind="diffusion")
     assert model.extra["vae_sha256"] == vae.weights_sha256
-    assert set(model.normalizers) == {"state", "latent"}
+    assert set(model.normalizers) == {"state", "latent", "future"}
     cached = sorted((run / "latents" / vae.weights_sha256[:16]).glob("*.npy"))
     # train and val recordings: posterior means and standard deviations
     assert len(cached) == 4 and sum(p.name.endswith(".std.npy") for p in cached) == 2
