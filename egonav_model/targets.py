@@ -69,10 +69,13 @@ def future_normalizer(
     return Normalizer.fit(off, mode)
 
 
-def _by_step(norm: Normalizer, x: NDArray[np.floating[Any]], inverse: bool) -> NDArray[np.float64]:
-    """(..., F, S) through a normaliser of F x S channels (`offset_norm = step`) or of S."""
+def _by_step(
+    norm: Normalizer, x: NDArray[np.floating[Any]], cfg: ModelConfig, inverse: bool
+) -> NDArray[np.float64]:
+    """(..., F, S) through the `future` normaliser: of F x S channels (`offset_norm = step`)
+    or of S (`channel`)."""
     arr = np.asarray(x, np.float64)
-    if norm.channels == arr.shape[-1]:
+    if cfg.diffusion.offset_norm == "channel":
         return norm.denormalize(arr) if inverse else norm.normalize(arr)
     flat = arr.reshape(*arr.shape[:-2], -1)
     out = norm.denormalize(flat) if inverse else norm.normalize(flat)
@@ -101,7 +104,7 @@ def encode_future(
     norm = _future_norm(norms, cfg)
     if norm is None:
         return norms["state"].normalize(np.asarray(future))
-    return _by_step(norm, offsets(future, past, cfg), inverse=False)
+    return _by_step(norm, offsets(future, past, cfg), cfg, inverse=False)
 
 
 def decode_future(
@@ -116,6 +119,6 @@ def decode_future(
     norm = _future_norm(norms, cfg)
     if norm is None:
         return norms["state"].denormalize(np.asarray(target))
-    out = _by_step(norm, target, inverse=True)
+    out = _by_step(norm, target, cfg, inverse=True)
     out[..., POSITION] += constant_velocity(past, out.shape[-2], cfg.cv_velocity_steps)
     return out

@@ -4,7 +4,8 @@
       run.json                 config, model, datasets, seed, the recordings of each split
       vae/last.safetensors     (and best.safetensors, log.csv): unless --vae gave one
       latents/<vae>/...        the VM latent of every frame, per VAE (windows.LatentCache)
-      normalizers.json         state and latent statistics of the training split
+      normalizers.json         state and latent statistics of the training split (and of
+                               the future's offsets from constant velocity: targets.py)
       model/last.safetensors   (+ its optimiser file), best.safetensors, log.csv
       tb/                      TensorBoard logs
       summary.json             the closing figures

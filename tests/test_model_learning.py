@@ -50,11 +50,16 @@ def walks(n: int = N_WINDOWS, seed: int = 0) -> tuple[NDArray[np.float32], NDArr
 
 
 def tiny_config() -> ModelConfig:
-    """The tiny model with the paper's objective (the noise): these checks measure the noise
+    """The tiny model with the paper's objective (the noise) on the states themselves (these
+    checks normalise the windows here, not through targets.py): these checks measure the noise
     error, so they pin it; the x0 objective of the CPU configs is checked by the samplers'
     golden tests and the bench."""
     base = named_config("tiny").override(
-        {"past_steps": PAST, "future_steps": FUTURE, "diffusion": {"prediction_type": "epsilon"}}
+        {
+            "past_steps": PAST,
+            "future_steps": FUTURE,
+            "diffusion": {"prediction_type": "epsilon", "state_target": "states"},
+        }
     )
     return model_config("traj_only", base)
 
