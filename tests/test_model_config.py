@@ -187,17 +187,19 @@ def test_bad_toml_files_are_refused(tmp_path: Path) -> None:
 
 
 def test_a_saved_config_without_the_later_fields_keeps_its_old_meaning() -> None:
-    """A checkpoint saved before loss_balance, scaled_skip and smooth_hz existed must load
-    as the model it was (plain mean loss, constant skip, no smoothing), not with today's
+    """A checkpoint saved before loss_balance, scaled_skip, smooth_hz and state_target existed
+    must load as the model it was (plain mean loss, constant skip, no smoothing, the states
+    denoised as they are), not with today's
     defaults; a saved config that has them keeps them."""
     data = named_config("cpu").to_dict()
-    for name in ("loss_balance", "scaled_skip", "smooth_hz"):
+    for name in ("loss_balance", "scaled_skip", "smooth_hz", "state_target", "offset_norm"):
         del data["diffusion"][name]
     del data["train"]["scale_augment"], data["train"]["mirror_augment"]
     old = ModelConfig.from_dict(data)
     assert old.train.scale_augment == (1.0, 1.0) and not old.train.mirror_augment
     assert old.diffusion.loss_balance == "channels" and not old.diffusion.scaled_skip
     assert old.diffusion.smooth_hz == 0.0 and old.temporal_basis == 0
+    assert old.diffusion.state_target == "states"  # the states, not offsets: no normaliser
     new = ModelConfig.from_dict(named_config("cpu").to_dict())
     assert new == named_config("cpu") and new.temporal_basis == 13
 

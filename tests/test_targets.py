@@ -44,6 +44,9 @@ def test_the_continued_velocity_is_the_mean_over_a_stride_pair() -> None:
     it straight at its pace; the last step alone (what a wrong span would take) is off by the
     sway's speed, 0.38 m/s sideways, 1.9 m at 5 s."""
     cfg = load_config("cpu")
+    assert cfg.diffusion.state_target == "cv_offset" and cfg.diffusion.offset_norm == "step"
+    assert load_config("paper").diffusion.state_target == "states"
+    assert load_config("ethucy").diffusion.state_target == "states"
     assert cfg.cv_velocity_steps == 10
     past = _walk(100, 1.2, 0.03)
     cv = constant_velocity(past, 100, cfg.cv_velocity_steps)
@@ -86,7 +89,7 @@ def test_offsets_of_a_steady_walk_are_zero_and_round_trip(by: str) -> None:
     back = decode_future(samples, pasts[:, None], norms, cfg)
     np.testing.assert_allclose(back, np.repeat(futures[:, None], 3, axis=1), atol=1e-9)
     # the states target ignores the past and the future normaliser
-    plain = load_config("cpu")
+    plain = load_config("cpu").override({"diffusion": {"state_target": "states"}})
     np.testing.assert_allclose(
         decode_future(encode_future(futures, pasts, norms, plain), pasts, norms, plain), futures
     )
