@@ -576,8 +576,7 @@ class ModelConfig:
                 f"so it needs a multiple of {factor}); use unet.widths with at most {best} "
                 f"entries, or future_steps = {up}"
             )
-        offsets = self.family == "diffusion" and self.diffusion.state_target == "cv_offset"
-        if offsets and self.past_steps < 2:
+        if self.denoises_offsets and self.past_steps < 2:
             raise ConfigError(
                 f"diffusion.state_target = cv_offset needs past_steps >= 2 (a velocity), got "
                 f"past_steps={self.past_steps}; use a longer past or state_target = states"
@@ -633,6 +632,12 @@ class ModelConfig:
     def panorama_channels(self) -> int:
         """Channels the VAE sees: R, G, B, D and the one-hot classes unless RGBD-only."""
         return 4 + (NUM_CLASSES if self.use_semantics else 0)
+
+    @property
+    def denoises_offsets(self) -> bool:
+        """Whether the model denoises the future's offsets from constant velocity (a
+        diffusion model with `diffusion.state_target = cv_offset`; targets.py)."""
+        return self.family == "diffusion" and self.diffusion.state_target == "cv_offset"
 
     @property
     def cv_velocity_steps(self) -> int:

@@ -126,13 +126,10 @@ class Predictor:
         model = build_model(ck.config)
         weights = ck.ema if (ema and ck.ema is not None) else ck.model
         load_into(model, weights, f"{ck.kind} weights")
-        offsets = (
-            ck.config.family == "diffusion" and ck.config.diffusion.state_target == "cv_offset"
-        )
         if (
             "state" not in ck.normalizers
             or (ck.config.use_panorama and "latent" not in ck.normalizers)
-            or (offsets and "future" not in ck.normalizers)
+            or (ck.config.denoises_offsets and "future" not in ck.normalizers)
         ):
             raise CheckpointError(
                 f"checkpoint {p} has no normalisers; it was not made by egonav-train"

@@ -61,7 +61,7 @@ def future_normalizer(
 ) -> Normalizer | None:
     """The `future` normaliser of a `cv_offset` model (None for `states`), fitted on the
     training windows' futures (N, F, S) and pasts (N, P, S)."""
-    if cfg.family != "diffusion" or cfg.diffusion.state_target != "cv_offset":
+    if not cfg.denoises_offsets:
         return None
     off = offsets(future, past, cfg)
     if cfg.diffusion.offset_norm == "step":  # a channel of every (step, channel)
@@ -83,7 +83,7 @@ def _by_step(
 
 
 def _future_norm(norms: dict[str, Normalizer], cfg: ModelConfig) -> Normalizer | None:
-    if cfg.family != "diffusion" or cfg.diffusion.state_target != "cv_offset":
+    if not cfg.denoises_offsets:
         return None
     if "future" not in norms:
         raise CheckpointError(
