@@ -82,7 +82,11 @@ SIZES = {
     "full": BenchSize(
         "full",
         {"train": (6, 60.0), "val": (2, 40.0), "test": (3, 60.0)},
-        (160, 120),
+        # 320x240, not 160x120: the Canny cleanup (SPEC §3.2, in 8-bit codes of 10 m a
+        # pixel) reads the floor's own depth gradient as edges where a pixel spans much, and
+        # at 160x120 kept 41% of the depth between 2 and 4 m (none farther), so the VM ended
+        # before most forks; at 320x240 90% (docs/results.md)
+        (320, 240),
         "cpu",
         vae_steps=1500,
         steps={"default": 2500, "lstm": 1500, "cxa": 1500, "cv": 0},
@@ -137,12 +141,13 @@ def _echo(msg: str) -> None:
 def _recordings(out: Path, size: BenchSize, workers: int) -> tuple[list[Path], int]:
     """The size's recordings (made where missing or made with another config) and how many
     were made now."""
+    from egonav_data import map_in_processes
     from egonav_data.synth import SynthConfig, write_synthetic_recording
 
     folder = out / "recordings"
     folder.mkdir(parents=True, exist_ok=True)
     paths = []
-    made = 0
+    todo: list[tuple[Path, SynthConfig]] = []
     w, h = size.resolution
     for split, (count, seconds) in size.recordings.items():
         for i in range(count):
@@ -152,10 +157,20 @@ def _recordings(out: Path, size: BenchSize, workers: int) -> tuple[list[Path], i
             sidecar = Path(str(path) + ".json")
             same = sidecar.exists() and json.loads(sidecar.read_text()).get("config") == asdict(cfg)
             if not (path.exists() and same):
-                write_synthetic_recording(path, cfg)
-                made += 1
+                todo.append((path, cfg))
             paths.append(path)
-    return paths, made
+    if workers > 1 and len(todo) > 1:  # one recording a process (each writes atomically)
+
+        def failed(k: int, exc: BaseException) -> None:
+            raise RuntimeError(f"synthetic recording {todo[k][0].name} failed: {exc}") from exc
+
+        map_in_processes(
+            write_synthetic_recording, todo, workers, "egonav_data.synth", failed
+        )  # fmt: skip
+    else:
+        for path, cfg in todo:
+            write_synthetic_recording(path, cfg)
+    return paths, len(todo)
 
 
 def _train(

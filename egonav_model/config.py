@@ -483,7 +483,9 @@ class TrainConfig:
     off."""
     mirror_augment: bool = False
     """Half the training windows mirrored left to right in their ego frame (y -> -y, the
-    headings with it). Trajectory-only models alone."""
+    headings with it). A model that sees the VM sees it mirrored too: the panorama's columns
+    reversed, and the VM latents those of the mirrored panoramas (encoded once per VAE into
+    the run's latent cache, as the others)."""
 
     def __post_init__(self) -> None:
         p = "train."
@@ -586,11 +588,12 @@ class ModelConfig:
                 "predict_latents = true needs use_panorama = true (future latents come from the "
                 "panoramas); set predict_latents = false for a trajectory-only model"
             )
-        if self.train.augments and self.use_panorama:
+        if self.train.scale_augment != (1.0, 1.0) and self.use_panorama:
             raise ConfigError(
-                "train.scale_augment and train.mirror_augment change a window's path but not its "
-                "panorama: they need a trajectory-only model (use_panorama = false); set "
-                "scale_augment = [1.0, 1.0] and mirror_augment = false"
+                "train.scale_augment changes a window's path but not its panorama (a scene "
+                "cannot be scaled with the path): it needs a trajectory-only model "
+                "(use_panorama = false); set scale_augment = [1.0, 1.0] (mirror_augment "
+                "mirrors the panorama with the path and works with either)"
             )
         if self.train.scale_augment[1] > 1.0 and self.diffusion.clip_sample:
             raise ConfigError(
@@ -828,6 +831,10 @@ def _cpu() -> ModelConfig:
             ema_decay=0.999,
             val_every=500,
             checkpoint_every=500,
+            # half the windows mirrored, scene and all: on 8 validation walks (138 fork
+            # windows) every open branch followed at 46% of fork windows against 34%, best of
+            # 15 0.400 m against 0.417 m, best of 1 0.727 against 0.706 m (docs/training.md)
+            mirror_augment=True,
         ),
         lstm=LSTMConfig(hidden=128),
         cxa=CXAConfig(d_model=128, heads=4, encoder_layers=2, decoder_layers=2, ff=256),

@@ -62,6 +62,7 @@ from .windows import (
     WindowSpec,
     assign_splits,
     augment_states,
+    mirror_windows,
 )
 
 __all__ = ["TrainRequest", "TrainSummary", "resolve_device", "train"]
@@ -690,8 +691,14 @@ def _encoder(vae: PanoramaVAE, device: torch.device) -> Callable[[NDArray[np.uin
 # --------------------------------------------------------------------------- the model stage
 def fit_normalizers(windows: Windows, cfg: ModelConfig) -> dict[str, Normalizer]:
     """State (and latent) statistics over the training windows, past and future together;
-    with `diffusion.state_target = cv_offset` also the `future` offsets' own."""
+    with `diffusion.state_target = cv_offset` also the `future` offsets' own. With
+    `train.mirror_augment`, over the windows and their mirror images together, so that a
+    mirrored window is in the range its unmirrored twin is (min-max normalisation clips
+    outside it)."""
     s = windows.state_sample()
+    if cfg.train.mirror_augment:  # half the training windows are mirrored: fit on both
+        m = mirror_windows(s)
+        s = {k: np.concatenate([s[k], m[k]]) for k in m if k in s}
     # samples are clipped to [-1, 1] (diffusion.clip_sample): the training range must map there
     mode = "minmax" if cfg.diffusion.clip_sample else "standard"
     out = {"state": Normalizer.fit(np.concatenate([s["past"], s["future"]], axis=1), mode)}
@@ -895,7 +902,10 @@ def train(req: TrainRequest) -> TrainSummary:
         vae_sha = vae_ck.weights_sha256
         encoder = _encoder(vae_from_checkpoint(vae_ck, device), device)
         cache = LatentCache(run / "latents", vae_sha, encoder, cfg.latent_dim)
-        train_w = Windows(readers, spec, recordings=splits["train"], latents=cache)
+        mirrored = cfg.train.mirror_augment  # the mirrored windows' scene goes with them
+        train_w = Windows(
+            readers, spec, recordings=splits["train"], latents=cache, mirrored_latents=mirrored
+        )
         if splits["val"]:
             val_w = Windows(readers, spec, recordings=splits["val"], latents=cache)
     summary.windows = {"train": len(train_w), "val": len(val_w) if val_w is not None else 0}

@@ -40,7 +40,10 @@ __all__ = [
     "WindowSpec",
     "Windows",
     "assign_splits",
+    "augment_states",
     "ego_states_batch",
+    "mirror_panoramas",
+    "mirror_windows",
 ]
 
 SPLIT_FRACTIONS = (0.8, 0.1, 0.1)
@@ -145,6 +148,23 @@ MIRROR_SIGNS = np.array([1, -1, 1, 1, -1, 1, -1, 1, -1], np.float32)
 (M c0), and of c1 = (6, 7, 8) its x and z (-M c1)."""
 
 
+def mirror_panoramas(panoramas: NDArray[np.uint8]) -> NDArray[np.uint8]:
+    """(..., 5, 180, 360) panoramas mirrored left to right in their ego frame (y -> -y), a
+    copy. Column u holds atan2(x, y) in [u - 90, u - 89) degrees (SPEC §3.4), and the mirror
+    takes atan2(x, y) to 180 degrees less it, so column u becomes column 359 - u: the column
+    order reversed, exactly (ahead stays between columns 179 and 180, left and right swap)."""
+    return np.ascontiguousarray(panoramas[..., ::-1])
+
+
+_MIRRORED_KEYS = {
+    "latent": "latent_mirror",
+    "future_latents": "future_latents_mirror",
+    "latent_std": "latent_std_mirror",
+}
+"""A window's latents and the keys of its mirrored panoramas' latents (`Windows(...,
+mirrored_latents=True)`)."""
+
+
 def augment_states(
     batch: dict[str, NDArray[Any]],
     scale: tuple[float, float],
@@ -156,9 +176,17 @@ def augment_states(
     multiplied by a factor drawn log-uniformly from `scale`; with `mirror`, each window is
     mirrored left to right (y -> -y) with probability 1/2, a rotation R becoming M R M for
     M = diag(1, -1, 1), so its 6-d columns (c0, c1) become (M c0, -M c1). Both keep a
-    window's ego frame (its last past state stays at the origin, heading +x)."""
+    window's ego frame (its last past state stays at the origin, heading +x).
+
+    A mirrored window's scene is mirrored with it: its panorama's columns reversed
+    (`mirror_panoramas`), and its VM latents (at t and of the future frames) replaced by the
+    latents of the mirrored panoramas, which a batch of `Windows(...,
+    mirrored_latents=True)` holds beside its own. A batch with latents but without their
+    mirrored twins cannot be mirrored (the VAE is not symmetric: its latent of a mirrored
+    panorama is not a flip of the latent) and raises ConfigError. The twins' keys are not
+    in the result."""
     n = len(batch["past"])
-    out = dict(batch)
+    out = {k: v for k, v in batch.items() if k not in _MIRRORED_KEYS.values()}
     lo, hi = scale
     factor = np.exp(rng.uniform(np.log(lo), np.log(hi), n)) if hi > lo or lo != 1.0 else None
     flip = rng.random(n) < 0.5 if mirror else None
@@ -169,6 +197,39 @@ def augment_states(
         if flip is not None:
             x[flip] *= MIRROR_SIGNS
         out[key] = x
+    if flip is not None:
+        return _mirror_scene(batch, out, flip)
+    return out
+
+
+def mirror_windows(batch: dict[str, NDArray[Any]]) -> dict[str, NDArray[Any]]:
+    """Every window of a batch mirrored left to right (`augment_states`'s mirror, applied to
+    all): its states, its panorama, and its latents swapped for their mirrored twins."""
+    out = {k: v for k, v in batch.items() if k not in _MIRRORED_KEYS.values()}
+    for key in ("past", "future"):
+        out[key] = np.asarray(batch[key], np.float32) * MIRROR_SIGNS
+    return _mirror_scene(batch, out, np.ones(len(batch["past"]), bool))
+
+
+def _mirror_scene(
+    batch: dict[str, NDArray[Any]], out: dict[str, NDArray[Any]], flip: NDArray[np.bool_]
+) -> dict[str, NDArray[Any]]:
+    for key, twin in _MIRRORED_KEYS.items():
+        if key not in batch:
+            continue
+        if twin not in batch:
+            raise ConfigError(
+                f"a batch with {key!r} is mirrored, but it holds no latents of the mirrored "
+                "panoramas; build its Windows with mirrored_latents=True (train.mirror_augment "
+                "does), or switch train.mirror_augment off"
+            )
+        x = np.array(batch[key])
+        x[flip] = batch[twin][flip]
+        out[key] = x
+    if "panorama" in batch:
+        pano = np.array(batch["panorama"])
+        pano[flip] = mirror_panoramas(pano[flip])
+        out["panorama"] = pano
     return out
 
 
@@ -180,7 +241,9 @@ class LatentCache:
     new VAE nor a re-ingested recording ever reads stale latents.
 
     `encode` maps (K, 5, 180, 360) uint8 panoramas to their (K, L) means, or to a pair
-    (means, standard deviations)."""
+    (means, standard deviations). `mirrored=True` (in `latents` and `stds`): the latents of
+    the panoramas mirrored left to right (`mirror_panoramas`), for `train.mirror_augment`,
+    in files of their own (`<recording>-mirror.npy`)."""
 
     def __init__(
         self,
@@ -196,31 +259,39 @@ class LatentCache:
         self.vae_sha256 = vae_sha256
         self.encode = encode
         self.latent_dim = latent_dim
-        self._loaded: dict[RecordingKey, NDArray[np.float32]] = {}
-        self._stds: dict[RecordingKey, NDArray[np.float32] | None] = {}
+        self._loaded: dict[tuple[RecordingKey, bool], NDArray[np.float32]] = {}
+        self._stds: dict[tuple[RecordingKey, bool], NDArray[np.float32] | None] = {}
 
-    def _paths(self, key: RecordingKey) -> tuple[Path, Path]:
+    def _paths(self, key: RecordingKey, mirrored: bool = False) -> tuple[Path, Path]:
         tag = hashlib.sha256(key.dataset.encode()).hexdigest()[:8]
-        stem = f"{key.recording_id}-{tag}"
+        stem = f"{key.recording_id}-{tag}" + ("-mirror" if mirrored else "")
         return self.folder / f"{stem}.npy", self.folder / f"{stem}.json"
 
-    def stds(self, reader: DatasetReader, key: RecordingKey) -> NDArray[np.float32] | None:
+    def stds(
+        self, reader: DatasetReader, key: RecordingKey, mirrored: bool = False
+    ) -> NDArray[np.float32] | None:
         """(N, L) posterior standard deviations of the recording's frames (None where the
         encoder gives only means)."""
-        self.latents(reader, key)
-        return self._stds[key]
+        self.latents(reader, key, mirrored)
+        return self._stds[(key, mirrored)]
 
-    def latents(self, reader: DatasetReader, key: RecordingKey) -> NDArray[np.float32]:
-        """(N, L) latents of the recording's frames, from the cache or encoded now."""
-        if key in self._loaded:
-            return self._loaded[key]
+    def latents(
+        self, reader: DatasetReader, key: RecordingKey, mirrored: bool = False
+    ) -> NDArray[np.float32]:
+        """(N, L) latents of the recording's frames (mirrored: of its mirrored panoramas),
+        from the cache or encoded now."""
+        slot = (key, mirrored)
+        if slot in self._loaded:
+            return self._loaded[slot]
         frames_sha = reader.marker(key.recording_id).get("vm", {}).get("frames_sha256")
-        stamp = {
+        stamp: dict[str, Any] = {
             "vae_sha256": self.vae_sha256,
             "frames_sha256": frames_sha,
             "frames": len(reader.frames(key.recording_id)["t_ns"]),
         }
-        npy, meta = self._paths(key)
+        if mirrored:
+            stamp["mirrored"] = True
+        npy, meta = self._paths(key, mirrored)
         std_npy = npy.with_suffix(".std.npy")
         if npy.exists() and meta.exists():
             try:
@@ -229,14 +300,14 @@ class LatentCache:
                     arr = np.load(npy, allow_pickle=False)
                     std = np.load(std_npy, allow_pickle=False) if std_npy.exists() else None
                     if arr.shape == shape and (std is None or std.shape == shape):
-                        self._loaded[key], self._stds[key] = arr, std
+                        self._loaded[slot], self._stds[slot] = arr, std
                         return arr
             except (OSError, ValueError):
                 pass  # unreadable: made again below
         arr = np.empty((stamp["frames"], self.latent_dim), np.float32)
         std_arr: NDArray[np.float32] | None = None
         for _, fi, panos in reader.iter_panoramas([key.recording_id]):
-            got = self.encode(panos)
+            got = self.encode(mirror_panoramas(panos) if mirrored else panos)
             if isinstance(got, tuple):
                 if std_arr is None:
                     std_arr = np.zeros_like(arr)
@@ -252,7 +323,7 @@ class LatentCache:
         with atomic_path(npy) as tmp, tmp.open("wb") as f:
             np.save(f, arr, allow_pickle=False)
         write_json_atomic(meta, stamp)
-        self._loaded[key], self._stds[key] = arr, std_arr
+        self._loaded[slot], self._stds[slot] = arr, std_arr
         return arr
 
 
@@ -264,6 +335,8 @@ class _Recording:
     rotation: NDArray[np.float64]
     latents: NDArray[np.float32] | None = None
     latent_std: NDArray[np.float32] | None = None
+    latents_mirror: NDArray[np.float32] | None = None
+    latent_std_mirror: NDArray[np.float32] | None = None
 
 
 class Windows(torch.utils.data.Dataset[dict[str, Any]]):
@@ -273,6 +346,9 @@ class Windows(torch.utils.data.Dataset[dict[str, Any]]):
     with latents, `latent` (L,) at t and `future_latents` (F, L) (and `latent_std` (L,), the
     posterior's standard deviation at t, where the cache holds it); with panoramas, `panorama`
     (5, 180, 360) uint8 at t; and `recording` (index into `recordings`), `frame_index` (t).
+    With `mirrored_latents=True` (and a latent cache) also `latent_mirror`,
+    `future_latents_mirror` (and `latent_std_mirror`): the same latents of the mirrored
+    panoramas, which `augment_states` swaps in for the windows it mirrors.
     `batch(indices)` builds a whole batch at once, vectorised.
     """
 
@@ -286,6 +362,7 @@ class Windows(torch.utils.data.Dataset[dict[str, Any]]):
         latents: LatentCache | None = None,
         panoramas: bool = False,
         recordings: Sequence[RecordingKey] | None = None,
+        mirrored_latents: bool = False,
     ) -> None:
         self.spec = spec
         self.readers: list[DatasetReader] = [_reader(d) for d in datasets]
@@ -319,6 +396,9 @@ class Windows(torch.utils.data.Dataset[dict[str, Any]]):
             if latents is not None:
                 rec.latents = latents.latents(reader, key)
                 rec.latent_std = latents.stds(reader, key)
+                if mirrored_latents:
+                    rec.latents_mirror = latents.latents(reader, key, mirrored=True)
+                    rec.latent_std_mirror = latents.stds(reader, key, mirrored=True)
             self.recordings.append(rec)
             self.steps.append(k)
             index.append(np.stack([np.full(len(starts), len(self.recordings) - 1), starts], 1))
@@ -355,6 +435,10 @@ class Windows(torch.utils.data.Dataset[dict[str, Any]]):
             out["future_latents"] = np.empty((len(idx), f, dim), np.float32)
             if all(r.latent_std is not None for r in self.recordings):
                 out["latent_std"] = np.empty((len(idx), dim), np.float32)
+            if self.recordings and all(r.latents_mirror is not None for r in self.recordings):
+                for key, twin in _MIRRORED_KEYS.items():
+                    if key in out:
+                        out[twin] = np.empty_like(out[key])
         if self.with_panoramas:
             out["panorama"] = np.empty((len(idx), 5, 180, 360), np.uint8)
         for r in np.unique(out["recording"]):
@@ -372,6 +456,11 @@ class Windows(torch.utils.data.Dataset[dict[str, Any]]):
                 out["future_latents"][sel] = rec.latents[frames[:, p:]]
                 if rec.latent_std is not None and "latent_std" in out:
                     out["latent_std"][sel] = rec.latent_std[t]
+            if rec.latents_mirror is not None and "latent_mirror" in out:
+                out["latent_mirror"][sel] = rec.latents_mirror[t]
+                out["future_latents_mirror"][sel] = rec.latents_mirror[frames[:, p:]]
+                if rec.latent_std_mirror is not None and "latent_std_mirror" in out:
+                    out["latent_std_mirror"][sel] = rec.latent_std_mirror[t]
             if self.with_panoramas:
                 out["panorama"][sel] = rec.reader.panoramas(rec.key.recording_id, t)
         return out
@@ -391,7 +480,7 @@ class Windows(torch.utils.data.Dataset[dict[str, Any]]):
         what normalisation statistics are fitted on."""
         n = len(self)
         pick = np.unique(np.linspace(0, n - 1, min(n, max_windows)).round().astype(np.int64))
-        keep = ("past", "future", "latent", "future_latents")
+        keep = ("past", "future", "latent", "future_latents", *_MIRRORED_KEYS.values())
         parts = [self.batch(pick[s : s + 4096]) for s in range(0, len(pick), 4096)]
         return {k: np.concatenate([b[k] for b in parts]) for k in keep if k in parts[0]}
 

@@ -125,7 +125,7 @@ def test_a_horizon_the_unet_cannot_halve_is_refused_with_the_fix() -> None:
         ({"use_panorama": False}, "predict_latents = true needs use_panorama = true"),
         ({"variant": "no_attention"}, r"variant 'no_attention' means use_attention = false"),
         ({"train": {"scale_augment": [1.5, 0.7]}}, r"train.scale_augment must be \[low, high\]"),
-        ({"train": {"mirror_augment": True}}, "need a trajectory-only model"),
+        ({"train": {"scale_augment": [0.8, 1.0]}}, "needs a trajectory-only model"),
     ],
 )
 def test_bad_values_name_the_field(changes: dict, message: str) -> None:

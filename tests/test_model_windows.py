@@ -13,6 +13,7 @@ from scipy.spatial.transform import Rotation
 
 from egonav_data import DatasetReader, ego_frame
 from egonav_model.ego import to_ego_states
+from egonav_model.errors import ConfigError
 from egonav_model.windows import (
     LatentCache,
     RecordingKey,
@@ -21,7 +22,11 @@ from egonav_model.windows import (
     WindowSpec,
     assign_splits,
     augment_states,
+    mirror_panoramas,
+    mirror_windows,
 )
+
+MIRROR = np.array([1, -1, 1, 1, -1, 1, -1, 1, -1], np.float32)
 
 
 class FakeReader:
@@ -197,3 +202,114 @@ def test_augmented_windows_are_the_windows_of_a_mirrored_and_scaled_world() -> N
     assert out["recording"] is batch["recording"]
     same = augment_states(batch, (1.0, 1.0), False, np.random.default_rng(0))
     np.testing.assert_array_equal(same["future"], batch["future"])
+
+
+def test_a_mirrored_panorama_is_the_render_of_the_mirrored_points() -> None:
+    """The renderer's own panorama of points mirrored left to right (y -> -y) is
+    mirror_panoramas of the panorama of the points: a column map off by one (360 - u), or a
+    half-turn roll, puts thousands of pixels in the wrong column."""
+    from egonav_data.stages.panorama import render_panorama
+
+    rng = np.random.default_rng(3)
+    n = 20_000
+    pts = rng.normal(0, 1, (n, 3)) * [4.0, 4.0, 1.0]
+    rgb = rng.integers(0, 255, (n, 3), dtype=np.uint8)
+    cls = rng.integers(0, 8, n, dtype=np.uint8)
+    pano = render_panorama(pts, rgb, cls)
+    mirrored = render_panorama(pts * [1.0, -1.0, 1.0], rgb, cls)
+    filled = pano[3] != 255
+    assert filled.sum() > 5_000
+    got = mirror_panoramas(pano)
+    # a point on a column boundary may fall either side of it: allow a handful
+    assert (got != mirrored).any(axis=0).sum() < 10
+    np.testing.assert_array_equal(mirror_panoramas(got), pano)
+    assert got.flags["C_CONTIGUOUS"]
+
+
+def _latent_batch(n: int, flip_tag: float) -> dict[str, np.ndarray]:
+    rng = np.random.default_rng(1)
+    batch = {
+        "past": rng.normal(size=(n, 4, 9)).astype(np.float32),
+        "future": rng.normal(size=(n, 3, 9)).astype(np.float32),
+        "latent": np.arange(n, dtype=np.float32)[:, None].repeat(2, 1),
+        "future_latents": np.arange(n, dtype=np.float32)[:, None, None].repeat(3, 1).repeat(2, 2),
+        "panorama": rng.integers(0, 255, (n, 5, 180, 360), dtype=np.uint8),
+    }
+    batch["latent_mirror"] = batch["latent"] + flip_tag
+    batch["future_latents_mirror"] = batch["future_latents"] + flip_tag
+    return batch
+
+
+def test_mirrored_windows_take_the_latents_and_panorama_of_the_mirrored_scene() -> None:
+    """A window mirrored by augment_states gets its mirrored panorama's latents (at t and of
+    its future) and its panorama mirrored; an unmirrored one keeps its own: a mirror that
+    flips the path alone (the scene left as it was) or swaps the wrong rows fails."""
+    batch = _latent_batch(32, 1000.0)
+    out = augment_states(batch, (1.0, 1.0), True, np.random.default_rng(4))
+    flip = np.random.default_rng(4).random(32) < 0.5
+    assert 5 < flip.sum() < 27
+    np.testing.assert_array_equal(out["past"][flip], batch["past"][flip] * MIRROR)
+    np.testing.assert_array_equal(out["past"][~flip], batch["past"][~flip])
+    np.testing.assert_array_equal(out["latent"][flip], batch["latent_mirror"][flip])
+    np.testing.assert_array_equal(out["latent"][~flip], batch["latent"][~flip])
+    np.testing.assert_array_equal(out["future_latents"][flip], batch["future_latents"][flip] + 1000)
+    np.testing.assert_array_equal(out["future_latents"][~flip], batch["future_latents"][~flip])
+    np.testing.assert_array_equal(out["panorama"][flip], batch["panorama"][flip][..., ::-1])
+    np.testing.assert_array_equal(out["panorama"][~flip], batch["panorama"][~flip])
+    assert "latent_mirror" not in out and "future_latents_mirror" not in out
+    np.testing.assert_array_equal(batch["latent"][:, 0], np.arange(32))  # input untouched
+    every = mirror_windows(batch)
+    np.testing.assert_array_equal(every["latent"], batch["latent_mirror"])
+    np.testing.assert_array_equal(every["future"], batch["future"] * MIRROR)
+
+
+def test_latents_without_their_mirrored_twins_are_not_mirrored() -> None:
+    batch = _latent_batch(4, 1.0)
+    del batch["latent_mirror"], batch["future_latents_mirror"]
+    with pytest.raises(ConfigError, match="mirrored_latents=True"):
+        augment_states(batch, (1.0, 1.0), True, np.random.default_rng(0))
+    # without mirroring the latents stay as they are
+    same = augment_states(batch, (1.0, 1.0), False, np.random.default_rng(0))
+    np.testing.assert_array_equal(same["latent"], batch["latent"])
+
+
+def test_mirrored_latents_are_the_encoding_of_the_mirrored_panoramas(
+    built_dataset: Path, tmp_path: Path
+) -> None:
+    """Windows(mirrored_latents=True) hold, beside each latent, the encoding of the same
+    frame's panorama mirrored, cached in files of their own: a cache that handed back the
+    unmirrored latents, or mixed the two files, fails."""
+    reader = DatasetReader(built_dataset)
+    calls = []
+
+    def encode(panos: np.ndarray) -> np.ndarray:
+        calls.append(len(panos))  # the mean depth code of each quarter of the columns
+        return panos[:, 3].reshape(len(panos), 180, 4, 90).mean(axis=(1, 3)).astype(np.float32)
+
+    spec = WindowSpec(20, 20, 20.0)
+    w = Windows(
+        [reader], spec, "train", latents=LatentCache(tmp_path, "c" * 64, encode, 4),
+        mirrored_latents=True,
+    )  # fmt: skip
+    n = len(reader.frames("walk")["t_ns"])
+    assert sum(calls) == 2 * n
+    calls.clear()
+    item = w[7]
+    t = int(item["frame_index"])
+    row = encode(reader.panorama("walk", t)[None])[0]
+    assert row[0] != row[-1] or row[1] != row[2]  # the test would not see a missed flip
+    np.testing.assert_array_equal(item["latent"], row)
+    np.testing.assert_allclose(item["latent_mirror"], row[::-1], rtol=1e-6)
+    ahead = encode(reader.panorama("walk", t + 3)[None])[0]
+    np.testing.assert_allclose(item["future_latents_mirror"][2], ahead[::-1], rtol=1e-6)
+    files = sorted(x.name for x in (tmp_path / ("c" * 16)).iterdir())
+    assert sum("-mirror." in f for f in files) == 2 and len(files) == 4
+    calls.clear()
+    again = Windows(
+        [reader], spec, "train", latents=LatentCache(tmp_path, "c" * 64, encode, 4),
+        mirrored_latents=True,
+    )  # fmt: skip
+    assert not calls  # both read back
+    np.testing.assert_allclose(again[7]["latent_mirror"], row[::-1], rtol=1e-6)
+    plain = Windows([reader], spec, "train", latents=LatentCache(tmp_path, "c" * 64, encode, 4))
+    assert "latent_mirror" not in plain[7]

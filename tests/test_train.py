@@ -186,6 +186,57 @@ def test_vae_then_latents_then_diffusion(
     assert not (tmp_path / "no").exists()
 
 
+def test_a_mirrored_run_sees_the_mirrored_scene_and_fits_both(
+    split_dataset: Path, short_toml: Path, tmp_path: Path
+) -> None:
+    """train.mirror_augment on a model that sees the VM: the training recordings' mirrored
+    panoramas are encoded into the latent cache beside the others (the validation windows
+    are never mirrored), and the normalisers are fitted on the windows and their mirror
+    images, so the left-right channels are centred on 0 exactly: a fit on the unmirrored
+    windows alone, or a cache that skipped the mirrored latents, fails."""
+    mirrored = tmp_path / "mirror.toml"
+    mirrored.write_text(short_toml.read_text() + "mirror_augment = true\n")
+    run = tmp_path / "run"
+    code, out = _train(str(split_dataset), "-o", str(run), "--config", str(mirrored),
+                       "--vae-steps", "2", "--max-steps", "3")  # fmt: skip
+    assert code == 0, out
+    model = load_checkpoint(run / "model" / "best.safetensors", kind="diffusion")
+    assert model.config.train.mirror_augment
+    vae = load_checkpoint(run / "vae" / "best.safetensors", kind="vae")
+    names = sorted(p.name for p in (run / "latents" / vae.weights_sha256[:16]).glob("*.npy"))
+    train_ids = {k[1] for k in json.loads((run / "run.json").read_text())["splits"]["train"]}
+    assert [n for n in names if "-mirror" in n] and all(
+        n.split("-")[0] in train_ids for n in names if "-mirror" in n
+    ), names
+    assert len([n for n in names if "-mirror" not in n]) > len([n for n in names if "-mirror" in n])
+    state, future = model.normalizers["state"], model.normalizers["future"]
+    for ch in (1, 4, 6, 8):  # y, and the entries a mirror negates
+        assert state.offset[ch] == pytest.approx(0.0, abs=1e-9)
+    f = np.asarray(future.offset).reshape(-1, 9)
+    np.testing.assert_allclose(f[:, 1], 0.0, atol=1e-9)
+    plain = tmp_path / "plain"
+    code, out = _train(str(split_dataset), "-o", str(plain), "--config", str(short_toml),
+                       "--vae", str(run), "--max-steps", "2")  # fmt: skip
+    assert code == 0, out
+    unmirrored = load_checkpoint(plain / "model" / "best.safetensors", kind="diffusion")
+    assert abs(unmirrored.normalizers["state"].offset[1]) > 1e-6  # the walks are not symmetric
+
+
+@pytest.mark.parametrize("model", ["lstm", "cxa", "rgbd_only", "no_vm_prediction"])
+def test_every_model_that_sees_the_vm_trains_on_mirrored_windows(
+    model: str, split_dataset: Path, short_toml: Path, tmp_path: Path
+) -> None:
+    """The baselines and ablations take the mirrored scene too (the bench trains them all
+    under one config): a model whose batches lacked the mirrored latents would be refused."""
+    mirrored = tmp_path / "mirror.toml"
+    mirrored.write_text(short_toml.read_text() + "mirror_augment = true\n")
+    run = tmp_path / model
+    code, out = _train(str(split_dataset), "-o", str(run), "--config", str(mirrored),
+                       "--model", model, "--vae-steps", "2", "--max-steps", "2")  # fmt: skip
+    assert code == 0, out
+    assert list((run / "latents").glob("*/*-mirror.npy")), out
+
+
 def _refused(args: list[str], run: Path, needle: str) -> None:
     code, out = _train(*args, "-o", str(run))
     assert code == 2, out
