@@ -7,6 +7,7 @@ OUT/
   dataset/        ingested, with the visual memory (ground-truth segmentation)
   runs/NAME/      one run a model: the diffusion model (it trains the VAE the others share),
                   its ablations and the baselines
+  latents/        the VM latents of every recording, encoded once a VAE for all its runs
   eval/           every model on the test windows (metrics.md, .json, .csv and the plots)
   eval_samplers/  the diffusion model with the hybrid, DDPM and DDIM samplers, fewer windows
   results.md      both tables, the pictures, the command and the stage timings
@@ -194,6 +195,7 @@ def _train(
         vae_steps=size.vae_steps,
         vae=shared,
         progress=progress,
+        latent_cache=str(out / "latents"),  # one encoding a VAE for all its runs
     )
     summary = train(req)
     _echo("      " + summary.text().replace("\n", "\n      "))

@@ -66,6 +66,13 @@ from .common import handle_errors
     help="Decode the VAE's training panoramas once into memory when they fit in this many "
     "MiB (0.31 MiB each); 0: decode every batch from the dataset.",
 )
+@click.option(
+    "--latent-cache",
+    type=click.Path(file_okay=False, path_type=Path),
+    default=None,
+    help="Keep the VM latents here instead of RUN_DIR/latents, to share them between runs "
+    "of one VAE (kept per VAE and recording, never stale).",
+)
 @click.option("--force", is_flag=True, help="Start over where the folder holds another run.")
 @click.option("-q", "--quiet", is_flag=True, help="No progress bars.")
 @handle_errors
@@ -80,6 +87,7 @@ def main(
     seed: int,
     device: str,
     panorama_cache_mb: int,
+    latent_cache: Path | None,
     force: bool,
     quiet: bool,
 ) -> None:
@@ -106,6 +114,7 @@ def main(
         vae=vae,
         force=force,
         panorama_cache_mb=panorama_cache_mb,
+        latent_cache=str(latent_cache) if latent_cache else None,
         progress=not quiet and sys.stderr.isatty(),
     )
     summary = train(req)

@@ -90,6 +90,12 @@ class TrainRequest:
     """The VAE stage decodes the training panoramas once into memory when they fit in this
     many MiB (about 0.31 MiB a panorama); otherwise it decodes each batch from the dataset,
     `config.train.num_workers` batches ahead on as many threads. 0: never cache."""
+    latent_cache: str | None = None
+    """The folder of the VM latents (`windows.LatentCache`), default `RUN_DIR/latents`: runs
+    that share a VAE may share it, so each recording is encoded once (kept per VAE, dataset
+    and recording, with the frames they came from, so that no run reads another VAE's or a
+    stale recording's). Not part of the run: a run resumed with another folder encodes
+    again into it."""
 
 
 @dataclass
@@ -901,7 +907,8 @@ def train(req: TrainRequest) -> TrainSummary:
             vae_ck, summary.vae = _train_vae(req, run, train_w, val_w, device, ranks)
         vae_sha = vae_ck.weights_sha256
         encoder = _encoder(vae_from_checkpoint(vae_ck, device), device)
-        cache = LatentCache(run / "latents", vae_sha, encoder, cfg.latent_dim)
+        folder = Path(req.latent_cache) if req.latent_cache else run / "latents"
+        cache = LatentCache(folder, vae_sha, encoder, cfg.latent_dim)
         mirrored = cfg.train.mirror_augment  # the mirrored windows' scene goes with them
         train_w = Windows(
             readers, spec, recordings=splits["train"], latents=cache, mirrored_latents=mirrored

@@ -237,6 +237,30 @@ def test_every_model_that_sees_the_vm_trains_on_mirrored_windows(
     assert list((run / "latents").glob("*/*-mirror.npy")), out
 
 
+def test_runs_of_one_vae_share_a_latent_cache(
+    split_dataset: Path, short_toml: Path, tmp_path: Path
+) -> None:
+    """--latent-cache: a second run of the same VAE reads the latents the first encoded
+    (nothing is written again, nothing lands in its own folder); a cache that ignored the
+    option, or re-encoded, fails."""
+    shared = tmp_path / "latents"
+    first = tmp_path / "first"
+    code, out = _train(str(split_dataset), "-o", str(first), "--config", str(short_toml),
+                       "--vae-steps", "2", "--max-steps", "2",
+                       "--latent-cache", str(shared))  # fmt: skip
+    assert code == 0, out
+    files = sorted(shared.glob("*/*"))
+    assert files and not (first / "latents").exists()
+    stamps = {f: f.stat().st_mtime_ns for f in files}
+    second = tmp_path / "second"
+    code, out = _train(str(split_dataset), "-o", str(second), "--config", str(short_toml),
+                       "--vae", str(first), "--max-steps", "2",
+                       "--latent-cache", str(shared))  # fmt: skip
+    assert code == 0, out
+    assert {f: f.stat().st_mtime_ns for f in sorted(shared.glob("*/*"))} == stamps
+    assert not (second / "latents").exists()
+
+
 def _refused(args: list[str], run: Path, needle: str) -> None:
     code, out = _train(*args, "-o", str(run))
     assert code == 2, out
