@@ -194,12 +194,8 @@ def augment_states(
         x = np.array(batch[key], np.float32)
         if factor is not None:
             x[..., :3] *= factor[:, None, None].astype(np.float32)
-        if flip is not None:
-            x[flip] *= MIRROR_SIGNS
         out[key] = x
-    if flip is not None:
-        return _mirror_scene(batch, out, flip)
-    return out
+    return _mirror(batch, out, flip) if flip is not None else out
 
 
 def mirror_windows(batch: dict[str, NDArray[Any]]) -> dict[str, NDArray[Any]]:
@@ -207,13 +203,17 @@ def mirror_windows(batch: dict[str, NDArray[Any]]) -> dict[str, NDArray[Any]]:
     all): its states, its panorama, and its latents swapped for their mirrored twins."""
     out = {k: v for k, v in batch.items() if k not in _MIRRORED_KEYS.values()}
     for key in ("past", "future"):
-        out[key] = np.asarray(batch[key], np.float32) * MIRROR_SIGNS
-    return _mirror_scene(batch, out, np.ones(len(batch["past"]), bool))
+        out[key] = np.array(batch[key], np.float32)
+    return _mirror(batch, out, np.ones(len(batch["past"]), bool))
 
 
-def _mirror_scene(
+def _mirror(
     batch: dict[str, NDArray[Any]], out: dict[str, NDArray[Any]], flip: NDArray[np.bool_]
 ) -> dict[str, NDArray[Any]]:
+    """The windows `flip` of `out` (float32 copies of the states) mirrored in place, and
+    their scene with them: latents taken from `batch`'s twins, panoramas reversed."""
+    for key in ("past", "future"):
+        out[key][flip] *= MIRROR_SIGNS
     for key, twin in _MIRRORED_KEYS.items():
         if key not in batch:
             continue

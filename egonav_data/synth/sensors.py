@@ -32,8 +32,8 @@ from .world import (
 D455_HFOV_DEG = 90.0
 STEREO_BASELINE_M = 0.095
 SUBPIXEL_PX = 0.08
-D455_NATIVE_WIDTH = 848
-"""The depth camera matches stereo at this width (the D455's full 848x480), whatever size the
+D455_NATIVE = (848, 480)
+"""The depth camera matches stereo at this size (the D455's full 848x480), whatever size the
 synthetic images are rendered at: a smaller image stands in for the native one at less
 cost, not for a worse camera, so its depth noise is the native one's."""
 MAX_RANGE_M = 20.0
@@ -252,11 +252,6 @@ class NoiseBank:
         return np.roll(self.images[k], (dy, dx), axis=(0, 1))
 
 
-def native_focal_px() -> float:
-    """The focal length (px) of the D455 at its native width, which sets the stereo noise."""
-    return (D455_NATIVE_WIDTH / 2) / math.tan(math.radians(D455_HFOV_DEG) / 2)
-
-
 @dataclass(frozen=True)
 class DepthNoise:
     """A stereo camera's depth errors: noise growing with distance squared (that of the D455
@@ -295,7 +290,7 @@ class SensorNoise:
             return depth_m.copy()
         d = depth_m
         valid = d > 0
-        k = np.float32(SUBPIXEL_PX / (native_focal_px() * STEREO_BASELINE_M))
+        k = np.float32(SUBPIXEL_PX / (Camera.d455(*D455_NATIVE).fx * STEREO_BASELINE_M))
         noisy = d + self.normal.draw(self.rng) * (d * d * k)
         # flying pixels: next to a depth jump, values between the near and the far surface
         near = cv2.erode(np.where(valid, d, np.float32(1e3)), np.ones((5, 5), np.uint8))
