@@ -13,6 +13,11 @@ OUT/
   results.md      both tables, the pictures, the command and the stage timings
   bench.json      what each stage did and how long it took
 
+With `--workers N` the recordings are made N at a time, ingest and build-vm take N processes,
+and the runs train N at a time in processes of cores / N torch threads each (the diffusion
+run, the RGBD-only ablation and the runs without a VM first, then those on the diffusion run's
+VAE). The evaluation samples in one process on every core.
+
 Every stage is resumable: a killed bench started again redoes nothing finished (recordings
 with their sidecar are kept, ingest and build-vm skip what they did, runs resume from their
 last checkpoint, an evaluation whose models have not changed is kept).
@@ -22,6 +27,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import os
 import sys
 import time
 from dataclasses import asdict, dataclass, field
@@ -139,6 +145,15 @@ def _echo(msg: str) -> None:
     sys.stdout.flush()
 
 
+def _same_synth(sidecar: dict[str, Any], cfg: Any) -> bool:
+    """Whether a sidecar's recording was made with `cfg`, whatever its ray-casting threads."""
+    old = dict(sidecar.get("config") or {})
+    want = asdict(cfg)
+    old.pop("threads", None)
+    want.pop("threads", None)
+    return old == want
+
+
 def _recordings(out: Path, size: BenchSize, workers: int) -> tuple[list[Path], int]:
     """The size's recordings (made where missing or made with another config) and how many
     were made now."""
@@ -150,13 +165,18 @@ def _recordings(out: Path, size: BenchSize, workers: int) -> tuple[list[Path], i
     paths = []
     todo: list[tuple[Path, SynthConfig]] = []
     w, h = size.resolution
+    # one ray-casting thread a worker when several run at once (threads do not change what
+    # is rendered, so a recording made with other threads is kept)
+    threads = max(1, (os.cpu_count() or 1) // workers) if workers > 1 else 0
     for split, (count, seconds) in size.recordings.items():
         for i in range(count):
             seed = SEEDS[split] + i
-            cfg = SynthConfig(duration_s=seconds, width=w, height=h, seed=seed, split=split)
+            cfg = SynthConfig(
+                duration_s=seconds, width=w, height=h, seed=seed, split=split, threads=threads
+            )
             path = folder / f"{split}_{seed}.mcap"
             sidecar = Path(str(path) + ".json")
-            same = sidecar.exists() and json.loads(sidecar.read_text()).get("config") == asdict(cfg)
+            same = sidecar.exists() and _same_synth(json.loads(sidecar.read_text()), cfg)
             if not (path.exists() and same):
                 todo.append((path, cfg))
             paths.append(path)
@@ -174,19 +194,28 @@ def _recordings(out: Path, size: BenchSize, workers: int) -> tuple[list[Path], i
     return paths, len(todo)
 
 
+def _config(size: BenchSize, model: str) -> Any:
+    from egonav_model.config import load_config
+
+    cfg = load_config(size.config, variant=model)
+    return cfg.override(size.overrides) if size.overrides else cfg
+
+
+def _needs_shared_vae(size: BenchSize, model: str) -> bool:
+    """Whether a model's run takes the diffusion run's VAE (it sees the VM and trains none)."""
+    return model not in OWN_VAE and bool(_config(size, model).use_panorama)
+
+
 def _train(
     out: Path, size: BenchSize, model: str, dataset: Path, progress: bool
 ) -> tuple[Path, bool]:
     """Train (or resume) one model's run; returns the run folder and whether it did any
     training step now (False: it found the run finished)."""
-    from egonav_model.config import load_config
     from egonav_model.train import TrainRequest, train
 
     run = out / "runs" / model
-    cfg = load_config(size.config, variant=model)
-    if size.overrides:
-        cfg = cfg.override(size.overrides)
-    shared = None if model in OWN_VAE or not cfg.use_panorama else str(out / "runs" / "diffusion")
+    cfg = _config(size, model)
+    shared = str(out / "runs" / "diffusion") if _needs_shared_vae(size, model) else None
     req = TrainRequest(
         (str(dataset),),
         str(run),
@@ -202,6 +231,105 @@ def _train(
     stages = [st for st in (summary.vae, summary.model) if st is not None]
     worked = any(st.steps > 0 and not st.finished_before for st in stages)
     return run, worked
+
+
+WORK_ORDER = (
+    "diffusion",
+    "rgbd_only",
+    "cxa",
+    "markov_past",
+    "no_vm_prediction",
+    "no_attention",
+    "lstm",
+    "traj_only",
+    "cv",
+)
+"""The runs by their work on the full bench (the two that train a VAE first, then by their
+measured minutes), so that parallel workers start the longest first."""
+
+
+def _train_job(
+    out: Path, size: BenchSize, model: str, dataset: Path, threads: int
+) -> dict[str, Any]:
+    """One run in a worker process with `threads` torch threads."""
+    import torch
+
+    torch.set_num_threads(threads)
+    t = time.perf_counter()
+    _, worked = _train(out, size, model, dataset, False)
+    return {"model": model, "worked": worked, "seconds": time.perf_counter() - t}
+
+
+def _failed_run(order: list[str]) -> Any:
+    def failed(k: int, exc: BaseException) -> dict[str, Any]:
+        return {"model": order[k], "error": f"{type(exc).__name__}: {exc}"}
+
+    return failed
+
+
+def _train_all(
+    out: Path, size: BenchSize, chosen: list[str], dataset: Path, workers: int, progress: bool,
+    stages: _Stages,
+) -> list[Path]:  # fmt: skip
+    """Every chosen model's run, trained or resumed; returns the run folders in `chosen`'s order.
+
+    With `workers` > 1 the runs go `workers` at a time, each in a process of cores / workers
+    torch threads: first those that need no other run (the diffusion run, which trains the VAE
+    the others share, the RGBD-only ablation with its own VAE, and the runs that see no VM),
+    then the rest on the diffusion run's VAE. These models are small: on 2 cores two one-thread
+    trainings step through 1.34x the windows a second of one two-thread training. A run that
+    fails is reported after the others of its phase; what finished is kept.
+    """
+    from egonav_data import map_in_processes
+    from egonav_model.errors import EgonavModelError
+
+    runs = [out / "runs" / m for m in chosen]
+    if workers <= 1 or len(chosen) == 1:
+        stages.data["stages"].pop("train (wall)", None)  # the runs' own times add up now
+        for model in chosen:
+            t = time.perf_counter()
+            _echo(f"    {model}")
+            _, worked = _train(out, size, model, dataset, progress)
+            stages.done(f"train {model}", not worked, seconds=time.perf_counter() - t)
+        return runs
+    threads = max(1, (os.cpu_count() or 1) // workers)
+    first = [m for m in chosen if not _needs_shared_vae(size, m)]
+    rest = [m for m in chosen if _needs_shared_vae(size, m)]
+    errors: list[str] = []
+    t0 = time.perf_counter()
+    any_worked = False
+    for phase in (first, rest):
+        if not phase:
+            continue
+        if phase is rest and any(e.startswith("diffusion:") for e in errors):
+            errors += [f"{m}: not trained (it needs the diffusion run's VAE)" for m in rest]
+            break
+        order = sorted(phase, key=lambda m: WORK_ORDER.index(m) if m in WORK_ORDER else 99)
+        _echo(f"    {', '.join(order)}: {workers} at a time, {threads} torch thread(s) each")
+        results = map_in_processes(
+            _train_job,
+            [(out, size, m, dataset, threads) for m in order],
+            workers,
+            "egonav_model.train",
+            _failed_run(order),
+            fork_ok=False,
+        )
+        for r in results:
+            if "error" in r:
+                errors.append(f"{r['model']}: {r['error']}")
+                continue
+            any_worked |= bool(r["worked"])
+            stages.done(
+                f"train {r['model']}", not r["worked"], seconds=r["seconds"], threads=threads,
+                parallel=True,
+            )  # fmt: skip
+    if errors:
+        raise EgonavModelError(
+            "training failed (what finished is kept; run the bench again to go on): "
+            + "; ".join(errors)
+        )
+    stages.done("train (wall)", not any_worked, seconds=time.perf_counter() - t0, workers=workers)
+    return runs
 
 
 def _evaluate(
@@ -326,9 +454,21 @@ STAGE_ORDER = (
     "ingest",
     "build_vm",
     *(f"train {m}" for m in MODELS),
+    "train (wall)",
     "eval",
     "eval samplers",
 )
+
+
+def _stage_label(name: str, figures: dict[str, Any]) -> str:
+    if figures.get("parallel"):
+        return f"{name} (side by side, {figures.get('threads', 1)} thread(s))"
+    return name
+
+
+def _total_seconds(stages: dict[str, Any]) -> float:
+    """The bench's time: every stage once, runs trained side by side by their wall time."""
+    return float(sum(v.get("seconds", 0) for v in stages.values() if not v.get("parallel")))
 
 
 def _stage_order(name: str) -> int:
@@ -399,10 +539,14 @@ def _results_md(out: Path, size: BenchSize, table: dict[str, Any],
         "",
         "| stage | seconds |",
         "|---|---|",
-        *(f"| {k} | {stages[k].get('seconds', 0):.0f} |" for k in sorted(stages, key=_stage_order)),
-        f"| total | {sum(v.get('seconds', 0) for v in stages.values()):.0f} |",
+        *(
+            f"| {_stage_label(k, stages[k])} | {stages[k].get('seconds', 0):.0f} |"
+            for k in sorted(stages, key=_stage_order)
+        ),
+        f"| total | {_total_seconds(stages):.0f} |",
         "",
-        "A stage a re-run found done keeps the time of the run that did it.",
+        "A stage a re-run found done keeps the time of the run that did it. Runs trained side "
+        "by side count once, in `train (wall)`, in the total.",
         "",
     ]
     path = out / "results.md"
@@ -420,7 +564,8 @@ def main() -> None:
 @click.option("-o", "--output", "out", required=True, type=click.Path(path_type=Path))
 @click.option("--size", type=click.Choice(sorted(SIZES)), default="small", show_default=True)
 @click.option("--workers", type=int, default=1, show_default=True,
-              help="Processes for ingest and build-vm.")  # fmt: skip
+              help="Processes for the recordings, ingest, build-vm and training (runs "
+                   "two at a time, each with cores / N torch threads).")  # fmt: skip
 @click.option(
     "--models",
     default=",".join(MODELS),
@@ -481,13 +626,7 @@ def run_synthetic(
     nothing_new = all(r.status != "done" for r in vm.recordings)
     stages.done("build_vm", nothing_new, seconds=time.perf_counter() - t)
     _echo(f"[4/5] egonav-train: {', '.join(chosen)} (config {spec.config})")
-    runs = []
-    for model in chosen:
-        t = time.perf_counter()
-        _echo(f"    {model}")
-        run, worked = _train(out, spec, model, dataset, progress)
-        runs.append(run)
-        stages.done(f"train {model}", not worked, seconds=time.perf_counter() - t)
+    runs = _train_all(out, spec, chosen, dataset, workers, progress, stages)
     _echo("[5/5] egonav-eval")
     t = time.perf_counter()
     table, kept = _evaluate(

@@ -8,6 +8,7 @@ from collections.abc import Iterator
 import numpy as np
 import pytest
 import torch
+from torch import nn
 
 from egonav_model.config import DIFFUSION_VARIANTS, model_config, named_config
 from egonav_model.diffusion import EMA, TrajectoryDiffusion
@@ -325,3 +326,25 @@ def test_the_loss_and_sampling_under_bf16_autocast(monkeypatch: pytest.MonkeyPat
     with torch.no_grad():
         out = model.eval().sample(past, latent, n_samples=2, sampler="ddim", steps=3)
     assert out.dtype == torch.float32 and bool(torch.isfinite(out).all())
+
+
+def test_the_channels_last_convolutions_equal_the_1d_modules() -> None:
+    """The UNet runs its Conv1d and ConvTranspose1d layers as 2-D convolutions of one row in
+    channels-last memory: the same numbers as the 1-D modules with the same weights, strides
+    and paddings included, and the layout changes are views of the (B, T, C) memory."""
+    from egonav_model.unet1d import _RowConv1d, _RowConvTranspose1d, _rows, _sequence
+
+    torch.manual_seed(0)
+    x = torch.randn(3, 20, 7)  # (B, T, C)
+    rows = _rows(x)
+    assert rows.shape == (3, 7, 1, 20) and rows.data_ptr() == x.data_ptr()
+    assert torch.equal(_sequence(rows), x)
+    for args in ((7, 5, 3, 1, 1), (7, 7, 3, 2, 1), (7, 4, 1, 1, 0)):
+        ref, ours = nn.Conv1d(*args), _RowConv1d(*args)
+        ours.load_state_dict(ref.state_dict())
+        got = ours(rows)
+        assert got.is_contiguous(memory_format=torch.channels_last)
+        torch.testing.assert_close(got.squeeze(2), ref(x.transpose(1, 2)), rtol=1e-5, atol=1e-5)
+    ref_up, up = nn.ConvTranspose1d(7, 6, 4, 2, 1), _RowConvTranspose1d(7, 6, 4, 2, 1)
+    up.load_state_dict(ref_up.state_dict())
+    torch.testing.assert_close(up(rows).squeeze(2), ref_up(x.transpose(1, 2)), rtol=1e-5, atol=1e-5)
