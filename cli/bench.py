@@ -145,6 +145,11 @@ def _echo(msg: str) -> None:
     sys.stdout.flush()
 
 
+def _threads_a_worker(workers: int) -> int:
+    """Each of `workers` processes' share of the cores, at least one."""
+    return max(1, (os.cpu_count() or 1) // workers)
+
+
 def _same_synth(sidecar: dict[str, Any], cfg: Any) -> bool:
     """Whether a sidecar's recording was made with `cfg`, whatever its ray-casting threads."""
     old = dict(sidecar.get("config") or {})
@@ -167,7 +172,7 @@ def _recordings(out: Path, size: BenchSize, workers: int) -> tuple[list[Path], i
     w, h = size.resolution
     # one ray-casting thread a worker when several run at once (threads do not change what
     # is rendered, so a recording made with other threads is kept)
-    threads = max(1, (os.cpu_count() or 1) // workers) if workers > 1 else 0
+    threads = _threads_a_worker(workers) if workers > 1 else 0
     for split, (count, seconds) in size.recordings.items():
         for i in range(count):
             seed = SEEDS[split] + i
@@ -201,9 +206,10 @@ def _config(size: BenchSize, model: str) -> Any:
     return cfg.override(size.overrides) if size.overrides else cfg
 
 
-def _needs_shared_vae(size: BenchSize, model: str) -> bool:
-    """Whether a model's run takes the diffusion run's VAE (it sees the VM and trains none)."""
-    return model not in OWN_VAE and bool(_config(size, model).use_panorama)
+def _needs_shared_vae(model: str, cfg: Any) -> bool:
+    """Whether a model's run (config `cfg`) takes the diffusion run's VAE: it sees the VM and
+    trains no VAE of its own."""
+    return model not in OWN_VAE and bool(cfg.use_panorama)
 
 
 def _train(
@@ -215,7 +221,7 @@ def _train(
 
     run = out / "runs" / model
     cfg = _config(size, model)
-    shared = str(out / "runs" / "diffusion") if _needs_shared_vae(size, model) else None
+    shared = str(out / "runs" / "diffusion") if _needs_shared_vae(model, cfg) else None
     req = TrainRequest(
         (str(dataset),),
         str(run),
@@ -292,16 +298,18 @@ def _train_all(
             _, worked = _train(out, size, model, dataset, progress)
             stages.done(f"train {model}", not worked, seconds=time.perf_counter() - t)
         return runs
-    threads = max(1, (os.cpu_count() or 1) // workers)
-    first = [m for m in chosen if not _needs_shared_vae(size, m)]
-    rest = [m for m in chosen if _needs_shared_vae(size, m)]
+    threads = _threads_a_worker(workers)
+    shares = {m: _needs_shared_vae(m, _config(size, m)) for m in chosen}
+    first = [m for m in chosen if not shares[m]]
+    rest = [m for m in chosen if shares[m]]
     errors: list[str] = []
+    failed: set[str] = set()
     t0 = time.perf_counter()
     any_worked = False
     for phase in (first, rest):
         if not phase:
             continue
-        if phase is rest and any(e.startswith("diffusion:") for e in errors):
+        if phase is rest and "diffusion" in failed:
             errors += [f"{m}: not trained (it needs the diffusion run's VAE)" for m in rest]
             break
         order = sorted(phase, key=lambda m: WORK_ORDER.index(m) if m in WORK_ORDER else 99)
@@ -316,6 +324,7 @@ def _train_all(
         )
         for r in results:
             if "error" in r:
+                failed.add(r["model"])
                 errors.append(f"{r['model']}: {r['error']}")
                 continue
             any_worked |= bool(r["worked"])
@@ -565,7 +574,7 @@ def main() -> None:
 @click.option("--size", type=click.Choice(sorted(SIZES)), default="small", show_default=True)
 @click.option("--workers", type=int, default=1, show_default=True,
               help="Processes for the recordings, ingest, build-vm and training (runs "
-                   "two at a time, each with cores / N torch threads).")  # fmt: skip
+                   "N at a time, each with cores / N torch threads).")  # fmt: skip
 @click.option(
     "--models",
     default=",".join(MODELS),

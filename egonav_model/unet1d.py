@@ -80,6 +80,8 @@ class _RowConvTranspose1d(nn.ConvTranspose1d):
     """A `ConvTranspose1d` on (B, C, 1, T) channels-last, as `_RowConv1d`."""
 
     def forward(self, x: Tensor, output_size: list[int] | None = None) -> Tensor:
+        if output_size is not None:  # the UNet never asks; the 1-D module's option is not kept
+            raise NotImplementedError("_RowConvTranspose1d takes no output_size")
         return nn.functional.conv_transpose2d(
             x,
             self.weight.unsqueeze(2),
