@@ -137,7 +137,9 @@ def main() -> None:
         cfg.latent_dim,
     )
     t0 = time.perf_counter()
-    train_w = Windows([reader], spec, "train", latents=cache)
+    train_w = Windows(
+        [reader], spec, "train", latents=cache, mirrored_latents=cfg.train.mirror_augment
+    )
     out["latent_cache_s"] = round(time.perf_counter() - t0, 2)
     norms = fit_normalizers(train_w, cfg)
     model = TrajectoryDiffusion(cfg)

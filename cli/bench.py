@@ -27,7 +27,6 @@ from __future__ import annotations
 
 import hashlib
 import json
-import os
 import sys
 import time
 from dataclasses import asdict, dataclass, field
@@ -145,11 +144,6 @@ def _echo(msg: str) -> None:
     sys.stdout.flush()
 
 
-def _threads_a_worker(workers: int) -> int:
-    """Each of `workers` processes' share of the cores, at least one."""
-    return max(1, (os.cpu_count() or 1) // workers)
-
-
 def _same_synth(sidecar: dict[str, Any], cfg: Any) -> bool:
     """Whether a sidecar's recording was made with `cfg`, whatever its ray-casting threads."""
     old = dict(sidecar.get("config") or {})
@@ -162,7 +156,7 @@ def _same_synth(sidecar: dict[str, Any], cfg: Any) -> bool:
 def _recordings(out: Path, size: BenchSize, workers: int) -> tuple[list[Path], int]:
     """The size's recordings (made where missing or made with another config) and how many
     were made now."""
-    from egonav_data import map_in_processes
+    from egonav_data import cores_a_worker, map_in_processes
     from egonav_data.synth import SynthConfig, write_synthetic_recording
 
     folder = out / "recordings"
@@ -172,7 +166,7 @@ def _recordings(out: Path, size: BenchSize, workers: int) -> tuple[list[Path], i
     w, h = size.resolution
     # one ray-casting thread a worker when several run at once (threads do not change what
     # is rendered, so a recording made with other threads is kept)
-    threads = _threads_a_worker(workers) if workers > 1 else 0
+    threads = cores_a_worker(workers) if workers > 1 else 0
     for split, (count, seconds) in size.recordings.items():
         for i in range(count):
             seed = SEEDS[split] + i
@@ -286,7 +280,7 @@ def _train_all(
     trainings step through 1.34x the windows a second of one two-thread training. A run that
     fails is reported after the others of its phase; what finished is kept.
     """
-    from egonav_data import map_in_processes
+    from egonav_data import cores_a_worker, map_in_processes
     from egonav_model.errors import EgonavModelError
 
     runs = [out / "runs" / m for m in chosen]
@@ -298,7 +292,7 @@ def _train_all(
             _, worked = _train(out, size, model, dataset, progress)
             stages.done(f"train {model}", not worked, seconds=time.perf_counter() - t)
         return runs
-    threads = _threads_a_worker(workers)
+    threads = cores_a_worker(workers)
     shares = {m: _needs_shared_vae(m, _config(size, m)) for m in chosen}
     first = [m for m in chosen if not shares[m]]
     rest = [m for m in chosen if shares[m]]

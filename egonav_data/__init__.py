@@ -16,7 +16,7 @@ from .errors import (
 )
 from .geometry import ego_frame
 from .pipeline.ingest import ingest, ingest_recording
-from .pipeline.parallel import map_in_processes
+from .pipeline.parallel import cores_a_worker, map_in_processes
 from .recording import open_recording
 from .stages.sync import span_ids
 from .store.layout import Dataset, load_frames, load_keyframes
@@ -40,6 +40,7 @@ __all__ = [
     "RoleError",
     "__version__",
     "atomic_path",
+    "cores_a_worker",
     "ego_frame",
     "ingest",
     "ingest_recording",

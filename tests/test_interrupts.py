@@ -304,3 +304,32 @@ def test_a_dead_worker_fails_its_call_alone() -> None:
     assert isinstance(got[2], str) and got[2].startswith(f"2: {WorkerDied.__name__}")
     assert "SIGKILL" in got[2]
     assert got[3] == "3: ValueError: three is bad"
+
+
+def _blas_threads(_: int) -> int:
+    from threadpoolctl import threadpool_info
+
+    return min(p["num_threads"] for p in threadpool_info() if p["user_api"] == "blas")
+
+
+@pytest.mark.parametrize("start", ["fork", "forkserver"])
+def test_each_worker_holds_numpys_blas_to_its_share_of_the_cores(
+    start: str, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """Two workers on 2 cores: one BLAS thread each (left at both cores, their spinning
+    threads took the other worker's core: two synthetic walks side by side ran 2x slower);
+    one worker alone keeps every core; the caller's own BLAS is untouched."""
+    from egonav_data import cores_a_worker
+
+    monkeypatch.setenv("EGONAV_MP_START", start)
+    before = _blas_threads(0)
+    cores = os.cpu_count() or 1
+    two = map_in_processes(_blas_threads, [(0,), (1,)], 2, "tests.test_interrupts", _raise)
+    assert two == [cores_a_worker(2)] * 2 == [max(1, cores // 2)] * 2
+    one = map_in_processes(_blas_threads, [(0,)], 2, "tests.test_interrupts", _raise)
+    assert one == [cores]  # one call: one worker, with every core
+    assert _blas_threads(0) == before
+
+
+def _raise(k: int, exc: BaseException) -> int:
+    raise exc

@@ -10,6 +10,7 @@ from egonav_data.stages.panorama import (
     ROWS,
     RenderCloud,
     Renderer,
+    _atan2_deg,
     depth_code,
     fill_holes,
     pixel_directions,
@@ -116,6 +117,30 @@ def test_equals_a_brute_force_renderer_pixel_for_pixel(seed: int) -> None:
     assert differ.sum() <= max(1, 0.001 * (want[3] != 255).sum()), differ.sum()
     both = differ & (got[3] != 255) & (want[3] != 255)
     assert np.all(np.abs(got[3][both].astype(int) - want[3][both]) <= 1)
+
+
+@pytest.mark.parametrize("x_positive", [False, True])
+def test_the_polynomial_arctan2_is_numpys_within_2e5_degrees(x_positive: bool) -> None:
+    """Every octant, the axes and diagonals, signed zeros, magnitudes from 1e-20 to 1e20:
+    within 2e-5 degrees of float64 arctan2 (float32 spacing near 180 is 1.5e-5; a wrong
+    reflection is off by degrees, a wrong sign by twice the angle)."""
+    rng = np.random.default_rng(0)
+    n = 200_000
+    y = rng.normal(size=n) * 10.0 ** rng.uniform(-20, 20, n)
+    x = rng.normal(size=n) * 10.0 ** rng.uniform(-20, 20, n)
+    x[: n // 4] = y[: n // 4] * rng.choice([-1.0, 1.0], n // 4)  # the diagonals
+    special = [(0.0, 0.0), (-0.0, 0.0), (0.0, -0.0), (-0.0, -0.0), (1.0, 0.0), (-1.0, 0.0),
+               (0.0, 1.0), (0.0, -1.0), (1.0, -0.0), (-3.0, -0.0), (5e-39, 1.0),
+               (1.0, 5e-39)]  # fmt: skip
+    y[: len(special)], x[: len(special)] = np.array(special).T
+    if x_positive:
+        x = np.abs(x)
+    y32, x32 = y.astype(np.float32), x.astype(np.float32)
+    out, t, s = (np.empty(n, np.float32) for _ in range(3))
+    _atan2_deg(y32, x32, out, t, s, np.empty(n, bool), x_positive=x_positive)
+    want = np.degrees(np.arctan2(y32.astype(np.float64), x32.astype(np.float64)))
+    assert np.abs(out - want).max() <= 2e-5
+    assert np.array_equal(np.signbit(out), np.signbit(want))  # the signed zeros and 180s
 
 
 def test_reprojection_is_within_the_quantisation() -> None:

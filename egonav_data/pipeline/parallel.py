@@ -15,6 +15,11 @@ before, as a forkserver's child has, take them through the same handler; the cal
 SIGTERM again every 50 ms until the worker is gone, so that one reaches the waiting thread.)
 An interrupt swallowed on its way (raised in a finalizer, which Python only reports) is raised
 again.
+
+Threads. Each worker holds numpy's BLAS (OpenBLAS) to its share of the cores, cores / workers.
+Left at all cores, each process's BLAS threads spin-wait between the small products the stages
+make, and took the cores from the other workers: two synthetic walks side by side took 9.1 and
+13.3 s against 6.2 and 6.8 s held to one thread each (6.5-7.1 s for one alone, either way).
 """
 
 from __future__ import annotations
@@ -115,9 +120,18 @@ def _rearm(previous: Callable[[Any], object]) -> Callable[[Any], object]:
     return hook
 
 
-def _serve(fn: Callable[..., Any], conn: Connection) -> None:
-    """A worker's life: calls from `conn` until it is closed or sends None."""
+def cores_a_worker(workers: int) -> int:
+    """Each of `workers` processes' share of the cores, at least one."""
+    return max(1, (os.cpu_count() or 1) // max(1, workers))
+
+
+def _serve(fn: Callable[..., Any], conn: Connection, threads: int) -> None:
+    """A worker's life: calls from `conn` until it is closed or sends None; numpy's BLAS held
+    to `threads` threads (the module's docstring)."""
     global _stopping
+    from threadpoolctl import threadpool_limits
+
+    threadpool_limits(threads, user_api="blas")  # for the process's life
     # blocked here, and so in every thread started from here (forked children start with
     # them blocked already: `_start`)
     signal.pthread_sigmask(signal.SIG_BLOCK, STOP_SIGNALS)
@@ -176,10 +190,10 @@ class _Worker:
     """The index of the call it runs, None while idle."""
 
 
-def _start(ctx: mp.context.BaseContext, fn: Callable[..., Any]) -> _Worker:
+def _start(ctx: mp.context.BaseContext, fn: Callable[..., Any], threads: int) -> _Worker:
     ours, theirs = ctx.Pipe()
     with _signals_blocked():
-        proc = ctx.Process(target=_serve, args=(fn, theirs))  # type: ignore[attr-defined]
+        proc = ctx.Process(target=_serve, args=(fn, theirs, threads))  # type: ignore[attr-defined]
         proc.start()
     theirs.close()
     return _Worker(proc, ours)
@@ -259,6 +273,7 @@ def map_in_processes(
     pending = deque(range(len(calls)))
     results: dict[int, R] = {}
     pool: list[_Worker] = []
+    threads = cores_a_worker(min(workers, len(calls)))
 
     def give(w: _Worker) -> None:
         w.call = pending.popleft() if pending else None
@@ -271,7 +286,7 @@ def map_in_processes(
             tqdm(total=len(calls), disable=not progress, desc="recordings", unit="rec") as bar,
         ):
             for _ in range(min(workers, len(calls))):
-                pool.append(_start(ctx, fn))
+                pool.append(_start(ctx, fn, threads))
                 give(pool[-1])
             while len(results) < len(calls):
                 busy = [w for w in pool if w.call is not None]
@@ -299,7 +314,7 @@ def map_in_processes(
                         w.conn.close()
                         pool.remove(w)
                         if pending:
-                            pool.append(_start(ctx, fn))
+                            pool.append(_start(ctx, fn, threads))
                             give(pool[-1])
                     else:
                         give(w)

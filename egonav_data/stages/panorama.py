@@ -9,7 +9,9 @@ the empty code), S the class id (empty 7). As the reference pipeline.
 The renderer is vectorised with no loop over points, in float32: a cloud holds its points as
 float32 offsets from its own origin (float64), so that the move into the ego frame subtracts
 the large numbers (origin minus body) once in float64 and the per-point work is float32 on
-offsets of metres (errors of micrometres; SIMD arctan2). Points go through in blocks that
+offsets of metres (errors of micrometres). The angles come from `_atan2_deg`, a polynomial of
+numpy's vector arithmetic: numpy's own float32 arctan2 is vectorised only on CPUs with
+AVX-512 and took 32 ns a value on an AVX2 one. Points go through in blocks that
 stay in the CPU's cache; the z-buffer is one scatter-minimum of int64 keys (the float32
 squared distance's bits, non-negative, above the point's index): the nearest point wins a
 pixel and exact ties go to the lower index. Against a float64 renderer of the definition,
@@ -33,7 +35,17 @@ PIXELS = ROWS * COLS
 DEPTH_MAX_M = 10.0
 EMPTY_CLASS = 7
 EMPTY_DEPTH = 255
-_DEG = np.float32(180.0 / np.pi)
+_ATAN_DEG = tuple(
+    np.float32(c * 180.0 / np.pi)
+    for c in (
+        0.999999335614597, -0.33329860857078575, 0.19946566100305815, -0.13908630696886468,
+        0.09642198459045892, -0.05591232540965206, 0.021862948640572075, -0.004054562977136092,
+    )
+)  # fmt: skip
+"""atan(t) = t P(t^2) on [0, 1] in degrees, P's coefficients from the constant up: a
+least-squares fit at Chebyshev nodes, reweighted towards equal ripple; at most 1.5e-7 rad
+(9e-6 degrees) off in float32."""
+_TINY = np.float32(1e-30)
 _BLOCK = 32768  # points a block: its float32 buffers fit in a core's L2 cache
 _NONE = np.iinfo(np.int64).max  # the z-buffer's empty key
 _LOW = np.int64(0xFFFFFFFF)
@@ -87,10 +99,10 @@ class Renderer:
     """Renders panoramas, reusing its buffers from one call to the next (one a thread)."""
 
     def __init__(self, block: int = _BLOCK) -> None:
-        self._f = np.empty((5, block), np.float32)
+        self._f = np.empty((7, block), np.float32)
         self._u = np.empty(block, np.int64)
         self._lin = np.empty(block, np.int64)
-        self._mask = np.empty(block, bool)
+        self._flag = np.empty(block, bool)
         self._d2 = np.empty(block, np.float32)
         self._key = np.empty(0, np.int64)  # per point of the cloud, grown as needed
         self._all_lin = np.empty(0, np.int64)
@@ -110,7 +122,8 @@ class Renderer:
         of range) and their float32 squared distance from the target frame's origin into
         `d2`."""
         m = xyz.shape[1]
-        x, y, z, h2, a = (b[:m] for b in self._f)
+        x, y, z, h2, a, t1, t2 = (b[:m] for b in self._f)
+        flag = self._flag[:m]
         _transform(xyz, t, (x, y, z), a)
         np.multiply(x, x, out=h2)
         np.multiply(y, y, out=a)
@@ -118,24 +131,23 @@ class Renderer:
         np.multiply(z, z, out=d2)
         d2 += h2
         # column: floor(deg + 90 + 360), in 270..630, less 360 where 360 or more
-        np.arctan2(x, y, out=a)
-        a *= _DEG
+        # (masks by arithmetic, not numpy's masked ufuncs, which branch on every value)
+        _atan2_deg(x, y, a, t1, t2, flag)
         a += np.float32(450.0)
+        np.greater_equal(a, np.float32(COLS), out=flag)
+        np.multiply(flag, np.float32(-COLS), out=t1)
+        a += t1
         u = self._u[:m]
-        u[:] = a  # positive, so the cast is the floor
-        wrap = self._mask[:m]
-        np.greater_equal(u, COLS, out=wrap)
-        np.subtract(u, COLS, out=u, where=wrap)
+        u[:] = a  # in 0..359.99997, so the cast is the floor
         # row: floor(90 - elevation), elevation in -90..90, clipped to 0..179
         np.sqrt(h2, out=h2)
-        np.arctan2(z, h2, out=a)
-        a *= _DEG
+        _atan2_deg(z, h2, a, t1, t2, flag, x_positive=True)  # h2 is a square root
         np.subtract(np.float32(90.0), a, out=a)
         np.minimum(a, np.float32(ROWS - 1), out=a)
         if max_range_m is not None:  # out of range: to the sink row 180
-            far = self._mask[:m]
-            np.greater(d2, np.float32(max_range_m * max_range_m), out=far)
-            np.copyto(a, np.float32(ROWS), where=far)
+            np.greater(d2, np.float32(max_range_m * max_range_m), out=flag)
+            np.multiply(flag, np.float32(ROWS), out=t1)
+            np.maximum(a, t1, out=a)  # rows are below ROWS
         lin[:] = a
         lin *= COLS
         lin += u
@@ -255,6 +267,57 @@ def fill_holes(code: NDArray[np.uint8], idx: NDArray[np.int64]) -> int:
     code[dst] = code[src]
     idx[dst] = idx[src]
     return len(dst)
+
+
+def _atan2_deg(
+    y: NDArray[np.float32],
+    x: NDArray[np.float32],
+    out: NDArray[np.float32],
+    t: NDArray[np.float32],
+    s: NDArray[np.float32],
+    flag: NDArray[np.bool_],
+    x_positive: bool = False,
+) -> None:
+    """atan2(y, x) in degrees, -180..180, into `out` (float32; `t`, `s` and `flag` are scratch
+    of the same size), within 2e-5 degrees of the exact angle (float32 spacing near 180 is
+    1.5e-5), the signs of zeros as numpy's arctan2 takes them. `x_positive`: the caller
+    vouches that no x has its sign bit set (a horizontal distance), and the left half-plane's
+    reflection is skipped."""
+    # the angle of (|x|, |y|) is 45 degrees plus atan(q), q = (|y| - |x|) / (|x| + |y|) in
+    # -1..1: one polynomial with no branch for the octant (TINY: (0, 0) is q = -1, 0 degrees)
+    np.abs(x, out=t)
+    np.abs(y, out=s)
+    np.subtract(s, t, out=out)
+    out -= _TINY
+    t += s
+    t += _TINY
+    np.divide(out, t, out=t)
+    np.multiply(t, t, out=s)
+    np.multiply(s, _ATAN_DEG[-1], out=out)
+    for c in _ATAN_DEG[-2:0:-1]:
+        out += c
+        out *= s
+    out += _ATAN_DEG[0]
+    out *= t
+    out += np.float32(45.0)
+    if not x_positive:
+        np.signbit(x, out=flag)  # the left half-plane: 180 less it
+        _reflect(out, flag, np.float32(180.0), s)
+    # y's sign onto the angle, now in 0..180, by its bits
+    sign = s.view(np.int32)
+    np.bitwise_and(y.view(np.int32), np.int32(-(2**31)), out=sign)
+    np.bitwise_or(out.view(np.int32), sign, out=out.view(np.int32))
+
+
+def _reflect(
+    out: NDArray[np.float32], flag: NDArray[np.bool_], about: np.float32, tmp: NDArray[np.float32]
+) -> None:
+    """out = about - out where flag, in place, by arithmetic: numpy's masked ufuncs branch on
+    every value and took 7x as long on a mask of random halves."""
+    np.multiply(out, np.float32(-2.0), out=tmp)
+    tmp += about
+    np.multiply(tmp, flag, out=tmp)
+    out += tmp
 
 
 def _folded(
