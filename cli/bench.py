@@ -207,10 +207,10 @@ def _needs_shared_vae(model: str, cfg: Any) -> bool:
 
 
 def _train(
-    out: Path, size: BenchSize, model: str, dataset: Path, progress: bool
+    out: Path, size: BenchSize, model: str, dataset: Path, progress: bool, vae_only: bool = False
 ) -> tuple[Path, bool]:
-    """Train (or resume) one model's run; returns the run folder and whether it did any
-    training step now (False: it found the run finished)."""
+    """Train (or resume) one model's run (`vae_only`: its VAE alone); returns the run folder
+    and whether it did any training step now (False: it found the run finished)."""
     from egonav_model.train import TrainRequest, train
 
     run = out / "runs" / model
@@ -224,6 +224,7 @@ def _train(
         vae_steps=size.vae_steps,
         vae=shared,
         progress=progress,
+        vae_only=vae_only,
         latent_cache=str(out / "latents"),  # one encoding a VAE for all its runs
     )
     summary = train(req)
@@ -233,36 +234,44 @@ def _train(
     return run, worked
 
 
+VAE_JOB = "diffusion's VAE"
+"""The job that trains the diffusion run's VAE alone, which the other VM runs share."""
 WORK_ORDER = (
-    "diffusion",
+    VAE_JOB,
     "rgbd_only",
     "cxa",
-    "markov_past",
+    "diffusion",
     "no_vm_prediction",
     "no_attention",
-    "lstm",
+    "markov_past",
     "traj_only",
+    "lstm",
     "cv",
 )
-"""The runs by their work on the full bench (the two that train a VAE first, then by their
-measured minutes), so that parallel workers start the longest first."""
+"""The order in which the parallel workers take the jobs, each once what it waits for is
+done: the two VAEs first, then the longest runs of the full bench (by their measured
+minutes), so that the lanes end close together."""
 
 
 def _train_job(
-    out: Path, size: BenchSize, model: str, dataset: Path, threads: int
+    out: Path, size: BenchSize, model: str, dataset: Path, threads: int, vae_only: bool
 ) -> dict[str, Any]:
-    """One run in a worker process with `threads` torch threads."""
+    """One run (or the VAE alone) in a worker process with `threads` torch threads."""
     import torch
 
     torch.set_num_threads(threads)
     t = time.perf_counter()
-    _, worked = _train(out, size, model, dataset, False)
+    _, worked = _train(out, size, model, dataset, False, vae_only)
     return {"model": model, "worked": worked, "seconds": time.perf_counter() - t}
 
 
-def _failed_run(order: list[str]) -> Any:
+def _failed_job(names: list[str]) -> Any:
+    from egonav_data.pipeline.parallel import PrerequisiteFailed
+
     def failed(k: int, exc: BaseException) -> dict[str, Any]:
-        return {"model": order[k], "error": f"{type(exc).__name__}: {exc}"}
+        if isinstance(exc, PrerequisiteFailed):
+            return {"model": names[k], "error": "not trained (it needs the diffusion run's VAE)"}
+        return {"model": names[k], "error": f"{type(exc).__name__}: {exc}"}
 
     return failed
 
@@ -274,11 +283,12 @@ def _train_all(
     """Every chosen model's run, trained or resumed; returns the run folders in `chosen`'s order.
 
     With `workers` > 1 the runs go `workers` at a time, each in a process of cores / workers
-    torch threads: first those that need no other run (the diffusion run, which trains the VAE
-    the others share, the RGBD-only ablation with its own VAE, and the runs that see no VM),
-    then the rest on the diffusion run's VAE. These models are small: on 2 cores two one-thread
-    trainings step through 1.34x the windows a second of one two-thread training. A run that
-    fails is reported after the others of its phase; what finished is kept.
+    torch threads, in `WORK_ORDER`: the diffusion run's VAE is a job of its own, and the runs
+    on it (the diffusion model included) start as soon as it is done, while the RGBD-only
+    ablation (its own VAE) and the runs that see no VM need nothing first. These models are
+    small: on 2 cores two one-thread trainings step through 1.34x the windows a second of one
+    two-thread training. A run that fails is reported once the others are done; what
+    finished is kept.
     """
     from egonav_data import cores_a_worker, map_in_processes
     from egonav_model.errors import EgonavModelError
@@ -294,36 +304,43 @@ def _train_all(
         return runs
     threads = cores_a_worker(workers)
     shares = {m: _needs_shared_vae(m, _config(size, m)) for m in chosen}
-    first = [m for m in chosen if not shares[m]]
-    rest = [m for m in chosen if shares[m]]
-    errors: list[str] = []
-    failed: set[str] = set()
+    vae_job = "diffusion" in chosen or any(shares.values())  # the VAE the VM runs share
+    jobs = ([VAE_JOB] if vae_job else []) + list(chosen)
+    jobs.sort(key=lambda m: WORK_ORDER.index(m) if m in WORK_ORDER else len(WORK_ORDER))
+    after = [
+        [jobs.index(VAE_JOB)] if m == "diffusion" or shares.get(m, False) else [] for m in jobs
+    ]
+    _echo(
+        f"    {', '.join(jobs)}: {workers} at a time, {threads} torch thread(s) each, those on "
+        "the diffusion run's VAE once it is done"
+    )
     t0 = time.perf_counter()
-    any_worked = False
-    for phase in (first, rest):
-        if not phase:
+    results = map_in_processes(
+        _train_job,
+        [
+            (out, size, "diffusion" if m == VAE_JOB else m, dataset, threads, m == VAE_JOB)
+            for m in jobs
+        ],
+        workers,
+        "egonav_model.train",
+        _failed_job(jobs),
+        fork_ok=False,
+        after=after,
+    )
+    errors: list[str] = []
+    seconds: dict[str, float] = {}
+    did: dict[str, bool] = {}  # whether it trained any step now
+    for name, r in zip(jobs, results, strict=True):
+        if "error" in r:
+            errors.append(f"{name}: {r['error']}")
             continue
-        if phase is rest and "diffusion" in failed:
-            errors += [f"{m}: not trained (it needs the diffusion run's VAE)" for m in rest]
-            break
-        order = sorted(phase, key=lambda m: WORK_ORDER.index(m) if m in WORK_ORDER else 99)
-        _echo(f"    {', '.join(order)}: {workers} at a time, {threads} torch thread(s) each")
-        results = map_in_processes(
-            _train_job,
-            [(out, size, m, dataset, threads) for m in order],
-            workers,
-            "egonav_model.train",
-            _failed_run(order),
-            fork_ok=False,
-        )
-        for r in results:
-            if "error" in r:
-                failed.add(r["model"])
-                errors.append(f"{r['model']}: {r['error']}")
-                continue
-            any_worked |= bool(r["worked"])
+        seconds[r["model"]] = seconds.get(r["model"], 0.0) + r["seconds"]  # VAE + model
+        did[r["model"]] = did.get(r["model"], False) or bool(r["worked"])
+    failed = {n.removesuffix("'s VAE") for n, r in zip(jobs, results, strict=True) if "error" in r}
+    for model in chosen:
+        if model not in failed:
             stages.done(
-                f"train {r['model']}", not r["worked"], seconds=r["seconds"], threads=threads,
+                f"train {model}", not did[model], seconds=seconds[model], threads=threads,
                 parallel=True,
             )  # fmt: skip
     if errors:
@@ -331,7 +348,10 @@ def _train_all(
             "training failed (what finished is kept; run the bench again to go on): "
             + "; ".join(errors)
         )
-    stages.done("train (wall)", not any_worked, seconds=time.perf_counter() - t0, workers=workers)
+    stages.done(
+        "train (wall)", not any(did.values()), seconds=time.perf_counter() - t0,
+        workers=workers,
+    )  # fmt: skip
     return runs
 
 

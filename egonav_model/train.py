@@ -90,6 +90,10 @@ class TrainRequest:
     """The VAE stage decodes the training panoramas once into memory when they fit in this
     many MiB (about 0.31 MiB a panorama); otherwise it decodes each batch from the dataset,
     `config.train.num_workers` batches ahead on as many threads. 0: never cache."""
+    vae_only: bool = False
+    """Stop once the run's VAE is trained (or found finished): another process may then train
+    runs on it (`vae=RUN_DIR`) while this run's model is trained by the same request without
+    `vae_only`, which resumes after the VAE."""
     latent_cache: str | None = None
     """The folder of the VM latents (`windows.LatentCache`), default `RUN_DIR/latents`: runs
     that share a VAE may share it, so each recording is encoded once (kept per VAE, dataset
@@ -123,6 +127,7 @@ class TrainSummary:
     windows: dict[str, int] = field(default_factory=dict)
     vae: StageSummary | None = None
     model: StageSummary = field(default_factory=StageSummary)
+    """No steps and no checkpoint where the run stopped after its VAE (`vae_only`)."""
 
     def text(self) -> str:
         lines = [
@@ -130,7 +135,7 @@ class TrainSummary:
             "windows: " + ", ".join(f"{k} {v}" for k, v in self.windows.items()),
         ]
         for name, s in (("vae", self.vae), ("model", self.model)):
-            if s is None:
+            if s is None or not (s.steps or s.checkpoint):  # not run (`vae_only`)
                 continue
             if s.steps == 0 and s.checkpoint:  # constant velocity: nothing to fit
                 lines.append(f"{name}: nothing to fit, saved -> {s.checkpoint}")
@@ -890,6 +895,9 @@ def train(req: TrainRequest) -> TrainSummary:
                 f"recording {key} has no visual memory (vm/); run egonav-build-vm "
                 f"{key.dataset} first, or train --model traj_only"
             )
+    if req.vae_only and not (wants_vm and not req.vae):
+        why = "it is given one (--vae)" if req.vae else "its model sees no visual memory"
+        raise ConfigError(f"vae_only: this run trains no VAE, as {why}; drop vae_only")
     vae_ck = _given_vae(req.vae, cfg) if (req.vae and wants_vm) else None
     run = Path(req.run_dir)
     record = _run_record(req, splits)
@@ -905,6 +913,9 @@ def train(req: TrainRequest) -> TrainSummary:
     if wants_vm:
         if vae_ck is None:
             vae_ck, summary.vae = _train_vae(req, run, train_w, val_w, device, ranks)
+        if req.vae_only:
+            summary.windows = {"train": len(train_w), "val": len(val_w) if val_w else 0}
+            return summary
         vae_sha = vae_ck.weights_sha256
         encoder = _encoder(vae_from_checkpoint(vae_ck, device), device)
         folder = Path(req.latent_cache) if req.latent_cache else run / "latents"

@@ -23,6 +23,7 @@ from egonav_cli.common import RESUME_HINT
 from egonav_cli.ingest import main as ingest_main
 
 from egonav_data import load_panoramas
+from egonav_data.errors import ConfigError
 from egonav_data.pipeline.build_vm import VmConfig, build_vm
 from egonav_data.pipeline.ingest import ingest
 from egonav_data.pipeline.parallel import WorkerDied, map_in_processes
@@ -333,3 +334,51 @@ def test_each_worker_holds_numpys_blas_to_its_share_of_the_cores(
 
 def _raise(k: int, exc: BaseException) -> int:
     raise exc
+
+
+def _timed(k: int, sleep_s: float) -> tuple[int, float, float]:
+    if sleep_s < 0:
+        raise ValueError(f"call {k} fails")
+    start = time.monotonic()
+    time.sleep(sleep_s)
+    return k, start, time.monotonic()
+
+
+def test_a_call_waits_for_the_calls_it_is_after_and_the_rest_go_on() -> None:
+    """Two workers: call 2 waits for call 0 (slow) while call 1 runs beside call 0, and the
+    worker left without a ready call idles instead of taking call 2 early or ending."""
+    got = map_in_processes(
+        _timed,
+        [(0, 1.0), (1, 0.05), (2, 0.05), (3, 0.05)],
+        2,
+        "tests.test_interrupts",
+        _raise,
+        after=[[], [], [0], [2]],
+    )
+    by = {k: (start, end) for k, start, end in got}
+    assert by[1][0] < by[0][1]  # call 1 beside call 0
+    assert by[2][0] >= by[0][1]  # call 2 only after call 0 returned
+    assert by[3][0] >= by[2][1]
+
+
+def test_calls_after_a_failed_one_fail_unrun_and_the_others_finish() -> None:
+    got = map_in_processes(
+        _timed,
+        [(0, -1.0), (1, 0.0), (2, 0.0), (3, 0.0)],
+        2,
+        "tests.test_interrupts",
+        lambda k, exc: f"{k}: {type(exc).__name__}: {exc}",
+        after=[[], [0], [1], []],
+    )
+    assert got[0] == "0: ValueError: call 0 fails"
+    assert got[1] == "1: PrerequisiteFailed: not run: call 0, which it waits for, failed"
+    assert got[2] == "2: PrerequisiteFailed: not run: call 1, which it waits for, failed"
+    assert isinstance(got[3], tuple) and got[3][0] == 3
+
+
+@pytest.mark.parametrize("after", [[[], [1]], [[], [5]], [[]]])
+def test_after_must_name_earlier_calls_one_list_a_call(after: list[list[int]]) -> None:
+    with pytest.raises(ConfigError, match="call 1 waits for|prerequisites for 2 calls"):
+        map_in_processes(
+            _timed, [(0, 0.0), (1, 0.0)], 2, "tests.test_interrupts", _raise, after=after
+        )

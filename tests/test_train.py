@@ -186,6 +186,42 @@ def test_vae_then_latents_then_diffusion(
     assert not (tmp_path / "no").exists()
 
 
+def test_vae_only_stops_after_the_vae_and_the_whole_request_resumes_there(
+    split_dataset: Path, short_toml: Path, tmp_path: Path
+) -> None:
+    """The bench's VAE job: `vae_only` trains the VAE and nothing after it (no latents, no
+    model); the same request without it finds the VAE finished and trains the model on it. A
+    run that trains no VAE refuses `vae_only` and writes nothing."""
+    import dataclasses
+
+    from egonav_model.config import load_config
+    from egonav_model.errors import ConfigError
+    from egonav_model.train import TrainRequest, train
+
+    cfg = load_config(short_toml)
+    run = tmp_path / "run"
+    req = TrainRequest(
+        (str(split_dataset),), str(run), cfg, max_steps=2, vae_steps=3, device="cpu",
+        vae_only=True,
+    )  # fmt: skip
+    first = train(req)
+    assert first.vae is not None and first.vae.steps == 3
+    assert first.model.steps == 0 and not first.model.checkpoint
+    assert "model:" not in first.text() and "vae: 3 steps" in first.text()
+    assert (run / "vae" / "best.safetensors").exists()
+    assert not (run / "model").exists() and not (run / "latents").exists()
+    vae_sha = load_checkpoint(run / "vae" / "best.safetensors", kind="vae").weights_sha256
+    whole = train(dataclasses.replace(req, vae_only=False))
+    assert whole.vae is not None and whole.vae.finished_before
+    assert whole.model is not None and whole.model.steps == 2
+    model = load_checkpoint(run / "model" / "best.safetensors", kind="diffusion")
+    assert model.extra["vae_sha256"] == vae_sha
+    other = tmp_path / "other"
+    with pytest.raises(ConfigError, match="trains no VAE, as it is given one"):
+        train(dataclasses.replace(req, run_dir=str(other), vae=str(run)))
+    assert not other.exists()
+
+
 def test_a_mirrored_run_sees_the_mirrored_scene_and_fits_both(
     split_dataset: Path, short_toml: Path, tmp_path: Path
 ) -> None:

@@ -33,7 +33,6 @@ import socket
 import sys
 import threading
 import time
-from collections import deque
 from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
 from multiprocessing.connection import Connection, wait
@@ -78,6 +77,10 @@ def pool_context(
 
 class WorkerDied(RuntimeError):
     """A worker process ended while it ran a call (killed, out of memory, a crash)."""
+
+
+class PrerequisiteFailed(RuntimeError):
+    """A call was not run: a call it waits for (`map_in_processes`' `after`) failed."""
 
 
 class _Stop(KeyboardInterrupt):
@@ -188,6 +191,8 @@ class _Worker:
     conn: Connection
     call: int | None = None
     """The index of the call it runs, None while idle."""
+    ended: bool = False
+    """Whether it was told to end (sent None)."""
 
 
 def _start(ctx: mp.context.BaseContext, fn: Callable[..., Any], threads: int) -> _Worker:
@@ -259,26 +264,58 @@ def map_in_processes(
     failed: Callable[[int, BaseException], R],
     progress: bool = False,
     fork_ok: bool = True,
+    after: Sequence[Sequence[int]] | None = None,
 ) -> list[R]:
     """`fn(*call)` for every call, `workers` at a time in processes, results in call order.
 
-    A call that raised, or whose process died (killed, out of memory: a `WorkerDied`), gets
-    `failed(index, exception)`; the other calls go on in a new process. An interrupt
+    Calls start in their order, but a call k with `after[k]` (indices of earlier calls)
+    starts only once those have returned; a worker with no call ready waits. A call that
+    raised, or whose process died (killed, out of memory: a `WorkerDied`), gets
+    `failed(index, exception)`; the other calls go on in a new process, and those waiting
+    for it get `failed(index, PrerequisiteFailed(...))` without being run. An interrupt
     (KeyboardInterrupt in the caller) stops every worker before it propagates (see the
     module's docstring).
     """
     if not calls:
         return []
+    needs = [list(a) for a in after] if after is not None else [[] for _ in calls]
+    if len(needs) != len(calls):
+        raise ConfigError(f"after names {len(needs)} calls' prerequisites for {len(calls)} calls")
+    for k, ks in enumerate(needs):
+        if any(not 0 <= j < k for j in ks):
+            raise ConfigError(f"call {k} waits for {ks}: a call can wait only for earlier calls")
     ctx = pool_context(preload, fork_ok)
-    pending = deque(range(len(calls)))
+    pending = list(range(len(calls)))
     results: dict[int, R] = {}
+    done: set[int] = set()  # returned
     pool: list[_Worker] = []
     threads = cores_a_worker(min(workers, len(calls)))
 
+    def ready() -> int | None:
+        for i, k in enumerate(pending):
+            if all(j in done for j in needs[k]):
+                return pending.pop(i)
+        return None
+
     def give(w: _Worker) -> None:
-        w.call = pending.popleft() if pending else None
+        w.call = ready()
+        if w.call is None and pending:
+            return  # idle until a prerequisite returns
+        w.ended = w.call is None
         with contextlib.suppress(OSError):  # a dead worker: its sentinel tells
             w.conn.send(None if w.call is None else (w.call, calls[w.call]))
+
+    def settle(k: int, value: Any, ok: bool) -> None:
+        """Call k's result; calls waiting for a failed one fail in turn, unrun."""
+        results[k] = value if ok else failed(k, value)
+        if ok:
+            done.add(k)
+            return
+        for j in [j for j in pending if k in needs[j]]:
+            if j in pending:
+                pending.remove(j)
+                settle(j, PrerequisiteFailed(f"not run: call {k}, which it waits for, failed"),
+                       False)  # fmt: skip
 
     try:
         with (
@@ -290,26 +327,28 @@ def map_in_processes(
                 give(pool[-1])
             while len(results) < len(calls):
                 busy = [w for w in pool if w.call is not None]
-                ready = wait([*woken, *(x for w in busy for x in (w.conn, w.process.sentinel))])
+                assert busy, "calls left but none running"  # the first pending one is ready
+                got = wait([*woken, *(x for w in busy for x in (w.conn, w.process.sentinel))])
                 for sock in woken:  # a signal: its handler runs now, in this thread
                     with contextlib.suppress(BlockingIOError):
                         sock.recv(4096)
                 for w in busy:
-                    if w.conn not in ready and w.process.sentinel not in ready:
+                    if w.conn not in got and w.process.sentinel not in got:
                         continue
-                    reply = _receive(w.conn) if w.conn in ready else None
+                    reply = _receive(w.conn) if w.conn in got else None
                     if reply is not None:
                         k, ok, value = reply
-                        results[k] = value if ok else failed(k, value)
+                        settle(k, value, ok)
                     else:  # it died in its call
                         assert w.call is not None
                         w.process.join()
                         if w.process.exitcode == _INTERRUPTED_EXIT:  # Ctrl-C reached it first
                             raise KeyboardInterrupt("a worker was interrupted")
                         why = _died(w.process.pid, w.process.exitcode)
-                        results[w.call] = failed(w.call, WorkerDied(why))
-                    bar.update(1)
-                    if reply is None or w.process.sentinel in ready:  # another takes over
+                        settle(w.call, WorkerDied(why), False)
+                    bar.n = len(results)
+                    bar.refresh()
+                    if reply is None or w.process.sentinel in got:  # another takes over
                         w.process.join()
                         w.conn.close()
                         pool.remove(w)
@@ -318,7 +357,13 @@ def map_in_processes(
                             give(pool[-1])
                     else:
                         give(w)
-        for w in pool:  # each was sent None: it ends
+                for w in pool:  # those waiting: a prerequisite may have returned
+                    if w.call is None and not w.ended:
+                        give(w)
+        for w in pool:  # each is sent None (if not yet): it ends
+            if not w.ended:
+                with contextlib.suppress(OSError):
+                    w.conn.send(None)
             w.process.join()
             w.conn.close()
     except BaseException:

@@ -42,9 +42,9 @@ _ATAN_DEG = tuple(
         0.09642198459045892, -0.05591232540965206, 0.021862948640572075, -0.004054562977136092,
     )
 )  # fmt: skip
-"""atan(t) = t P(t^2) on [0, 1] in degrees, P's coefficients from the constant up: a
-least-squares fit at Chebyshev nodes, reweighted towards equal ripple; at most 1.5e-7 rad
-(9e-6 degrees) off in float32."""
+"""atan(t) = t P(t^2) in degrees, P's coefficients from the constant up: a least-squares fit
+on [0, 1] at Chebyshev nodes, reweighted towards equal ripple; odd, so it holds on [-1, 1]
+too, at most 1.5e-7 rad (9e-6 degrees) off in float32."""
 _TINY = np.float32(1e-30)
 _BLOCK = 32768  # points a block: its float32 buffers fit in a core's L2 cache
 _NONE = np.iinfo(np.int64).max  # the z-buffer's empty key
