@@ -314,12 +314,13 @@ def _train_all(
         f"    {', '.join(jobs)}: {workers} at a time, {threads} torch thread(s) each, those on "
         "the diffusion run's VAE once it is done"
     )
+    models = ["diffusion" if m == VAE_JOB else m for m in jobs]  # the run each job trains
     t0 = time.perf_counter()
     results = map_in_processes(
         _train_job,
         [
-            (out, size, "diffusion" if m == VAE_JOB else m, dataset, threads, m == VAE_JOB)
-            for m in jobs
+            (out, size, m, dataset, threads, job == VAE_JOB)
+            for job, m in zip(jobs, models, strict=True)
         ],
         workers,
         "egonav_model.train",
@@ -328,15 +329,16 @@ def _train_all(
         after=after,
     )
     errors: list[str] = []
+    failed: set[str] = set()
     seconds: dict[str, float] = {}
     did: dict[str, bool] = {}  # whether it trained any step now
-    for name, r in zip(jobs, results, strict=True):
+    for job, model, r in zip(jobs, models, results, strict=True):
         if "error" in r:
-            errors.append(f"{name}: {r['error']}")
+            errors.append(f"{job}: {r['error']}")
+            failed.add(model)
             continue
-        seconds[r["model"]] = seconds.get(r["model"], 0.0) + r["seconds"]  # VAE + model
-        did[r["model"]] = did.get(r["model"], False) or bool(r["worked"])
-    failed = {n.removesuffix("'s VAE") for n, r in zip(jobs, results, strict=True) if "error" in r}
+        seconds[model] = seconds.get(model, 0.0) + r["seconds"]  # the VAE job and the model's
+        did[model] = did.get(model, False) or bool(r["worked"])
     for model in chosen:
         if model not in failed:
             stages.done(

@@ -914,7 +914,7 @@ def train(req: TrainRequest) -> TrainSummary:
         if vae_ck is None:
             vae_ck, summary.vae = _train_vae(req, run, train_w, val_w, device, ranks)
         if req.vae_only:
-            summary.windows = {"train": len(train_w), "val": len(val_w) if val_w else 0}
+            summary.windows = {"train": len(train_w), "val": len(val_w) if val_w is not None else 0}
             return summary
         vae_sha = vae_ck.weights_sha256
         encoder = _encoder(vae_from_checkpoint(vae_ck, device), device)
