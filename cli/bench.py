@@ -9,14 +9,17 @@ OUT/
                   its ablations and the baselines
   latents/        the VM latents of every recording, encoded once a VAE for all its runs
   eval/           every model on the test windows (metrics.md, .json, .csv and the plots)
+  eval_parts/     with --workers N: each model's own evaluation, on the same windows, which
+                  eval/ merges
   eval_samplers/  the diffusion model with the hybrid, DDPM and DDIM samplers, fewer windows
   results.md      both tables, the pictures, the command and the stage timings
   bench.json      what each stage did and how long it took
 
 With `--workers N` the recordings are made N at a time, ingest and build-vm take N processes,
-and the runs train N at a time in processes of cores / N torch threads each (the diffusion
-run, the RGBD-only ablation and the runs without a VM first, then those on the diffusion run's
-VAE). The evaluation samples in one process on every core.
+and the runs train and are evaluated N jobs at a time in processes of cores / N torch
+threads each: the diffusion run's VAE and the runs that need no VAE of its first, the runs on
+it once it is done, each model's evaluation once its run is. With one worker the evaluation
+samples every model in one process on every core.
 
 Every stage is resumable: a killed bench started again redoes nothing finished (recordings
 with their sidecar are kept, ingest and build-vm skip what they did, runs resume from their
@@ -236,6 +239,13 @@ def _train(
 
 VAE_JOB = "diffusion's VAE"
 """The job that trains the diffusion run's VAE alone, which the other VM runs share."""
+SAMPLERS_JOB = "eval samplers"
+"""The job that scores the diffusion model with each of its samplers."""
+EVAL_PARTS = "eval_parts"
+"""OUT/eval_parts/NAME: one model's evaluation, when the bench evaluates in its workers."""
+EVAL_ORDER = ("diffusion", "rgbd_only", "markov_past", "no_vm_prediction", "traj_only",
+              "no_attention", "lstm", "cxa", "cv")  # fmt: skip
+"""The evaluations by their measured length, longest first."""
 WORK_ORDER = (
     VAE_JOB,
     "rgbd_only",
@@ -247,21 +257,30 @@ WORK_ORDER = (
     "traj_only",
     "lstm",
     "cv",
+    SAMPLERS_JOB,
+    *(f"eval {m}" for m in EVAL_ORDER),
 )
 """The order in which the parallel workers take the jobs, each once what it waits for is
 done: the two VAEs first, then the longest runs of the full bench (by their measured
-minutes), so that the lanes end close together."""
+minutes), then the evaluations, longest first, so that the lanes end close together."""
 
 
-def _train_job(
-    out: Path, size: BenchSize, model: str, dataset: Path, threads: int, vae_only: bool
-) -> dict[str, Any]:
-    """One run (or the VAE alone) in a worker process with `threads` torch threads."""
+def _job(
+    out: Path, size: BenchSize, dataset: Path, threads: int, job: str, model: str,
+    evaluation: dict[str, Any],
+) -> dict[str, Any]:  # fmt: skip
+    """One job in a worker process with `threads` torch threads: a run trained (or its VAE
+    alone), or an evaluation (`evaluation`: its folder's name and `_evaluate`'s settings)."""
     import torch
 
     torch.set_num_threads(threads)
     t = time.perf_counter()
-    _, worked = _train(out, size, model, dataset, False, vae_only)
+    if evaluation:
+        kw = dict(evaluation)
+        name = kw.pop("name")
+        _, kept = _evaluate(out, name, [out / "runs" / model], dataset, False, **kw)
+        return {"model": model, "worked": not kept, "seconds": time.perf_counter() - t}
+    _, worked = _train(out, size, model, dataset, False, job == VAE_JOB)
     return {"model": model, "worked": worked, "seconds": time.perf_counter() - t}
 
 
@@ -270,91 +289,149 @@ def _failed_job(names: list[str]) -> Any:
 
     def failed(k: int, exc: BaseException) -> dict[str, Any]:
         if isinstance(exc, PrerequisiteFailed):
-            return {"model": names[k], "error": "not trained (it needs the diffusion run's VAE)"}
+            return {"model": names[k], "error": "not run (a job it waits for failed)"}
         return {"model": names[k], "error": f"{type(exc).__name__}: {exc}"}
 
     return failed
 
 
-def _train_all(
+def _eval_settings(size: BenchSize) -> dict[str, Any]:
+    return {"stride": size.eval_stride, "fork_stride": size.fork_stride}
+
+
+def _sampler_settings(size: BenchSize) -> dict[str, Any]:
+    return {
+        "stride": size.eval_stride,
+        "samplers": ("hybrid", "ddpm", "ddim"),
+        "max_windows": size.sampler_windows,
+        "plots": False,
+        "forks": False,
+    }
+
+
+def _train_and_evaluate(
     out: Path, size: BenchSize, chosen: list[str], dataset: Path, workers: int, progress: bool,
     stages: _Stages,
-) -> list[Path]:  # fmt: skip
-    """Every chosen model's run, trained or resumed; returns the run folders in `chosen`'s order.
+) -> tuple[dict[str, Any], dict[str, Any] | None]:  # fmt: skip
+    """Every chosen model trained (or resumed) and evaluated; returns the evaluation's summary
+    and the sampler comparison's (None where there is none)."""
+    with_samplers = bool(size.sampler_windows) and "diffusion" in chosen
+    if workers > 1 and len(chosen) > 1:
+        return _in_workers(out, size, chosen, dataset, workers, stages, with_samplers)
+    for old in ("train (wall)", "train and eval (wall)"):
+        stages.data["stages"].pop(old, None)  # the stages' own times add up now
+    for model in chosen:
+        t = time.perf_counter()
+        _echo(f"    {model}")
+        _, worked = _train(out, size, model, dataset, progress)
+        stages.done(f"train {model}", not worked, seconds=time.perf_counter() - t)
+    _echo("[5/5] egonav-eval")
+    runs = [out / "runs" / m for m in chosen]
+    t = time.perf_counter()
+    table, kept = _evaluate(out, "eval", runs, dataset, progress, **_eval_settings(size))
+    stages.done("eval", kept, seconds=time.perf_counter() - t)
+    samplers = None
+    if with_samplers:
+        t = time.perf_counter()
+        samplers, kept = _evaluate(
+            out, "eval_samplers", [out / "runs" / "diffusion"], dataset, progress,
+            **_sampler_settings(size),
+        )  # fmt: skip
+        stages.done(SAMPLERS_JOB, kept, seconds=time.perf_counter() - t)
+    return table, samplers
 
-    With `workers` > 1 the runs go `workers` at a time, each in a process of cores / workers
-    torch threads, in `WORK_ORDER`: the diffusion run's VAE is a job of its own, and the runs
-    on it (the diffusion model included) start as soon as it is done, while the RGBD-only
-    ablation (its own VAE) and the runs that see no VM need nothing first. These models are
-    small: on 2 cores two one-thread trainings step through 1.34x the windows a second of one
-    two-thread training. A run that fails is reported once the others are done; what
-    finished is kept.
-    """
+
+def _in_workers(
+    out: Path, size: BenchSize, chosen: list[str], dataset: Path, workers: int,
+    stages: _Stages, with_samplers: bool,
+) -> tuple[dict[str, Any], dict[str, Any] | None]:  # fmt: skip
+    """The runs and their evaluations, `workers` jobs at a time, each in a process of cores /
+    workers torch threads, in `WORK_ORDER`. The diffusion run's VAE is a job of its own, and
+    the runs on it (the diffusion model included) start as soon as it is done, while the
+    RGBD-only ablation (its own VAE) and the runs that see no VM need nothing first. Each
+    model's evaluation waits for its run, the sampler comparison for the diffusion run; the
+    evaluations cut their windows with the longest past of all the models, so that they score
+    the same windows, and are merged into OUT/eval. These models are small: on 2 cores two
+    one-thread trainings step through 1.34x the windows a second of one two-thread training.
+    A job that fails is reported once the others are done; what finished is kept."""
     from egonav_data import cores_a_worker, map_in_processes
     from egonav_model.errors import EgonavModelError
+    from egonav_model.evaluate import merge_evaluations
 
-    runs = [out / "runs" / m for m in chosen]
-    if workers <= 1 or len(chosen) == 1:
-        stages.data["stages"].pop("train (wall)", None)  # the runs' own times add up now
-        for model in chosen:
-            t = time.perf_counter()
-            _echo(f"    {model}")
-            _, worked = _train(out, size, model, dataset, progress)
-            stages.done(f"train {model}", not worked, seconds=time.perf_counter() - t)
-        return runs
     threads = cores_a_worker(workers)
     shares = {m: _needs_shared_vae(m, _config(size, m)) for m in chosen}
+    past = max(_config(size, m).past_steps for m in chosen)
     vae_job = "diffusion" in chosen or any(shares.values())  # the VAE the VM runs share
-    jobs = ([VAE_JOB] if vae_job else []) + list(chosen)
-    jobs.sort(key=lambda m: WORK_ORDER.index(m) if m in WORK_ORDER else len(WORK_ORDER))
-    after = [
-        [jobs.index(VAE_JOB)] if m == "diffusion" or shares.get(m, False) else [] for m in jobs
-    ]
+    jobs = [VAE_JOB] if vae_job else []
+    jobs += [*chosen, *(f"eval {m}" for m in chosen)]
+    jobs += [SAMPLERS_JOB] if with_samplers else []
+    jobs.sort(key=lambda j: WORK_ORDER.index(j) if j in WORK_ORDER else len(WORK_ORDER))
+    models = {j: "diffusion" if j in (VAE_JOB, SAMPLERS_JOB) else j.removeprefix("eval ")
+              for j in jobs}  # fmt: skip
+    evaluation: dict[str, dict[str, Any]] = {j: {} for j in jobs}
+    after: list[list[int]] = []
+    for job in jobs:
+        model = models[job]
+        if job == SAMPLERS_JOB:
+            evaluation[job] = {"name": "eval_samplers", **_sampler_settings(size)}
+        elif job.startswith("eval "):
+            evaluation[job] = {
+                "name": f"{EVAL_PARTS}/{model}", "past_steps": past,
+                "plots": model == chosen[0], **_eval_settings(size),
+            }  # fmt: skip
+        if evaluation[job]:
+            after.append([jobs.index(model)])  # its run
+        elif (model == "diffusion" and job != VAE_JOB) or shares.get(model, False):
+            after.append([jobs.index(VAE_JOB)])
+        else:
+            after.append([])
     _echo(
-        f"    {', '.join(jobs)}: {workers} at a time, {threads} torch thread(s) each, those on "
-        "the diffusion run's VAE once it is done"
+        f"    {len(jobs)} jobs, {workers} at a time, {threads} torch thread(s) each: the runs "
+        "on the diffusion run's VAE once it is done, each evaluation once its run is"
     )
-    models = ["diffusion" if m == VAE_JOB else m for m in jobs]  # the run each job trains
     t0 = time.perf_counter()
     results = map_in_processes(
-        _train_job,
-        [
-            (out, size, m, dataset, threads, job == VAE_JOB)
-            for job, m in zip(jobs, models, strict=True)
-        ],
+        _job,
+        [(out, size, dataset, threads, j, models[j], evaluation[j]) for j in jobs],
         workers,
         "egonav_model.train",
         _failed_job(jobs),
         fork_ok=False,
         after=after,
     )
-    errors: list[str] = []
-    failed: set[str] = set()
+    stage_of = {j: j if evaluation[j] else f"train {models[j]}" for j in jobs}  # VAE: its run's
+    errors = [f"{j}: {r['error']}" for j, r in zip(jobs, results, strict=True) if "error" in r]
+    failed = {stage_of[j] for j, r in zip(jobs, results, strict=True) if "error" in r}
     seconds: dict[str, float] = {}
-    did: dict[str, bool] = {}  # whether it trained any step now
-    for job, model, r in zip(jobs, models, results, strict=True):
-        if "error" in r:
-            errors.append(f"{job}: {r['error']}")
-            failed.add(model)
+    did: dict[str, bool] = {}  # whether it did any work now (trained a step, evaluated)
+    for job, r in zip(jobs, results, strict=True):
+        stage = stage_of[job]
+        if stage in failed:
             continue
-        seconds[model] = seconds.get(model, 0.0) + r["seconds"]  # the VAE job and the model's
-        did[model] = did.get(model, False) or bool(r["worked"])
-    for model in chosen:
-        if model not in failed:
-            stages.done(
-                f"train {model}", not did[model], seconds=seconds[model], threads=threads,
-                parallel=True,
-            )  # fmt: skip
+        seconds[stage] = seconds.get(stage, 0.0) + r["seconds"]
+        did[stage] = did.get(stage, False) or bool(r["worked"])
+    for stage, s in seconds.items():
+        stages.done(stage, not did[stage], seconds=s, threads=threads, parallel=True)
     if errors:
         raise EgonavModelError(
-            "training failed (what finished is kept; run the bench again to go on): "
+            "a job failed (what finished is kept; run the bench again to go on): "
             + "; ".join(errors)
         )
+    stages.data["stages"].pop("train (wall)", None)  # an older bench's name
     stages.done(
-        "train (wall)", not any(did.values()), seconds=time.perf_counter() - t0,
+        "train and eval (wall)", not any(did.values()), seconds=time.perf_counter() - t0,
         workers=workers,
     )  # fmt: skip
-    return runs
+    t = time.perf_counter()
+    _echo("[5/5] egonav-eval --merge")
+    merged = out / "eval"
+    (merged / "stamp.json").unlink(missing_ok=True)  # a merge, not one evaluation's folder
+    table = merge_evaluations([out / EVAL_PARTS / m for m in chosen], merged)
+    stages.done("eval", not any(did.values()), seconds=time.perf_counter() - t, merged=len(chosen))
+    samplers = None
+    if with_samplers:
+        samplers = json.loads((out / "eval_samplers" / "metrics.json").read_text())
+    return table, samplers
 
 
 def _evaluate(
@@ -479,13 +556,17 @@ STAGE_ORDER = (
     "ingest",
     "build_vm",
     *(f"train {m}" for m in MODELS),
+    *(f"eval {m}" for m in MODELS),
+    SAMPLERS_JOB,
     "train (wall)",
+    "train and eval (wall)",
     "eval",
-    "eval samplers",
 )
 
 
 def _stage_label(name: str, figures: dict[str, Any]) -> str:
+    if figures.get("merged"):
+        return f"{name} ({figures['merged']} evaluations merged)"
     if figures.get("parallel"):
         return f"{name} (side by side, {figures.get('threads', 1)} thread(s))"
     return name
@@ -513,6 +594,7 @@ def _results_md(out: Path, size: BenchSize, table: dict[str, Any],
     from egonav_data import atomic_path
     from egonav_model.evaluate import forks_table, markdown_table
 
+    lanes = [v for k, v in stages.items() if k.startswith("eval ") and v.get("parallel")]
     lines = [
         f"# Synthetic benchmark ({size.name})",
         "",
@@ -531,6 +613,15 @@ def _results_md(out: Path, size: BenchSize, table: dict[str, Any],
         "",
         markdown_table(table),
         "",
+        *(
+            [
+                "traj/s: each model's evaluation sampled in a worker of "
+                f"{lanes[0].get('threads', 1)} torch thread(s), beside another job.",
+                "",
+            ]
+            if lanes
+            else []
+        ),
         "## At forks",
         "",
         forks_table(table),
@@ -570,8 +661,8 @@ def _results_md(out: Path, size: BenchSize, table: dict[str, Any],
         ),
         f"| total | {_total_seconds(stages):.0f} |",
         "",
-        "A stage a re-run found done keeps the time of the run that did it. Runs trained side "
-        "by side count once, in `train (wall)`, in the total.",
+        "A stage a re-run found done keeps the time of the run that did it. Jobs run side by "
+        "side (trainings and evaluations) count once, in the wall time, in the total.",
         "",
     ]
     path = out / "results.md"
@@ -651,29 +742,7 @@ def run_synthetic(
     nothing_new = all(r.status != "done" for r in vm.recordings)
     stages.done("build_vm", nothing_new, seconds=time.perf_counter() - t)
     _echo(f"[4/5] egonav-train: {', '.join(chosen)} (config {spec.config})")
-    runs = _train_all(out, spec, chosen, dataset, workers, progress, stages)
-    _echo("[5/5] egonav-eval")
-    t = time.perf_counter()
-    table, kept = _evaluate(
-        out, "eval", runs, dataset, progress, stride=spec.eval_stride, fork_stride=spec.fork_stride
-    )
-    stages.done("eval", kept, seconds=time.perf_counter() - t)
-    samplers = None
-    if spec.sampler_windows and "diffusion" in chosen:
-        t = time.perf_counter()
-        samplers, kept = _evaluate(
-            out,
-            "eval_samplers",
-            [out / "runs" / "diffusion"],
-            dataset,
-            progress,
-            stride=spec.eval_stride,
-            samplers=("hybrid", "ddpm", "ddim"),
-            max_windows=spec.sampler_windows,
-            plots=False,
-            forks=False,
-        )
-        stages.done("eval samplers", kept, seconds=time.perf_counter() - t)
+    table, samplers = _train_and_evaluate(out, spec, chosen, dataset, workers, progress, stages)
     path = _results_md(out, spec, table, samplers, stages.data["stages"], command)
     _echo(markdown_table(table))
     _echo(f"results: {path}")

@@ -41,6 +41,19 @@ from .common import handle_errors
     show_default=True,
     help="Model steps between the scored windows at each fork (1: every one).",
 )
+@click.option(
+    "--past-steps",
+    type=int,
+    default=None,
+    help="Begin the windows where this many steps of past are whole (default: the longest "
+    "past of the models). Give evaluations of different models the same value to --merge them.",
+)
+@click.option(
+    "--merge",
+    is_flag=True,
+    help="PATHS are evaluation folders of different models on the same windows (each made "
+    "with the same settings and --past-steps): write them as one evaluation to -o.",
+)
 @click.option("--split", default="test", show_default=True, help="The split evaluated.")
 @click.option("--seed", type=int, default=0, show_default=True)
 @click.option("--device", default="cpu", show_default=True, help="cpu, cuda, cuda:N.")
@@ -55,6 +68,8 @@ def main(
     n_samples: int,
     max_windows: int | None,
     fork_stride: int,
+    past_steps: int | None,
+    merge: bool,
     split: str,
     seed: int,
     device: str,
@@ -67,10 +82,19 @@ def main(
     windows of the dataset's test recordings: collision-free score, smoothness, best of 1,
     best of N and minFDE, each with a 95% interval over windows, the sampler's speed, and the
     ground truth's own collision-free score.
+
+    With --merge, PATHS are evaluation folders of models scored apart (on a cluster, one job
+    a model), merged into one table with every model's curves.
     """
     import sys
 
-    from egonav_model.evaluate import EvalRequest, evaluate
+    from egonav_model.evaluate import EvalRequest, evaluate, markdown_table, merge_evaluations
+
+    if merge:
+        summary = merge_evaluations(paths, out_dir, plots=not no_plots)
+        click.echo(markdown_table(summary))
+        click.echo(f"merged {len(paths)} evaluations into {out_dir}")
+        return
 
     if len(paths) < 2:
         raise click.UsageError(
@@ -86,6 +110,7 @@ def main(
         n_samples=n_samples,
         max_windows=max_windows,
         fork_stride=fork_stride,
+        past_steps=past_steps,
         split=split,
         seed=seed,
         device=device,

@@ -36,7 +36,14 @@ from .forks import ForkWindow, fork_windows
 from .predictor import Predictor
 from .windows import RecordingKey, Windows, WindowSpec, assign_splits
 
-__all__ = ["EvalEntry", "EvalRequest", "EvalResult", "evaluate"]
+__all__ = [
+    "EvalEntry",
+    "EvalRequest",
+    "EvalResult",
+    "evaluate",
+    "merge_evaluations",
+    "merge_summaries",
+]
 
 METRIC_KEYS = ("collision_free", "smoothness", "best_of_1", "best_of_k", "min_fde_k")
 """The per-window metrics averaged over windows; `_k` names take the samples' count."""
@@ -59,8 +66,14 @@ class EvalRequest:
     consecutive frames, so a stride of a few steps keeps the forks and cuts the sampling)."""
     forks: bool = True
     """Score the fork coverage (False: skip it, as a sampler comparison does)."""
+    past_steps: int | None = None
+    """Where the windows begin: at the first step with this many steps of past (at least the
+    longest past of the models; None: that longest past). Give the same value to evaluations
+    of different models to score them on the same windows, then `merge_evaluations`."""
     split: str = "test"
     seed: int = 0
+    """Seeds the samples: every model draws a batch's noise from the same seeded stream, so
+    a model's figures do not depend on which others are evaluated beside it."""
     device: str = "cpu"
     batch_size: int = 16
     plots: bool = True
@@ -200,13 +213,27 @@ def _windows(
     past's length, so it sees exactly the past its own windows would give it."""
     if req.stride < 1:
         raise ConfigError(f"--stride must be at least 1 (model steps), got {req.stride}")
-    cfg = max((p.config for _, p in loaded), key=lambda c: c.past_steps)
-    spec = WindowSpec(cfg.past_steps, cfg.future_steps, cfg.rate_hz, req.stride)
+    cfg = loaded[0][1].config
+    spec = WindowSpec(_past_steps(req, loaded), cfg.future_steps, cfg.rate_hz, req.stride)
     ref = Windows(readers, spec, recordings=keys, panoramas=True)
     rows = np.arange(len(ref))
     if req.max_windows is not None and len(rows) > req.max_windows:
         rows = np.unique(np.linspace(0, len(rows) - 1, req.max_windows).round().astype(np.int64))
     return ref, rows
+
+
+def _past_steps(req: EvalRequest, loaded: list[tuple[str, Predictor]]) -> int:
+    """The past the windows are cut with: the models' longest, or `req.past_steps`."""
+    longest = max(p.config.past_steps for _, p in loaded)
+    if req.past_steps is None:
+        return longest
+    if req.past_steps < longest:
+        src = next(s for s, p in loaded if p.config.past_steps == longest)
+        raise ConfigError(
+            f"--past-steps {req.past_steps} is shorter than the past of {src} ({longest} "
+            f"steps); give at least {longest}"
+        )
+    return req.past_steps
 
 
 # --------------------------------------------------------------------------- scoring
@@ -267,6 +294,7 @@ def evaluate(req: EvalRequest) -> EvalResult:
         raise ConfigError(f"--fork-stride must be at least 1 (model steps), got {req.fork_stride}")
     loaded = _load_models(req)
     f_steps, rate = _check_fit(loaded)
+    past = _past_steps(req, loaded)
     entries = _entries(req, loaded)
     readers, keys = _test_recordings(req)
     ref_w, eval_rows = _windows(req, readers, keys, loaded)
@@ -286,8 +314,8 @@ def evaluate(req: EvalRequest) -> EvalResult:
             float(M.first_collisions(t[None].astype(np.float64), tree)[0])
             for t, tree in zip(truth, trees, strict=True)
         ]
-        for i, entry in enumerate(entries):
-            gen = torch.Generator().manual_seed(req.seed * 1_000_003 + s * 101 + i)
+        for entry in entries:  # the same stream for each: see EvalRequest.seed
+            gen = torch.Generator().manual_seed(req.seed * 1_000_003 + s * 101)
             pos = _score_batch(entry, ref, trees, dt_s, req.n_samples, gen)
             if entry is show:
                 keep["pos"].append(pos.astype(np.float32))
@@ -300,7 +328,7 @@ def evaluate(req: EvalRequest) -> EvalResult:
     bar.close()
     n = len(eval_rows)
     forks = _fork_coverage(req, readers, keys, loaded, entries) if req.forks else {"skipped": True}
-    summary = _summary(req, entries, truth_cfs, n, f_steps, dt_s)
+    summary = _summary(req, entries, truth_cfs, n, f_steps, dt_s, past)
     summary["forks"] = forks
     for e in entries:
         if e.fork_taken:
@@ -360,15 +388,15 @@ def _fork_coverage(
     """Multi-modality at forks (synthetic recordings, whose sidecar records the forks and the
     branch taken): for every window at a fork (every step, not only the evaluated stride), does
     some sample follow the branch taken, and does every open branch get a sample."""
-    cfg = max((p.config for _, p in loaded), key=lambda c: c.past_steps)
-    spec = WindowSpec(cfg.past_steps, cfg.future_steps, cfg.rate_hz, 1)
+    cfg = loaded[0][1].config
+    spec = WindowSpec(_past_steps(req, loaded), cfg.future_steps, cfg.rate_hz, 1)
     every = Windows(readers, spec, recordings=keys, panoramas=True)
     found, reasons = fork_rows(every, req.fork_stride)
     for s in range(0, len(found), req.batch_size):
         part = found[s : s + req.batch_size]
         batch = every.batch([row for row, _ in part])
-        for i, entry in enumerate(entries):
-            gen = torch.Generator().manual_seed(req.seed * 7_000_003 + s * 101 + i)
+        for entry in entries:
+            gen = torch.Generator().manual_seed(req.seed * 7_000_003 + s * 101)
             for (_, fw), q in zip(part, _sample(entry, batch, req.n_samples, gen), strict=True):
                 taken, every_branch = M.branch_coverage(q, list(fw.branches), fw.taken)
                 entry.fork_taken.append(bool(taken))
@@ -396,6 +424,7 @@ def _summary(
     windows: int,
     future_steps: int,
     dt_s: float,
+    past_steps: int,
 ) -> dict[str, Any]:
     k = req.n_samples
     models: dict[str, Any] = {}
@@ -438,6 +467,7 @@ def _summary(
         "stride_steps": req.stride,
         "n_samples": k,
         "future_steps": future_steps,
+        "past_steps": past_steps,
         "dt_s": dt_s,
         "seed": req.seed,
         "metrics": {
@@ -573,6 +603,102 @@ def _write_tables(out: Path, summary: dict[str, Any]) -> list[str]:
 
 def _cell(v: object) -> str:
     return "" if v is None else str(v)
+
+
+MERGE_KEYS = ("dataset", "split", "windows", "stride_steps", "n_samples", "future_steps",
+              "past_steps", "dt_s", "seed")  # fmt: skip
+"""What evaluations merged into one table must share: the same windows, sampled alike."""
+PLOTS_OF_ONE = ("samples.png", "future_panoramas.png")
+"""The pictures of one model, taken over from the first part that has them."""
+
+
+def merge_summaries(parts: Sequence[tuple[str, dict[str, Any]]]) -> dict[str, Any]:
+    """One evaluation's summary from evaluations of different models on the same windows
+    (`parts`: (where each is from, its metrics.json)); raises ConfigError where they do not
+    fit: other windows or settings, another ground truth, a model name twice."""
+    if not parts:
+        raise ConfigError("no evaluation to merge")
+    first_src, first = parts[0]
+    models: dict[str, Any] = {}
+    forks: dict[str, Any] = {"skipped": True}
+    for src, part in parts:
+        for key in MERGE_KEYS:
+            if part.get(key) != first.get(key):
+                raise ConfigError(
+                    f"{src} and {first_src} differ in {key} ({part.get(key)!r} against "
+                    f"{first.get(key)!r}): only evaluations of the same windows, samples and "
+                    "seed merge (evaluate each with the same --stride, --n-samples, "
+                    "--max-windows, --seed and --past-steps)"
+                )
+        truth = part["models"].get("ground_truth", {}).get("collision_free")
+        if truth != first["models"].get("ground_truth", {}).get("collision_free"):
+            raise ConfigError(
+                f"{src} and {first_src} score the ground truth differently; they were made "
+                "on different visual memories"
+            )
+        f = part.get("forks", {"skipped": True})
+        if not f.get("skipped"):
+            if not forks.get("skipped") and _fork_windows(f) != _fork_windows(forks):
+                raise ConfigError(
+                    f"{src} scored other fork windows than the evaluations before it (give "
+                    "each the same --fork-stride and --past-steps)"
+                )
+            forks = f
+        for name, row in part["models"].items():
+            if name == "ground_truth":
+                continue
+            if name in models:
+                raise ConfigError(
+                    f"model {name!r} is in more than one of the evaluations merged; merge "
+                    "each model once"
+                )
+            models[name] = row
+    models["ground_truth"] = first["models"]["ground_truth"]
+    return {**first, "models": models, "forks": forks}
+
+
+def _fork_windows(forks: dict[str, Any]) -> tuple[Any, ...]:
+    return (forks.get("windows"), forks.get("forks"), forks.get("stride"))
+
+
+def merge_evaluations(parts: Sequence[str | Path], out_dir: str | Path,
+                      plots: bool = True) -> dict[str, Any]:  # fmt: skip
+    """Evaluation folders of different models on the same windows (each `egonav-eval` with
+    the same settings and `--past-steps`) as one: the tables, the curves of every model, and
+    the pictures of one model (the first part's that has them). Returns the summary."""
+    import shutil
+
+    found = []
+    folders = []
+    for p in parts:
+        path = Path(p) / "metrics.json" if Path(p).is_dir() else Path(p)
+        folders.append(path.parent)
+        try:
+            found.append((str(p), read_metrics(path)))
+        except (OSError, ValueError) as exc:
+            raise ConfigError(
+                f"{p} is not an evaluation (its metrics.json does not read: {exc}); give the "
+                "folders egonav-eval wrote"
+            ) from None
+    summary = merge_summaries(found)
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    _write_tables(out, summary)
+    if plots:
+        from .plots import curves_figure
+
+        curves = [
+            (name, np.asarray(c["collision_free_share"]), np.asarray(c["best_error_m"]))
+            for name, row in summary["models"].items()
+            if (c := row.get("curves")) and c.get("collision_free_share")
+        ]
+        curves_figure(out / "curves.png", curves, float(summary["dt_s"]))
+        for picture in PLOTS_OF_ONE:
+            have = next((f / picture for f in folders if (f / picture).exists()), None)
+            if have is not None:
+                with atomic_path(out / picture) as tmp:
+                    shutil.copyfile(have, tmp)
+    return summary
 
 
 def read_metrics(path: str | Path) -> dict[str, Any]:

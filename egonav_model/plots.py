@@ -161,15 +161,17 @@ def _future_panoramas_figure(
     return True
 
 
-def _curves_figure(path: Path, entries: list[EvalEntry], windows: int, dt_s: float) -> None:
+def curves_figure(
+    path: Path, curves: list[tuple[str, NDArray[np.float64], NDArray[np.float64]]], dt_s: float
+) -> None:
+    """curves.png: for each (name, share of samples not yet collided, best sample's error in
+    m), both by time into the future."""
     plt = _pyplot()
     fig, (a, b) = plt.subplots(1, 2, figsize=(11, 4))
-    for e in entries:
-        if e.cfs_curve is None or e.error_curve is None:
-            continue
-        t = (np.arange(len(e.cfs_curve)) + 1) * dt_s
-        a.plot(t, e.cfs_curve / windows, label=e.name)
-        b.plot(t, e.error_curve / windows, label=e.name)
+    for name, cfs, err in curves:
+        t = (np.arange(len(cfs)) + 1) * dt_s
+        a.plot(t, cfs, label=name)
+        b.plot(t, err, label=name)
     a.set_xlabel("time into the future (s)")
     a.set_ylabel("share of samples not yet collided")
     a.set_ylim(0, 1.02)
@@ -199,6 +201,12 @@ def write_eval_plots(
         out / "future_panoramas.png", ref, keep, picks["fork"], carrier, seed
     ):
         files.append(str(out / "future_panoramas.png"))
-    _curves_figure(out / "curves.png", entries, len(keep["truth"]), dt_s)
+    n = len(keep["truth"])
+    curves = [
+        (e.name, e.cfs_curve / n, e.error_curve / n)
+        for e in entries
+        if e.cfs_curve is not None and e.error_curve is not None
+    ]
+    curves_figure(out / "curves.png", curves, dt_s)
     files.append(str(out / "curves.png"))
     return files

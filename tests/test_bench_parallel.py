@@ -1,6 +1,7 @@
-"""The bench with --workers 2: its runs train two at a time in processes of their own, those
-on the shared VAE only once the diffusion run has made it, and the stage times count the
-side-by-side runs once."""
+"""The bench with --workers 2: its runs train and are evaluated two jobs at a time in
+processes of their own, those on the shared VAE only once the diffusion run has made it, each
+evaluation once its run is; the evaluations merge into one table, and the stage times count
+the side-by-side jobs once."""
 
 from __future__ import annotations
 
@@ -19,15 +20,16 @@ def test_side_by_side_runs_count_once_in_the_total() -> None:
         "synth": {"seconds": 10.0},
         "train a": {"seconds": 30.0, "parallel": True},
         "train b": {"seconds": 25.0, "parallel": True},
-        "train (wall)": {"seconds": 31.0},
-        "eval": {"seconds": 5.0},
+        "eval a": {"seconds": 4.0, "parallel": True},
+        "train and eval (wall)": {"seconds": 31.0},
+        "eval": {"seconds": 5.0, "merged": 2},
     }
-    assert _total_seconds(stages) == 46.0  # not 101: the two runs overlapped
+    assert _total_seconds(stages) == 46.0  # not 105: the jobs overlapped
     assert _total_seconds({"train a": {"seconds": 3.0}, "eval": {"seconds": 1.0}}) == 4.0
 
 
 @pytest.mark.slow
-def test_bench_trains_two_runs_at_a_time_on_the_right_vaes(tmp_path: Path) -> None:
+def test_bench_trains_and_evaluates_two_jobs_at_a_time_on_the_right_vaes(tmp_path: Path) -> None:
     spec = BenchSize(
         "parallel",
         {"train": (1, 12.0), "test": (1, 12.0)},
@@ -36,11 +38,25 @@ def test_bench_trains_two_runs_at_a_time_on_the_right_vaes(tmp_path: Path) -> No
         vae_steps=2,
         steps={"default": 2, "cv": 0},
         eval_stride=20,
-        sampler_windows=0,
+        sampler_windows=3,
     )
-    models = ["diffusion", "no_attention", "rgbd_only", "cv"]
+    models = ["diffusion", "no_attention", "rgbd_only", "markov_past", "cv"]
     table, results = run_synthetic(tmp_path, spec, models, 2, False, "test")
-    assert set(table["models"]) == {*models, "ground_truth"}
+    assert list(table["models"]) == [*models, "ground_truth"]
+    # each model evaluated on its own, on the windows of the longest past (markov_past's is
+    # 3 steps), and merged
+    for m in models:
+        part = json.loads((tmp_path / "eval_parts" / m / "metrics.json").read_text())
+        assert part["windows"] == table["windows"] and list(part["models"]) == [m, "ground_truth"]
+        assert part["models"][m]["best_of_1"] == table["models"][m]["best_of_1"]
+    assert json.loads((tmp_path / "eval" / "metrics.json").read_text()) == table
+    assert (tmp_path / "eval" / "samples.png").exists() and (
+        tmp_path / "eval" / "curves.png"
+    ).exists()
+    samplers = json.loads((tmp_path / "eval_samplers" / "metrics.json").read_text())
+    assert [n for n in samplers["models"]] == [
+        "diffusion/hybrid", "diffusion/ddpm", "diffusion/ddim", "ground_truth"
+    ]  # fmt: skip
 
     def vae_of(model: str) -> str:
         ck = load_checkpoint(tmp_path / "runs" / model / "model" / "best.safetensors")
@@ -53,14 +69,15 @@ def test_bench_trains_two_runs_at_a_time_on_the_right_vaes(tmp_path: Path) -> No
     stages = json.loads((tmp_path / "bench.json").read_text())["stages"]
     threads = max(1, (os.cpu_count() or 1) // 2)
     for m in models:
-        assert stages[f"train {m}"]["parallel"] is True
-        assert stages[f"train {m}"]["threads"] == threads
-    wall = stages["train (wall)"]["seconds"]
-    lanes = sum(stages[f"train {m}"]["seconds"] for m in models)
+        for stage in (f"train {m}", f"eval {m}"):
+            assert stages[stage]["parallel"] is True and stages[stage]["threads"] == threads
+    assert stages["eval samplers"]["parallel"] is True and stages["eval"]["merged"] == 5
+    wall = stages["train and eval (wall)"]["seconds"]
+    lanes = sum(v["seconds"] for v in stages.values() if v.get("parallel"))
     assert wall < lanes  # two at a time
     text = results.read_text()
     assert f"| total | {_total_seconds(stages):.0f} |" in text
-    assert "side by side" in text
+    assert "side by side" in text and "beside another job" in text
 
     # started again, nothing is trained and the times stay those of the run that did it
     run_synthetic(tmp_path, spec, models, 2, False, "test")

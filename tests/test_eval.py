@@ -209,3 +209,59 @@ def test_fork_coverage_is_counted_and_the_truth_covers_the_branch_taken(
     with pytest.raises(ConfigError, match="fork-stride"):
         evaluate(EvalRequest((str(run),), (str(fork_dataset),), str(tmp_path / "e4"),
                              plots=False, split="train", fork_stride=0))  # fmt: skip
+
+
+def _scores(row: dict[str, object]) -> dict[str, object]:
+    """A model's figures but its speed, which no two runs share."""
+    return {k: v for k, v in row.items() if k not in ("trajectories_per_s", "source")}
+
+
+def test_models_evaluated_apart_and_merged_give_the_joint_table(
+    runs: dict[str, Path], split_dataset: Path, tmp_path: Path
+) -> None:
+    """Each model in an evaluation of its own, on the windows of the longest past
+    (--past-steps), then merged: every figure equals the joint evaluation's, so a model's
+    samples do not depend on which models are evaluated beside it or in which order."""
+    toml = tmp_path / "cv5.toml"
+    toml.write_text('base = "tiny"\nvariant = "cv"\npast_steps = 5\nfuture_steps = 20\n')
+    cv5 = tmp_path / "cv5"
+    train(TrainRequest((str(split_dataset),), str(cv5), load_config(toml)))
+    models = [str(runs["diffusion"]), str(cv5), str(runs["lstm"])]
+    joint = evaluate(EvalRequest(tuple(models), (str(split_dataset),), str(tmp_path / "joint"),
+                                 5, n_samples=4))  # fmt: skip
+    assert joint.summary["past_steps"] == 20
+    parts = []
+    for m in reversed(models):  # another order: the draws stay each model's own
+        part = tmp_path / f"part_{Path(m).name}"
+        evaluate(EvalRequest((m,), (str(split_dataset),), str(part), 5, n_samples=4,
+                             past_steps=20, plots=Path(m).name == "diffusion"))  # fmt: skip
+        parts.append(part)
+    code, text = _eval("--merge", *map(str, reversed(parts)), "-o", str(tmp_path / "merged"))
+    assert code == 0, text
+    merged = json.loads((tmp_path / "merged" / "metrics.json").read_text())
+    assert list(merged["models"]) == ["diffusion", "cv", "lstm", "ground_truth"]
+    assert merged["windows"] == joint.windows
+    for name, row in joint.summary["models"].items():
+        assert _scores(merged["models"][name]) == _scores(row), name
+    assert merged["forks"] == joint.summary["forks"]
+    for png in ("samples.png", "future_panoramas.png", "curves.png"):  # curves of all three
+        assert (tmp_path / "merged" / png).stat().st_size > 10_000, png
+    assert [r["model"] for r in csv.DictReader((tmp_path / "merged" / "metrics.csv").open())] == [
+        "diffusion", "cv", "lstm", "ground_truth"
+    ]  # fmt: skip
+
+    # alone, the short-past model starts its windows earlier: more of them, not mergeable
+    alone = tmp_path / "alone"
+    evaluate(EvalRequest((str(cv5),), (str(split_dataset),), str(alone), 5, n_samples=4,
+                         plots=False))  # fmt: skip
+    assert json.loads((alone / "metrics.json").read_text())["windows"] > joint.windows
+    code, text = _eval("--merge", str(parts[0]), str(alone), "-o", str(tmp_path / "m2"))
+    assert code == 2 and "differ in windows" in text and "--past-steps" in text
+    assert not (tmp_path / "m2").exists()
+    code, text = _eval("--merge", str(parts[0]), str(parts[0]), "-o", str(tmp_path / "m3"))
+    assert code == 2 and "'lstm' is in more than one" in text
+    code, text = _eval("--merge", str(parts[0]), str(tmp_path), "-o", str(tmp_path / "m4"))
+    assert code == 2 and "is not an evaluation" in text and len(text.strip().splitlines()) == 1
+    with pytest.raises(ConfigError, match="--past-steps 19 is shorter than the past of"):
+        evaluate(EvalRequest(tuple(models), (str(split_dataset),), str(tmp_path / "e"),
+                             past_steps=19))  # fmt: skip
