@@ -72,6 +72,8 @@ class BenchSize:
     sampler_windows: int
     fork_stride: int = 1
     overrides: dict[str, Any] = field(default_factory=dict)
+    ingest: dict[str, Any] = field(default_factory=dict)
+    """Ingest settings other than the defaults (IngestConfig's names)."""
 
     def steps_of(self, model: str) -> int:
         return self.steps.get(model, self.steps["default"])
@@ -727,7 +729,7 @@ def run_synthetic(
     t = time.perf_counter()
     dataset = out / "dataset"
     _echo(f"[2/5] egonav-ingest -> {dataset}")
-    report = ingest(recs, dataset, IngestConfig(), workers=workers, progress=progress)
+    report = ingest(recs, dataset, IngestConfig(**spec.ingest), workers=workers, progress=progress)
     if not report.ok:
         _echo(report.summary())
         sys.exit(EXIT_FAILED)

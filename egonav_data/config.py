@@ -80,6 +80,12 @@ class IngestConfig:
     canny_low: int = 25
     canny_high: int = 32
     canny_dilate_px: int = 10
+    canny_width: int = 0
+    """0: Canny and the dilation at the depth image's own width (the reference pipeline). A
+    width above the image's: the 8-bit depth scaled up (linear) to that many pixels across
+    for Canny and the dilation, the edge mask scaled back (a pixel is cut where any part of
+    it is an edge). The thresholds are per pixel, so this cleans a low-resolution image as
+    the reference cleans one that wide (848: the D455's native width)."""
     jpeg_quality: int = 95
     pose_only: bool = False
     """Ingest the trajectory alone (no keyframes) when the recording has no images."""
@@ -160,6 +166,13 @@ class IngestConfig:
             )
         if not (0 <= self.canny_dilate_px <= 100):
             raise ConfigError(f"canny_dilate_px must be in 0..100, got {self.canny_dilate_px}")
+        if not isinstance(self.canny_width, int) or not (
+            self.canny_width == 0 or 16 <= self.canny_width <= 8192
+        ):
+            raise ConfigError(
+                f"canny_width must be 0 (the image's own width) or 16..8192 pixels, got "
+                f"{self.canny_width!r}"
+            )
         if not (1 <= self.jpeg_quality <= 100):
             raise ConfigError(f"jpeg_quality must be in 1..100, got {self.jpeg_quality}")
         for name in ("pose_only", "static_pose", "tum_camera_poses", "verify_checksums"):
@@ -225,7 +238,7 @@ class IngestConfig:
 
 CHECKS_ONLY = ("verify_checksums",)
 """Settings that only check what is read: they change no byte of what ingest writes."""
-_LATER_DEFAULTS = {"tum_camera_poses": True}
+_LATER_DEFAULTS = {"tum_camera_poses": True, "canny_width": 0}
 """Settings added after datasets were made: left out of the hash at their default, so that
 those datasets' recordings keep their hashes (and are not ingested again)."""
 _CHECK_DEFAULTS = {

@@ -27,6 +27,7 @@ def test_defaults_follow_the_spec() -> None:
         ({"camera_extrinsic": (0, 0, 0, 0, 0, 0, 2)}, "unit"),
         ({"intrinsics": (1, 2, 3)}, "4 positive numbers"),
         ({"canny_low": 40, "canny_high": 30}, "canny_low <= canny_high"),
+        ({"canny_width": 8}, "canny_width must be 0"),
         ({"pose_only": True, "static_pose": True}, "exclude each other"),
         ({"time_source": "wall"}, "time_source must be one of"),
     ],
@@ -49,6 +50,10 @@ def test_toml_round_trip_and_hash(tmp_path: Path) -> None:
     assert c.hash() == IngestConfig.from_dict(c.to_dict()).hash()
     assert c.hash() != IngestConfig().hash()
     assert IngestConfig(world_up="y").world_up == "+y"
+    # the defaults hash as they did before canny_width came (datasets are not made again);
+    # the setting itself changes what is written, so it changes the hash
+    assert IngestConfig().hash() == "8773f037ca526ce2"
+    assert IngestConfig(canny_width=848).hash() != IngestConfig().hash()
 
 
 def test_toml_errors(tmp_path: Path) -> None:

@@ -66,6 +66,55 @@ def test_canny_cleanup_removes_a_band_around_depth_edges_only() -> None:
     assert np.count_nonzero(clean_depth(ramp) == 0) == 0
 
 
+def test_canny_at_a_wider_width_cuts_a_band_of_its_pixels_and_keeps_far_floor() -> None:
+    """`at_width`: Canny and the 10 px dilation at 2.65x the width, so the band around a step
+    is 10 / 2.65 px of the image, and a synthetic D455 view at 320x240 keeps its 4-6 m depth,
+    which the cleanup at its own width cuts whole (the floor's gradient reads as an edge)."""
+    d = np.full((60, 80), 2.0, np.float32)
+    d[:, 40:] = 6.0
+    removed = np.flatnonzero(clean_depth(d, at_width=212)[30] == 0)
+    assert removed.size > 0 and removed.min() >= 40 - 6 and removed.max() <= 40 + 6
+    assert removed.size < np.flatnonzero(clean_depth(d)[30] == 0).size
+    assert np.array_equal(clean_depth(d, at_width=80), clean_depth(d))  # not wider: as before
+    assert np.array_equal(clean_depth(d, at_width=40), clean_depth(d))
+
+    from egonav_data.synth import (
+        Camera,
+        DepthNoise,
+        Renderer,
+        SensorNoise,
+        SynthConfig,
+        make_world,
+        t_body_camera,
+    )  # fmt: skip
+    from egonav_data.synth.recording import body_rotations
+
+    cfg = SynthConfig(duration_s=30.0, seed=2100, width=320, height=240, outdoor_share=0.0)
+    world, walk = make_world(cfg)
+    cam = Camera.d455(cfg.width, cfg.height)
+    renderer = Renderer(world, cam)
+    noise = SensorNoise(np.random.default_rng(0), cam, DepthNoise())
+    rot = body_rotations(walk)
+    kept = np.zeros((2, 2))  # [own width, 848] x [far pixels, kept]
+    near = np.zeros((2, 2))
+    for i in range(50, walk.t_s.size, walk.t_s.size // 6):
+        t_wb = np.eye(4)
+        t_wb[:3, :3] = rot[i].as_matrix()
+        t_wb[:3, 3] = walk.position_m[i]
+        true = renderer.render(t_wb @ t_body_camera()).depth_m
+        noisy = noise.depth(true)
+        far = (noisy > 0) & (true >= 4.0) & (true < 6.0)
+        close = (noisy > 0) & (true < 2.0)
+        for j, width in enumerate((0, 848)):
+            out = clean_depth(noisy, at_width=width) > 0
+            kept[j] += [far.sum(), (far & out).sum()]
+            near[j] += [close.sum(), (close & out).sum()]
+    assert kept[0, 0] > 5000
+    own, wide = kept[:, 1] / kept[:, 0]
+    assert own < 0.05 and wide > 0.3, (own, wide)
+    assert near[1, 1] / near[1, 0] > 0.97
+
+
 def test_depth_png_round_trip_in_millimetres() -> None:
     d = np.array([[0.0, 1.2344, 10.0], [65.535, 70.0, np.nan]], np.float32)
     back = decode_depth_png(encode_depth_png(d))

@@ -905,7 +905,8 @@ def _depth_image(msg: RawMessage, cfg: IngestConfig, cams: _Cameras) -> NDArray[
     depth = _fit(decode_depth(msg, cams.depth_unit_m), cams.depth, "depth", msg.topic)
     if cams.t_camera_depth is not None:
         depth = register_depth(depth, cams.depth, cams.camera, cams.t_camera_depth)
-    return clean_depth(depth, cfg.depth_max_m, cfg.canny_low, cfg.canny_high, cfg.canny_dilate_px)
+    return clean_depth(depth, cfg.depth_max_m, cfg.canny_low, cfg.canny_high, cfg.canny_dilate_px,
+                       cfg.canny_width)  # fmt: skip
 
 
 # --------------------------------------------------------------------------- one recording

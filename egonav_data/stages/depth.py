@@ -15,17 +15,29 @@ def clean_depth(
     low: int = 25,
     high: int = 32,
     dilate_px: int = 10,
+    at_width: int = 0,
 ) -> NDArray[np.float32]:
     """Invalidate (0) the pixels near depth discontinuities, as the reference pipeline.
 
     depth_m: (H, W) float32, m, 0 invalid. The depth, normalised to `max_m` as 8-bit, goes
     through Canny (`low`, `high`); the edges, dilated by a `dilate_px` square, become 0. A stereo
     camera smears depth across such edges ("flying pixels"); this removes them.
+
+    `at_width` above W: Canny and the dilation run on the 8-bit depth scaled up (linear) to
+    `at_width` pixels across, and a pixel is cut where any part of it is an edge there. The
+    thresholds are per pixel: at a coarse pitch the floor's own depth gradient reads as an
+    edge from a few metres on, so an image of low resolution loses its far depth otherwise.
     """
     norm = (np.clip(depth_m / max_m, 0.0, 1.0) * 255.0).astype(np.uint8)
+    h, w = norm.shape
+    if at_width > w:
+        size = (at_width, max(1, round(h * at_width / w)))
+        norm = cv2.resize(norm, size, interpolation=cv2.INTER_LINEAR)
     edges = cv2.Canny(norm, low, high)
     if dilate_px > 0:
         edges = cv2.dilate(edges, np.ones((dilate_px, dilate_px), np.uint8))
+    if edges.shape != (h, w):  # any edge in a pixel's area cuts it
+        edges = cv2.resize(edges, (w, h), interpolation=cv2.INTER_AREA)
     out = depth_m.copy()
     out[edges > 0] = 0.0
     return out
