@@ -320,8 +320,9 @@ def _train_and_evaluate(
     with_samplers = bool(size.sampler_windows) and "diffusion" in chosen
     if workers > 1 and len(chosen) > 1:
         return _in_workers(out, size, chosen, dataset, workers, stages, with_samplers)
-    for old in ("train (wall)", "train and eval (wall)"):
-        stages.data["stages"].pop(old, None)  # the stages' own times add up now
+    held = stages.data["stages"]
+    for name in [k for k, v in held.items() if v.get("parallel") or "wall" in k]:
+        del held[name]  # an earlier run's in workers: side-by-side times do not add up here
     for model in chosen:
         t = time.perf_counter()
         _echo(f"    {model}")
@@ -363,6 +364,16 @@ def _in_workers(
     threads = cores_a_worker(workers)
     shares = {m: _needs_shared_vae(m, _config(size, m)) for m in chosen}
     past = max(_config(size, m).past_steps for m in chosen)
+    # the pictures a joint evaluation draws: the samples of the first model, the future
+    # panoramas of the first that predicts VM latents
+    pictured = {chosen[0], *[m for m in chosen if _config(size, m).predict_latents][:1]}
+    held = stages.data["stages"]
+    alone = [k for k, v in held.items() if k.startswith("train ") and "wall" not in k
+             and not v.get("parallel")]  # fmt: skip
+    for name in alone:
+        del held[name]  # an earlier run's one at a time: its times are not lanes' times
+    if "merged" not in held.get("eval", {"merged": True}):
+        del held["eval"]  # the one evaluation of an earlier run, not a merge
     vae_job = "diffusion" in chosen or any(shares.values())  # the VAE the VM runs share
     jobs = [VAE_JOB] if vae_job else []
     jobs += [*chosen, *(f"eval {m}" for m in chosen)]
@@ -379,7 +390,7 @@ def _in_workers(
         elif job.startswith("eval "):
             evaluation[job] = {
                 "name": f"{EVAL_PARTS}/{model}", "past_steps": past,
-                "plots": model == chosen[0], **_eval_settings(size),
+                "plots": model in pictured, **_eval_settings(size),
             }  # fmt: skip
         if evaluation[job]:
             after.append([jobs.index(model)])  # its run

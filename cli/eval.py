@@ -91,6 +91,15 @@ def main(
     from egonav_model.evaluate import EvalRequest, evaluate, markdown_table, merge_evaluations
 
     if merge:
+        if past_steps is not None or samplers is not None or max_windows is not None:
+            raise click.UsageError(
+                "--merge takes evaluation folders as they are; --past-steps, --samplers and "
+                "--max-windows belong to the evaluations merged"
+            )
+        if any(p.resolve() == out_dir.resolve() for p in paths):
+            raise click.UsageError(
+                f"-o {out_dir} is one of the evaluations merged; write the merge elsewhere"
+            )
         summary = merge_evaluations(paths, out_dir, plots=not no_plots)
         click.echo(markdown_table(summary))
         click.echo(f"merged {len(paths)} evaluations into {out_dir}")

@@ -7,9 +7,10 @@
       samples.png, future_panoramas.png, curves.png   (unless plots are off)
 
 Every model sees the very same windows: those of the test split's recordings where the model
-with the longest past has its whole past, and every model has its own (shorter or equal) past
-at the same t. A model is a run folder or a checkpoint (any family: the diffusion model, an
-ablation, a baseline), with each of the samplers asked for that it has.
+with the longest past (or `EvalRequest.past_steps`, when longer) has its whole past, and every
+model has its own (shorter or equal) past at the same t. A model is a run folder or a
+checkpoint (any family: the diffusion model, an ablation, a baseline), with each of the
+samplers asked for that it has.
 """
 
 from __future__ import annotations
@@ -208,9 +209,10 @@ def _windows(
     keys: list[RecordingKey],
     loaded: list[tuple[str, Predictor]],
 ) -> tuple[Windows, NDArray[np.int64]]:
-    """The reference windows (the longest past of the models) and the rows evaluated. A model
-    with a shorter past takes the last steps of the same past: states are in E(t) whatever the
-    past's length, so it sees exactly the past its own windows would give it."""
+    """The reference windows (the longest past of the models, or `req.past_steps`) and the
+    rows evaluated. A model with a shorter past takes the last steps of the same past: states
+    are in E(t) whatever the past's length, so it sees exactly the past its own windows would
+    give it."""
     if req.stride < 1:
         raise ConfigError(f"--stride must be at least 1 (model steps), got {req.stride}")
     cfg = loaded[0][1].config
@@ -340,6 +342,8 @@ def evaluate(req: EvalRequest) -> EvalResult:
     out = Path(req.out_dir)
     out.mkdir(parents=True, exist_ok=True)
     files = _write_tables(out, summary)
+    for picture in ("samples.png", "future_panoramas.png", "curves.png"):
+        (out / picture).unlink(missing_ok=True)  # an earlier evaluation's, in this folder
     if req.plots:
         from .plots import write_eval_plots
 
@@ -608,8 +612,26 @@ def _cell(v: object) -> str:
 MERGE_KEYS = ("dataset", "split", "windows", "stride_steps", "n_samples", "future_steps",
               "past_steps", "dt_s", "seed")  # fmt: skip
 """What evaluations merged into one table must share: the same windows, sampled alike."""
+_MERGE_FIX = {
+    "dataset": "evaluate each on the same dataset",
+    "split": "give each the same --split",
+    "future_steps": "only models of the same horizon and rate compare",
+    "dt_s": "only models of the same horizon and rate compare",
+    "stride_steps": "give each the same --stride",
+    "n_samples": "give each the same --n-samples",
+    "seed": "give each the same --seed",
+    "past_steps": "give each the same --past-steps (at least the longest past of all the models)",
+    "windows": "give each the same --past-steps (at least the longest past of all the models) "
+    "and --max-windows",
+}
 PLOTS_OF_ONE = ("samples.png", "future_panoramas.png")
 """The pictures of one model, taken over from the first part that has them."""
+
+
+def _merge_value(part: dict[str, Any], key: str) -> Any:
+    if key == "dataset":  # the same folder however it was written
+        return [str(Path(d).resolve()) for d in part.get(key) or []]
+    return part.get(key)
 
 
 def merge_summaries(parts: Sequence[tuple[str, dict[str, Any]]]) -> dict[str, Any]:
@@ -618,41 +640,57 @@ def merge_summaries(parts: Sequence[tuple[str, dict[str, Any]]]) -> dict[str, An
     fit: other windows or settings, another ground truth, a model name twice."""
     if not parts:
         raise ConfigError("no evaluation to merge")
+    for src, part in parts:
+        if not isinstance(part.get("models"), dict) or "ground_truth" not in part["models"]:
+            raise ConfigError(f"{src} is not an evaluation's metrics.json (no models and ground "
+                              "truth in it); give the folders egonav-eval wrote")  # fmt: skip
+        if "past_steps" not in part:
+            raise ConfigError(
+                f"{src} was written by an older egonav-eval, whose windows and draws are not "
+                "known to match; evaluate it again with --past-steps"
+            )
     first_src, first = parts[0]
     models: dict[str, Any] = {}
+    where: dict[str, str] = {}
     forks: dict[str, Any] = {"skipped": True}
+    forks_src = ""
     for src, part in parts:
         for key in MERGE_KEYS:
-            if part.get(key) != first.get(key):
+            mine, theirs = _merge_value(part, key), _merge_value(first, key)
+            if mine != theirs:
                 raise ConfigError(
                     f"{src} and {first_src} differ in {key} ({part.get(key)!r} against "
                     f"{first.get(key)!r}): only evaluations of the same windows, samples and "
-                    "seed merge (evaluate each with the same --stride, --n-samples, "
-                    "--max-windows, --seed and --past-steps)"
+                    f"seed merge ({_MERGE_FIX[key]})"
                 )
-        truth = part["models"].get("ground_truth", {}).get("collision_free")
-        if truth != first["models"].get("ground_truth", {}).get("collision_free"):
+        truth = part["models"]["ground_truth"].get("collision_free")
+        want = first["models"]["ground_truth"].get("collision_free")
+        if truth != want:
             raise ConfigError(
-                f"{src} and {first_src} score the ground truth differently; they were made "
-                "on different visual memories"
+                f"{src} and {first_src} score the ground truth differently ({truth} against "
+                f"{want}): they were made on different visual memories; evaluate each on the "
+                "same dataset, after the same egonav-build-vm"
             )
         f = part.get("forks", {"skipped": True})
         if not f.get("skipped"):
             if not forks.get("skipped") and _fork_windows(f) != _fork_windows(forks):
                 raise ConfigError(
-                    f"{src} scored other fork windows than the evaluations before it (give "
-                    "each the same --fork-stride and --past-steps)"
+                    f"{src} and {forks_src} scored other fork windows ((windows, forks, stride) "
+                    f"{_fork_windows(f)} against {_fork_windows(forks)}); give each the same "
+                    "--fork-stride and --past-steps"
                 )
-            forks = f
+            forks, forks_src = f, src
         for name, row in part["models"].items():
             if name == "ground_truth":
                 continue
             if name in models:
                 raise ConfigError(
-                    f"model {name!r} is in more than one of the evaluations merged; merge "
-                    "each model once"
+                    f"model {name!r} is in both {where[name]} and {src} (from "
+                    f"{models[name].get('source')} and {row.get('source')}); merge each model "
+                    "once, or evaluate runs of the same variant together, which names them "
+                    "by their run folders"
                 )
-            models[name] = row
+            models[name], where[name] = row, src
     models["ground_truth"] = first["models"]["ground_truth"]
     return {**first, "models": models, "forks": forks}
 
@@ -698,6 +736,11 @@ def merge_evaluations(parts: Sequence[str | Path], out_dir: str | Path,
             if have is not None:
                 with atomic_path(out / picture) as tmp:
                     shutil.copyfile(have, tmp)
+            else:  # not one of an older merge's
+                (out / picture).unlink(missing_ok=True)
+    else:
+        for picture in (*PLOTS_OF_ONE, "curves.png"):
+            (out / picture).unlink(missing_ok=True)
     return summary
 
 

@@ -10,7 +10,7 @@ import os
 from pathlib import Path
 
 import pytest
-from egonav_cli.bench import BenchSize, _total_seconds, run_synthetic
+from egonav_cli.bench import BenchSize, _config, _total_seconds, run_synthetic
 
 from egonav_model.checkpoint import load_checkpoint
 
@@ -45,8 +45,11 @@ def test_bench_trains_and_evaluates_two_jobs_at_a_time_on_the_right_vaes(tmp_pat
     assert list(table["models"]) == [*models, "ground_truth"]
     # each model evaluated on its own, on the windows of the longest past (markov_past's is
     # 3 steps), and merged
+    longest = max(_config(spec, m).past_steps for m in models)
+    assert longest > _config(spec, "markov_past").past_steps
     for m in models:
         part = json.loads((tmp_path / "eval_parts" / m / "metrics.json").read_text())
+        assert part["past_steps"] == longest
         assert part["windows"] == table["windows"] and list(part["models"]) == [m, "ground_truth"]
         assert part["models"][m]["best_of_1"] == table["models"][m]["best_of_1"]
     assert json.loads((tmp_path / "eval" / "metrics.json").read_text()) == table
@@ -82,3 +85,13 @@ def test_bench_trains_and_evaluates_two_jobs_at_a_time_on_the_right_vaes(tmp_pat
     # started again, nothing is trained and the times stay those of the run that did it
     run_synthetic(tmp_path, spec, models, 2, False, "test")
     assert json.loads((tmp_path / "bench.json").read_text())["stages"] == stages
+
+    # started again with one worker: the side-by-side figures go, the evaluation is one
+    # again (the merged folder is not taken for it), and the total adds up the stages
+    table1, results1 = run_synthetic(tmp_path, spec, models, 1, False, "test")
+    after = json.loads((tmp_path / "bench.json").read_text())["stages"]
+    assert not any(v.get("parallel") for v in after.values())
+    assert not any("wall" in k for k in after) and "merged" not in after["eval"]
+    assert "beside another job" not in results1.read_text()
+    for m in models:  # the same draws whichever way it was evaluated
+        assert table1["models"][m]["best_of_1"] == table["models"][m]["best_of_1"]

@@ -259,9 +259,26 @@ def test_models_evaluated_apart_and_merged_give_the_joint_table(
     assert code == 2 and "differ in windows" in text and "--past-steps" in text
     assert not (tmp_path / "m2").exists()
     code, text = _eval("--merge", str(parts[0]), str(parts[0]), "-o", str(tmp_path / "m3"))
-    assert code == 2 and "'lstm' is in more than one" in text
+    assert code == 2 and "'lstm' is in both" in text
     code, text = _eval("--merge", str(parts[0]), str(tmp_path), "-o", str(tmp_path / "m4"))
     assert code == 2 and "is not an evaluation" in text and len(text.strip().splitlines()) == 1
+    code, text = _eval("--merge", str(parts[0]), "-o", str(parts[0]))
+    assert code == 2 and "is one of the evaluations merged" in text
+    old = tmp_path / "old"  # an evaluation from before --past-steps: refused
+    old.mkdir()
+    data = json.loads((parts[0] / "metrics.json").read_text())
+    del data["past_steps"]
+    (old / "metrics.json").write_text(json.dumps(data))
+    code, text = _eval("--merge", str(old), str(parts[1]), "-o", str(tmp_path / "m5"))
+    assert code == 2 and "older egonav-eval" in text and not (tmp_path / "m5").exists()
+    (old / "metrics.json").write_text('{"windows": 3}')
+    code, text = _eval("--merge", str(old), "-o", str(tmp_path / "m6"))
+    assert code == 2 and "not an evaluation's metrics.json" in text
+    # merged again without pictures: the earlier merge's are gone, not left to mislead
+    code, text = _eval("--merge", *map(str, reversed(parts)), "-o", str(tmp_path / "merged"),
+                       "--no-plots")  # fmt: skip
+    assert code == 0, text
+    assert not list((tmp_path / "merged").glob("*.png"))
     with pytest.raises(ConfigError, match="--past-steps 19 is shorter than the past of"):
         evaluate(EvalRequest(tuple(models), (str(split_dataset),), str(tmp_path / "e"),
                              past_steps=19))  # fmt: skip
