@@ -362,11 +362,12 @@ def _in_workers(
     from egonav_model.evaluate import merge_evaluations
 
     threads = cores_a_worker(workers)
-    shares = {m: _needs_shared_vae(m, _config(size, m)) for m in chosen}
-    past = max(_config(size, m).past_steps for m in chosen)
+    configs = {m: _config(size, m) for m in chosen}
+    shares = {m: _needs_shared_vae(m, cfg) for m, cfg in configs.items()}
+    past = max(cfg.past_steps for cfg in configs.values())
     # the pictures a joint evaluation draws: the samples of the first model, the future
     # panoramas of the first that predicts VM latents
-    pictured = {chosen[0], *[m for m in chosen if _config(size, m).predict_latents][:1]}
+    pictured = {chosen[0], *[m for m in chosen if configs[m].predict_latents][:1]}
     held = stages.data["stages"]
     alone = [k for k, v in held.items() if k.startswith("train ") and "wall" not in k
              and not v.get("parallel")]  # fmt: skip

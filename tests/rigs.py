@@ -74,3 +74,32 @@ def children(pid: int) -> list[int]:
                 kids.append(int(stat.parent.name))
         return kids
     return [c.pid for c in psutil.Process(pid).children()]
+
+
+def synthetic_depth_views(
+    cfg: object, start: int, views: int
+) -> Iterator[tuple[np.ndarray, np.ndarray]]:
+    """(true, noisy) depth in m of `views` camera views along `cfg`'s synthetic walk (a
+    SynthConfig), every len / views poses from pose `start`: a D455 at the config's size, its
+    stereo noise seeded 0."""
+    from egonav_data.synth import (
+        Camera,
+        DepthNoise,
+        Renderer,
+        SensorNoise,
+        make_world,
+        t_body_camera,
+    )
+    from egonav_data.synth.recording import body_rotations
+
+    world, walk = make_world(cfg)  # type: ignore[arg-type]
+    cam = Camera.d455(cfg.width, cfg.height)  # type: ignore[attr-defined]
+    renderer = Renderer(world, cam)
+    noise = SensorNoise(np.random.default_rng(0), cam, DepthNoise())
+    rot = body_rotations(walk)
+    for i in range(start, walk.t_s.size, walk.t_s.size // views):
+        t_wb = np.eye(4)
+        t_wb[:3, :3] = rot[i].as_matrix()
+        t_wb[:3, 3] = walk.position_m[i]
+        true = renderer.render(t_wb @ t_body_camera()).depth_m
+        yield true, noise.depth(true)

@@ -78,31 +78,14 @@ def test_canny_at_a_wider_width_cuts_a_band_of_its_pixels_and_keeps_far_floor() 
     assert np.array_equal(clean_depth(d, at_width=80), clean_depth(d))  # not wider: as before
     assert np.array_equal(clean_depth(d, at_width=40), clean_depth(d))
 
-    from egonav_data.synth import (
-        Camera,
-        DepthNoise,
-        Renderer,
-        SensorNoise,
-        SynthConfig,
-        make_world,
-        t_body_camera,
-    )  # fmt: skip
-    from egonav_data.synth.recording import body_rotations
+    from egonav_data.synth import SynthConfig
+
+    from .rigs import synthetic_depth_views
 
     cfg = SynthConfig(duration_s=30.0, seed=2100, width=320, height=240, outdoor_share=0.0)
-    world, walk = make_world(cfg)
-    cam = Camera.d455(cfg.width, cfg.height)
-    renderer = Renderer(world, cam)
-    noise = SensorNoise(np.random.default_rng(0), cam, DepthNoise())
-    rot = body_rotations(walk)
     kept = np.zeros((2, 2))  # [own width, 848] x [far pixels, kept]
     near = np.zeros((2, 2))
-    for i in range(50, walk.t_s.size, walk.t_s.size // 6):
-        t_wb = np.eye(4)
-        t_wb[:3, :3] = rot[i].as_matrix()
-        t_wb[:3, 3] = walk.position_m[i]
-        true = renderer.render(t_wb @ t_body_camera()).depth_m
-        noisy = noise.depth(true)
+    for true, noisy in synthetic_depth_views(cfg, 50, 6):
         far = (noisy > 0) & (true >= 4.0) & (true < 6.0)
         close = (noisy > 0) & (true < 2.0)
         for j, width in enumerate((0, 848)):

@@ -16,9 +16,7 @@ from egonav_data import ingest, load_frames
 from egonav_data.stages.depth import clean_depth
 from egonav_data.synth import (
     Camera,
-    DepthNoise,
     Renderer,
-    SensorNoise,
     SynthConfig,
     make_world,
     t_body_camera,
@@ -35,6 +33,8 @@ from egonav_data.synth.world import (
     WALL,
     build_mesh,
 )
+
+from .rigs import synthetic_depth_views
 
 SMALL = SynthConfig(duration_s=5.0, width=96, height=64, rgbd_hz=15.0, pose_hz=100.0)
 
@@ -192,19 +192,9 @@ def test_ground_truth_classes_agree_with_the_geometry() -> None:
 
 def test_depth_noise_grows_with_distance_squared_and_cleanup_removes_flying_pixels() -> None:
     cfg = SynthConfig(duration_s=20.0, seed=1, width=424, height=240, outdoor_share=0.0)
-    world, walk = make_world(cfg)
-    cam = Camera.d455(cfg.width, cfg.height)
-    renderer = Renderer(world, cam)
-    noise = SensorNoise(np.random.default_rng(0), cam, DepthNoise())
-    rot = body_rotations(walk)
     err_near, err_far = [], []
     flying_kept, flying_cleaned, good_kept, good_cleaned = 0, 0, 0, 0
-    for i in range(100, walk.t_s.size, walk.t_s.size // 8):
-        t_wb = np.eye(4)
-        t_wb[:3, :3] = rot[i].as_matrix()
-        t_wb[:3, 3] = walk.position_m[i]
-        clean = renderer.render(t_wb @ t_body_camera()).depth_m
-        noisy = noise.depth(clean)
+    for clean, noisy in synthetic_depth_views(cfg, 100, 8):
         both = (clean > 0) & (noisy > 0)
         err = noisy - clean
         small = both & (np.abs(err) < 0.5)
