@@ -102,8 +102,12 @@ SIZES = {
         vae_steps=1500,
         steps={"default": 2500, "lstm": 1500, "cxa": 1500, "cv": 0},
         eval_stride=10,
-        sampler_windows=16,
+        sampler_windows=12,
         fork_stride=4,
+        # the cleanup as on the D455's own 848 px width: at 320x240 it keeps 45% of the
+        # depth 4-6 m away against none, and the diffusion model's samples covered the
+        # branch taken at 96% of fork windows against 88% (docs/results.md)
+        ingest={"canny_width": 848},
     ),
 }
 SEEDS = {"train": 1000, "val": 2000, "test": 3000}

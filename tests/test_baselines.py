@@ -297,6 +297,25 @@ def test_the_cxa_decoder_is_causal() -> None:
     assert not torch.allclose(out[:, 4:], base[:, 4:])
 
 
+def test_the_cxa_decoder_run_a_token_at_a_time_equals_the_whole_sequence_again() -> None:
+    # `decode` keeps each layer's keys; running the whole sequence through `next_states` at
+    # every step is the plain form. A cache with the wrong positions, a token's own key left
+    # out or a lost residual would each tell them apart.
+    cfg = model_config("cxa", "tiny").override({"cxa": {"decoder_layers": 2}})
+    torch.manual_seed(0)
+    model = build_model(cfg).eval()
+    _, past, latent = inputs(cfg)
+    with torch.no_grad():
+        model.head.weight.mul_(20.0)  # tokens that move, so that feeding back matters
+        memory = model.encode(past, latent)
+        tokens = past[:, -1:]
+        for _ in range(cfg.future_steps // cfg.cxa.token_stride):
+            tokens = torch.cat([tokens, model.next_states(tokens, memory)[:, -1:]], dim=1)
+        fast = model.decode(past[:, -1], memory)
+    assert (tokens[:, 2:] - tokens[:, 1:-1]).abs().mean() > 0.05
+    torch.testing.assert_close(fast, tokens[:, 1:], rtol=1e-5, atol=1e-5)
+
+
 def test_cxa_tokens_are_interpolated_from_the_current_state() -> None:
     torch.testing.assert_close(
         interpolation_matrix(4, 2),

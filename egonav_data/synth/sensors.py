@@ -3,6 +3,7 @@ camera's depth noise, holes and flying pixels, and a T265-like odometry with opt
 
 from __future__ import annotations
 
+import itertools
 import math
 from dataclasses import dataclass
 from typing import Any
@@ -216,23 +217,37 @@ def _shade(
     dirs: NDArray[np.float64],
     t: NDArray[np.float32],
 ) -> NDArray[np.uint8]:
-    """Class colour, a texture per material, Lambert shading and distance fog; sky where no hit."""
+    """Class colour, a texture per material, Lambert shading and distance fog; sky where no hit.
+
+    The hits are sorted by material (a stable sort of bytes), so that each material's texture
+    reads one contiguous run of points: no boolean mask over every hit a material, the
+    costliest part of a frame before."""
     out = np.empty((prim.shape[0], 3), np.float32)
     hit = np.flatnonzero(ok)
+    every = hit.size == prim.shape[0]  # the usual case indoors: no gather at all
     if hit.size:
-        ph = prim[hit]
-        pts = p[hit].astype(np.float32)
-        nh = n[hit]
+        ph = prim if every else prim[hit]
         mats = face_material[ph]
-        tex = np.ones(hit.size, np.float32)
-        for mat in np.unique(mats):
-            sel = mats == mat
-            tex[sel] = _texture(int(mat), pts[sel], nh[sel])
-        lambert = 0.55 + 0.45 * np.abs(nh @ _LIGHT)
-        fog = np.clip(1.0 - t[hit] / 45.0, 0.5, 1.0)
-        out[hit] = face_color[ph] * (tex * lambert * fog)[:, None]
-    miss = np.flatnonzero(~ok)
-    if miss.size:
+        order = np.argsort(mats, kind="stable")
+        runs = mats[order]
+        rows = order if every else hit[order]
+        pts = np.take(p.astype(np.float32), rows, axis=0)
+        normals = np.take(n, rows, axis=0)
+        tex_sorted = np.empty(hit.size, np.float32)
+        bounds = [0, *(np.flatnonzero(runs[1:] != runs[:-1]) + 1).tolist(), hit.size]
+        for a, b in itertools.pairwise(bounds):
+            tex_sorted[a:b] = _texture(int(runs[a]), pts[a:b], normals[a:b])
+        tex = np.empty(hit.size, np.float32)
+        tex[order] = tex_sorted
+        lambert = 0.55 + 0.45 * np.abs((n if every else n[hit]) @ _LIGHT)
+        fog = np.clip(1.0 - (t if every else t[hit]) / 45.0, 0.5, 1.0)
+        shaded = np.take(face_color, ph, axis=0) * (tex * lambert * fog)[:, None]
+        if every:
+            out = shaded
+        else:
+            out[hit] = shaded
+    if not every:
+        miss = np.flatnonzero(~ok)
         d = dirs[miss]
         elev = (d[:, 2] / np.linalg.norm(d, axis=1)).astype(np.float32)
         out[miss] = np.stack([150 + 60 * elev, 185 + 40 * elev, 235 - 10 * elev], axis=1)

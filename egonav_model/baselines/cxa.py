@@ -19,6 +19,7 @@ As built:
   (no teacher forcing, as the authors). The first input token is the current state past[-1];
   each output goes through a linear head to the change of state, added to its input token's
   state (so an untrained model stays near the current state), and is fed back as the next input;
+  each token runs through the decoder once, its layers keeping the keys of the tokens before;
 - token j is future step (j + 1) * stride; every step between is interpolated linearly per
   channel (position and ortho6d alike) between its two neighbouring tokens, step 0 being the
   current state past[-1];
@@ -31,6 +32,7 @@ mode only: call `.eval()` before sampling.
 from __future__ import annotations
 
 import math
+import typing
 from typing import Any
 
 import torch
@@ -172,12 +174,36 @@ class CXATransformer(nn.Module):
 
     def decode(self, current: Tensor, memory: Tensor) -> Tensor:
         """Greedy auto-regressive decoding from current (N, S), the state past[-1] -> the
-        future tokens (N, F/s, S), token j at future step (j + 1) * stride."""
-        tokens = current[:, None]
-        for _ in range(self.future_tokens):
-            nxt = self.next_states(tokens, memory)[:, -1:]
-            tokens = torch.cat([tokens, nxt], dim=1)
-        return tokens[:, 1:]
+        future tokens (N, F/s, S), token j at future step (j + 1) * stride.
+
+        Each token goes through the decoder once: every layer keeps the normalised inputs of
+        the tokens before (their keys and values), and the new token's self-attention reads
+        them. Without dropout this is `next_states` on the whole sequence at each step (the
+        decoder is causal: a later token changes nothing before it), at a fifth of the cost
+        for 10 tokens; in training each token's dropout is drawn once, as under teacher
+        forcing, not again at every later step."""
+        layers = typing.cast(list[nn.TransformerDecoderLayer], list(self.decoder.layers))
+        seen: list[Tensor | None] = [None] * len(layers)
+        token = current[:, None]
+        out = []
+        for j in range(self.future_tokens):
+            x = self.dropout(self.token_embed(token) + self.positions[j : j + 1])
+            for i, layer in enumerate(layers):
+                h = layer.norm1(x)
+                before = seen[i]
+                keys = h if before is None else torch.cat([before, h], dim=1)
+                seen[i] = keys
+                attended = layer.self_attn(h, keys, keys, need_weights=False)[0]
+                x = x + layer.dropout1(attended)
+                q = layer.norm2(x)
+                crossed = layer.multihead_attn(q, memory, memory, need_weights=False)[0]
+                x = x + layer.dropout2(crossed)
+                ff = layer.linear2(layer.dropout(layer.activation(layer.linear1(layer.norm3(x)))))
+                x = x + layer.dropout3(ff)
+            assert self.decoder.norm is not None
+            token = token + self.head(self.decoder.norm(x))
+            out.append(token)
+        return torch.cat(out, dim=1)
 
     def forward(self, past: Tensor, latent: Tensor | None = None) -> Tensor:
         """past (B, P, S), latent (B, L) or None -> the future (B, F, S), every step."""
