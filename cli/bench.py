@@ -102,7 +102,9 @@ SIZES = {
         vae_steps=1500,
         steps={"default": 2500, "lstm": 1500, "cxa": 1500, "cv": 0},
         eval_stride=10,
-        sampler_windows=12,
+        # 24, not 12 or 16: on 12 windows all three samplers scored the ground truth's CFS
+        # (99.0), and the comparison said nothing (docs/results.md)
+        sampler_windows=24,
         fork_stride=4,
         # the cleanup as on the D455's own 848 px width: at 320x240 it keeps 45% of the
         # depth 4-6 m away against none, and the diffusion model's samples covered the
