@@ -342,7 +342,7 @@ def evaluate(req: EvalRequest) -> EvalResult:
     out = Path(req.out_dir)
     out.mkdir(parents=True, exist_ok=True)
     files = _write_tables(out, summary)
-    for picture in ("samples.png", "future_panoramas.png", "curves.png"):
+    for picture in PICTURES:
         (out / picture).unlink(missing_ok=True)  # an earlier evaluation's, in this folder
     if req.plots:
         from .plots import write_eval_plots
@@ -626,6 +626,8 @@ _MERGE_FIX = {
 }
 PLOTS_OF_ONE = ("samples.png", "future_panoramas.png")
 """The pictures of one model, taken over from the first part that has them."""
+PICTURES = (*PLOTS_OF_ONE, "curves.png")
+"""Every picture an evaluation writes (`plots.write_eval_plots`)."""
 
 
 def _merge_value(part: dict[str, Any], key: str) -> Any:
@@ -739,7 +741,7 @@ def merge_evaluations(parts: Sequence[str | Path], out_dir: str | Path,
             else:  # not one of an older merge's
                 (out / picture).unlink(missing_ok=True)
     else:
-        for picture in (*PLOTS_OF_ONE, "curves.png"):
+        for picture in PICTURES:
             (out / picture).unlink(missing_ok=True)
     return summary
 
