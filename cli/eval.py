@@ -33,7 +33,13 @@ from .common import handle_errors
     "hybrid,ddpm,ddim); default: each model's own default.",
 )
 @click.option("--n-samples", type=int, default=15, show_default=True, help="Samples a window.")
-@click.option("--max-windows", type=int, default=None, help="At most this many windows.")
+@click.option(
+    "--max-windows",
+    type=int,
+    default=None,
+    help="At most this many windows for the metrics (the fork windows are scored apart; "
+    "--fork-stride thins them).",
+)
 @click.option(
     "--fork-stride",
     type=int,
@@ -54,8 +60,23 @@ from .common import handle_errors
     help="PATHS are evaluation folders of different models on the same windows (each made "
     "with the same settings and --past-steps): write them as one evaluation to -o.",
 )
-@click.option("--split", default="test", show_default=True, help="The split evaluated.")
+@click.option(
+    "--split",
+    type=click.Choice(["train", "val", "test"], case_sensitive=False),
+    default="test",
+    show_default=True,
+    help="The split evaluated.",
+)
 @click.option("--seed", type=int, default=0, show_default=True)
+@click.option(
+    "--vae",
+    "vaes",
+    multiple=True,
+    type=click.Path(path_type=Path),
+    help="A VAE checkpoint or run folder to look in for the VAE a model was trained with, "
+    "where its own run no longer holds it (repeatable; each model takes the one whose "
+    "weights it names).",
+)
 @click.option("--device", default="cpu", show_default=True, help="cpu, cuda, cuda:N.")
 @click.option("--no-plots", is_flag=True, help="Tables only.")
 @click.option("-q", "--quiet", is_flag=True, help="No progress bar.")
@@ -72,6 +93,7 @@ def main(
     merge: bool,
     split: str,
     seed: int,
+    vaes: tuple[Path, ...],
     device: str,
     no_plots: bool,
     quiet: bool,
@@ -120,8 +142,9 @@ def main(
         max_windows=max_windows,
         fork_stride=fork_stride,
         past_steps=past_steps,
-        split=split,
+        split=split.lower(),
         seed=seed,
+        vaes=tuple(str(v) for v in vaes),
         device=device,
         plots=not no_plots,
         progress=not quiet and sys.stderr.isatty(),

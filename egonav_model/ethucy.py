@@ -517,8 +517,18 @@ def markdown_report(table: dict[str, Any], req: EthUcyRequest, bench: dict[str, 
         f"`{req.size}`, {bench['seconds'] / 60:.1f} min on {bench['cores']} cores (load "
         f"average at the end {bench['load_average'][0]:.1f}).",
         "",
-        "## Mean over the scenes",
+        "## Mean over the scenes" if every else f"## Mean over {', '.join(scenes)} alone",
         "",
+    ]
+    if not every:  # the published rows are five-scene means: no row to set ours beside
+        lines += [
+            f"Only {len(scenes)} of the {len(SCENES)} scenes ran, so this mean is not the "
+            "benchmark's: the published results (means over all five) are left out of the "
+            "table, and the standing against them with it. Run every scene (no --scenes) to "
+            "compare.",
+            "",
+        ]
+    lines += [
         "| model | inputs | ADE | FDE | FDE of the best-ADE sample | windows |",
         "|---|---|---|---|---|---|",
     ]
@@ -528,7 +538,7 @@ def markdown_report(table: dict[str, Any], req: EthUcyRequest, bench: dict[str, 
             f"| {m} (ours) | trajectory | {s['ade']:.2f} | {s['fde']:.2f} | "
             f"{s['fde_joint']:.2f} | {s['n']} |"
         )
-    for row in PUBLISHED:
+    for row in PUBLISHED if every else ():
         note = f" ({row.note})" if row.note else ""
         lines.append(f"| {row.name}{note} | {row.inputs} | {row.ade:.2f} | {row.fde:.2f} | – | – |")
     lines += [
@@ -563,7 +573,7 @@ def markdown_report(table: dict[str, Any], req: EthUcyRequest, bench: dict[str, 
     if "diffusion" in table["mean"]:
         ours = table["mean"]["diffusion"]
         lines += ["## Where the diffusion model stands (mean, ADE / FDE)", ""]
-        lines += [f"- {_standing(ours, row)}" for row in PUBLISHED]
+        lines += [f"- {_standing(ours, row)}" for row in (PUBLISHED if every else ())]
         for base in ("cv_sampled", "cv"):
             if base in table["mean"]:
                 b = table["mean"][base]

@@ -29,7 +29,7 @@ import numpy as np
 import torch
 from numpy.typing import NDArray
 
-from egonav_data import DatasetError, DatasetReader, atomic_path
+from egonav_data import SPLITS, DatasetError, DatasetReader, atomic_path
 
 from . import metrics as M
 from .errors import CheckpointError, ConfigError
@@ -75,6 +75,9 @@ class EvalRequest:
     seed: int = 0
     """Seeds the samples: every model draws a batch's noise from the same seeded stream, so
     a model's figures do not depend on which others are evaluated beside it."""
+    vaes: tuple[str, ...] = ()
+    """VAE checkpoints or run folders to look in for a model's VAE, where its own run no
+    longer holds it (each model takes the one whose weights it names)."""
     device: str = "cpu"
     batch_size: int = 16
     plots: bool = True
@@ -112,7 +115,13 @@ class EvalResult:
     summary: dict[str, Any]
 
     def text(self) -> str:
-        return "\n".join([markdown_table(self.summary), "", "wrote " + ", ".join(self.files)])
+        lines = [markdown_table(self.summary), ""]
+        if self.summary.get("left_out"):
+            lines.append(
+                "left out, pose only (no keyframes, so no visual memory): "
+                + ", ".join(self.summary["left_out"])
+            )
+        return "\n".join([*lines, "wrote " + ", ".join(self.files)])
 
 
 # --------------------------------------------------------------------------- loading
@@ -124,7 +133,7 @@ def _load_models(req: EvalRequest) -> list[tuple[str, Predictor]]:
         p = Path(src)
         if not p.exists():
             raise CheckpointError(f"model {src!r} does not exist; pass a run folder or checkpoint")
-        out.append((src, Predictor.from_checkpoint(p, device=req.device)))
+        out.append((src, Predictor.from_checkpoint(p, device=req.device, vae=list(req.vaes))))
     return out
 
 
@@ -178,7 +187,11 @@ def _check_fit(loaded: list[tuple[str, Predictor]]) -> tuple[int, float]:
     return f, rate
 
 
-def _test_recordings(req: EvalRequest) -> tuple[list[DatasetReader], list[RecordingKey]]:
+def _test_recordings(
+    req: EvalRequest,
+) -> tuple[list[DatasetReader], list[RecordingKey], list[RecordingKey]]:
+    """The datasets' readers, the recordings of the split evaluated, and those of the split
+    left out as pose only (no keyframes, so no visual memory to score on)."""
     try:
         readers = [DatasetReader(d) for d in req.datasets]
     except DatasetError as exc:
@@ -192,14 +205,26 @@ def _test_recordings(req: EvalRequest) -> tuple[list[DatasetReader], list[Record
             f"{', '.join(have) or 'none'}); ingest some with --split {req.split} "
             "(egonav-ingest, egonav-synth --split)"
         )
+    pose_only = []
     for key in keys:
         reader = next(r for r in readers if str(r.dataset.root) == key.dataset)
-        if not reader.has_panoramas(key.recording_id):
-            raise ConfigError(
-                f"recording {key} has no visual memory (vm/), which the collision-free score "
-                f"is measured on; run egonav-build-vm {key.dataset} first"
-            )
-    return readers, keys
+        if reader.has_panoramas(key.recording_id):
+            continue
+        if len(reader.keyframes(key.recording_id)["keyframe_index"]) == 0:
+            pose_only.append(key)  # no keyframes: no visual memory can be made
+            continue
+        raise ConfigError(
+            f"recording {key} has no visual memory (vm/), which the collision-free score "
+            f"is measured on; run egonav-build-vm {key.dataset} first"
+        )
+    if len(pose_only) == len(keys):
+        raise ConfigError(
+            f"the {req.split} recordings of {', '.join(req.datasets)} are pose only (ingested "
+            "without colour and depth, so no keyframes): the collision-free score is measured "
+            "on the visual memory, made from keyframes; evaluate on recordings ingested with "
+            "colour and depth, after egonav-build-vm"
+        )
+    return readers, [k for k in keys if k not in pose_only], pose_only
 
 
 # --------------------------------------------------------------------------- the windows
@@ -294,11 +319,13 @@ def evaluate(req: EvalRequest) -> EvalResult:
         raise ConfigError(f"batch size must be at least 1, got {req.batch_size}")
     if req.fork_stride < 1:
         raise ConfigError(f"--fork-stride must be at least 1 (model steps), got {req.fork_stride}")
+    if req.split not in SPLITS:
+        raise ConfigError(f"--split {req.split!r} is not a split; use one of {', '.join(SPLITS)}")
     loaded = _load_models(req)
     f_steps, rate = _check_fit(loaded)
     past = _past_steps(req, loaded)
     entries = _entries(req, loaded)
-    readers, keys = _test_recordings(req)
+    readers, keys, pose_only = _test_recordings(req)
     ref_w, eval_rows = _windows(req, readers, keys, loaded)
     if not len(eval_rows):
         raise ConfigError("no test window to evaluate")
@@ -332,6 +359,7 @@ def evaluate(req: EvalRequest) -> EvalResult:
     forks = _fork_coverage(req, readers, keys, loaded, entries) if req.forks else {"skipped": True}
     summary = _summary(req, entries, truth_cfs, n, f_steps, dt_s, past)
     summary["forks"] = forks
+    summary["left_out"] = [str(k) for k in pose_only]
     for e in entries:
         if e.fork_taken:
             summary["models"][e.name]["forks"] = {

@@ -13,6 +13,7 @@ in rotation).
 from __future__ import annotations
 
 from collections import deque
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -52,12 +53,15 @@ class Prediction:
     panoramas: NDArray[np.uint8] | None = None
 
 
-def _find_vae(ck: Checkpoint, vae: str | Path | None) -> Checkpoint | None:
-    """The VAE a diffusion checkpoint was trained with: `vae` if given, else the run's."""
+def _find_vae(ck: Checkpoint, vae: str | Path | Sequence[str | Path] | None) -> Checkpoint | None:
+    """The VAE a diffusion checkpoint was trained with: `vae` if given (one that must be it,
+    or a sequence of candidates, the first whose weights match), else the run's."""
     want = ck.extra.get("vae_sha256")
     if not ck.config.use_panorama:
         return None
-    places = [Path(vae)] if vae is not None else []
+    strict = isinstance(vae, (str, Path))
+    given: list[str | Path] = [vae] if isinstance(vae, (str, Path)) else list(vae or [])
+    places = [Path(v) for v in given]
     places += [ck.path.parent.parent / "vae" / "best.safetensors"]
     if ck.extra.get("run"):
         places.append(Path(ck.extra["run"]) / "vae" / "best.safetensors")
@@ -72,14 +76,15 @@ def _find_vae(ck: Checkpoint, vae: str | Path | None) -> Checkpoint | None:
         v = load_checkpoint(p, kind="vae")
         if want is None or v.weights_sha256 == want:
             return v
-        if vae is not None:
+        if strict:
             raise CheckpointError(
                 f"VAE {p} is not the one checkpoint {ck.path} was trained with (weights "
                 f"{v.weights_sha256[:12]}, wanted {str(want)[:12]}); pass that run's VAE"
             )
     raise CheckpointError(
         f"checkpoint {ck.path} needs the VAE it was trained with (weights "
-        f"{str(want)[:12]}), found in none of {', '.join(map(str, places))}; pass vae=PATH"
+        f"{str(want)[:12]}), found in none of {', '.join(map(str, places))}; pass that "
+        "VAE: egonav-eval --vae PATH, Predictor.from_checkpoint(..., vae=PATH)"
     )
 
 
@@ -108,11 +113,13 @@ class Predictor:
         path: str | Path,
         *,
         device: str | torch.device = "cpu",
-        vae: str | Path | None = None,
+        vae: str | Path | Sequence[str | Path] | None = None,
         ema: bool = True,
     ) -> Predictor:
         """A run folder (its model/best.safetensors) or a checkpoint file. The VAE comes from
-        the same run (or `vae`); weights load without running pickled code."""
+        `vae` where given (a checkpoint or run folder that must hold it; or a list of them to
+        look in, the first whose weights the model names), else from the model's run; weights
+        load without running pickled code."""
         p = Path(path)
         if p.is_dir():
             p = p / "model" / "best.safetensors"

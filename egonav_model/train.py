@@ -128,12 +128,19 @@ class TrainSummary:
     vae: StageSummary | None = None
     model: StageSummary = field(default_factory=StageSummary)
     """No steps and no checkpoint where the run stopped after its VAE (`vae_only`)."""
+    left_out: list[str] = field(default_factory=list)
+    """Pose-only recordings (no keyframes) left out of a model that sees the visual memory."""
 
     def text(self) -> str:
         lines = [
             f"run: {self.run_dir} on {self.device}",
             "windows: " + ", ".join(f"{k} {v}" for k, v in self.windows.items()),
         ]
+        if self.left_out:
+            lines.append(
+                f"left out, pose only (no keyframes, so no visual memory): "
+                f"{', '.join(self.left_out)}"
+            )
         for name, s in (("vae", self.vae), ("model", self.model)):
             if s is None or not (s.steps or s.checkpoint):  # not run (`vae_only`)
                 continue
@@ -863,6 +870,43 @@ def _barrier(ranks: _Ranks) -> None:
 
 
 # --------------------------------------------------------------------------- the whole run
+def _without_vm(
+    readers: Sequence[DatasetReader], keys: Sequence[RecordingKey]
+) -> list[RecordingKey]:
+    """The recordings of `keys` that can have no visual memory: pose only, no keyframes
+    (left out of a run whose model sees the VM). One with keyframes but no vm/ is refused:
+    egonav-build-vm has not run on it."""
+    out = []
+    for key in keys:
+        reader = next(r for r in readers if str(r.dataset.root) == key.dataset)
+        if reader.has_panoramas(key.recording_id):
+            continue
+        if len(reader.keyframes(key.recording_id)["keyframe_index"]) == 0:
+            out.append(key)
+            continue
+        raise ConfigError(
+            f"recording {key} has no visual memory (vm/); run egonav-build-vm "
+            f"{key.dataset} first, or train --model traj_only"
+        )
+    return out
+
+
+def _refuse_vae_past_model(run: Path, vae_steps: int) -> None:
+    """A resumed run whose trajectory model has begun stands on its VAE's weights (its latent
+    cache and its checkpoints name them): training that VAE further would replace them."""
+    vae_last = run / "vae" / "last.safetensors"
+    if not (run / "model" / "last.safetensors").exists() or not vae_last.exists():
+        return
+    done = load_checkpoint(vae_last, kind="vae").step
+    if vae_steps > done:
+        raise ConfigError(
+            f"{run}: its model was trained on the VAE of {done} steps, and --vae-steps "
+            f"{vae_steps} would train that VAE on, leaving the model without the weights it "
+            f"was trained on; keep --vae-steps {done}, train a new run (another -o) with "
+            f"--vae-steps {vae_steps}, or pass --force to start this run over"
+        )
+
+
 def _splits(readers: Sequence[DatasetReader], seed: int) -> dict[str, list[RecordingKey]]:
     by = assign_splits(readers, seed)
     return {s: sorted(k for k, v in by.items() if v == s) for s in ("train", "val", "test")}
@@ -891,14 +935,17 @@ def train(req: TrainRequest) -> TrainSummary:
         )
     spec = WindowSpec.from_config(cfg)
     wants_vm = cfg.use_panorama
-    train_w = Windows(readers, spec, recordings=splits["train"], panoramas=False)
-    for key in splits["train"] + splits["val"]:
-        reader = next(r for r in readers if str(r.dataset.root) == key.dataset)
-        if wants_vm and not reader.has_panoramas(key.recording_id):
+    left_out: list[RecordingKey] = []
+    if wants_vm:
+        left_out = _without_vm(readers, splits["train"] + splits["val"])
+        splits = {s: [k for k in keys if k not in left_out] for s, keys in splits.items()}
+        if not splits["train"]:
             raise ConfigError(
-                f"recording {key} has no visual memory (vm/); run egonav-build-vm "
-                f"{key.dataset} first, or train --model traj_only"
+                f"every training recording of {', '.join(req.datasets)} is pose only (no "
+                "keyframes), and this model sees the visual memory, made from keyframes; "
+                "train --model traj_only, or ingest recordings with colour and depth"
             )
+    train_w = Windows(readers, spec, recordings=splits["train"], panoramas=False)
     if req.vae_only and not (wants_vm and not req.vae):
         why = "it is given one (--vae)" if req.vae else "its model sees no visual memory"
         raise ConfigError(f"vae_only: this run trains no VAE, as {why}; drop vae_only")
@@ -906,11 +953,15 @@ def train(req: TrainRequest) -> TrainSummary:
     run = Path(req.run_dir)
     record = _run_record(req, splits)
     resuming = _check_run_folder(run, record, req.force)
+    if resuming and wants_vm and vae_ck is None:
+        vae_steps = req.vae_steps if req.vae_steps is not None else cfg.vae.max_steps
+        _refuse_vae_past_model(run, vae_steps)
     if ranks.main:
         run.mkdir(parents=True, exist_ok=True)
         write_json_atomic(run / "run.json", record)
     _barrier(ranks)
     summary = TrainSummary(str(run), str(device), ranks.rank)
+    summary.left_out = [str(k) for k in left_out]
     val_w = Windows(readers, spec, recordings=splits["val"]) if splits["val"] else None
     cache = None
     vae_sha = None

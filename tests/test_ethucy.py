@@ -24,6 +24,7 @@ from egonav_model.ethucy import (
     EthUcyRequest,
     best_of_n,
     constant_velocity,
+    markdown_report,
     run_ethucy,
     scene_windows,
     score_samples,
@@ -224,7 +225,15 @@ def test_the_bench_runs_end_to_end_and_resumes(tmp_path: Path) -> None:
     want = score_samples(constant_velocity(b["past"], 12), b["future"][..., :2])
     assert hotel["cv"]["ade"] == pytest.approx(want.ade, abs=1e-5)
     md = (out / "ethucy.md").read_text()
-    assert "Social-GAN 20V-20" in md and "| diffusion |" in md and "Caveats" in md
+    assert "| diffusion |" in md and "Caveats" in md
+    # one scene: its mean is no benchmark figure, and the five-scene published rows stay out
+    assert "## Mean over hotel alone" in md and "Only 1 of the 5 scenes ran" in md
+    assert "Social-GAN 20V-20" not in md and "above Social-GAN" not in md
+    every = {"scenes": {s: hotel for s in SCENES}, "mean": hotel}
+    full = markdown_report(every, req, {"seconds": 60.0, "cores": 2, "load_average": [1.0]})
+    assert "## Mean over the scenes\n" in full and "Only" not in full
+    assert "| Social-GAN 20V-20 (no pooling) | trajectory | 0.58 | 1.18 |" in full
+    assert "stands (mean, ADE / FDE)" in full and "Social-GAN 20V-20 (no pooling) (0.58" in full
     # started again it redoes nothing: no score is computed again, the table is the same
     scores = sorted((out / "scores" / "hotel").glob("*.json"))
     stamps = [p.stat().st_mtime_ns for p in scores]

@@ -141,8 +141,11 @@ def test_a_model_that_returns_the_truth_scores_zero_error(
 
 def test_refusals_are_one_line(runs: dict[str, Path], split_dataset: Path, tmp_path: Path) -> None:
     code, text = _eval(str(runs["cv"]), str(split_dataset), "-o", str(tmp_path / "a"),
-                       "--split", "nope")  # fmt: skip
-    assert code == 2 and "no nope recordings" in text and "--split nope" in text
+                       "--split", "testing")  # fmt: skip
+    assert code == 2 and "'testing' is not one of 'train', 'val', 'test'" in text, text
+    with pytest.raises(ConfigError, match="--split 'testing' is not a split; use one of train"):
+        evaluate(EvalRequest((str(runs["cv"]),), (str(split_dataset),), str(tmp_path / "a"),
+                             split="testing"))  # fmt: skip
     code, text = _eval(str(runs["cv"]), str(split_dataset), "-o", str(tmp_path / "b"),
                        "--samplers", "euler")  # fmt: skip
     assert code == 2 and "unknown sampler(s) euler" in text
@@ -282,3 +285,51 @@ def test_models_evaluated_apart_and_merged_give_the_joint_table(
     with pytest.raises(ConfigError, match="--past-steps 19 is shorter than the past of"):
         evaluate(EvalRequest(tuple(models), (str(split_dataset),), str(tmp_path / "e"),
                              past_steps=19))  # fmt: skip
+
+
+def test_a_run_keeps_the_vae_its_model_stands_on_and_eval_finds_a_moved_one(
+    split_dataset: Path, tmp_path: Path
+) -> None:
+    """A finished run resumed with more VAE steps is refused and its VAE left as it was (the
+    model's latents came from those weights); a run whose VAE was moved away is refused by
+    egonav-eval with the fix, and `--vae` finds it among other VAEs by its weights."""
+    import shutil
+
+    from egonav_model.checkpoint import load_checkpoint
+    from egonav_model.train import TrainRequest
+
+    toml = tmp_path / "short.toml"
+    toml.write_text(SHORT_TOML)
+    cfg = load_config(toml)
+    run = tmp_path / "run"
+    req = TrainRequest((str(split_dataset),), str(run), cfg, max_steps=2, vae_steps=2)
+    train(req)
+    vae_file = run / "vae" / "best.safetensors"
+    sha = load_checkpoint(vae_file, kind="vae").weights_sha256
+    before = vae_file.read_bytes()
+    import dataclasses
+
+    with pytest.raises(ConfigError, match="trained on the VAE of 2 steps, and --vae-steps 4"):
+        train(dataclasses.replace(req, vae_steps=4))
+    assert vae_file.read_bytes() == before
+    again = train(req)  # the same request: finished, nothing trained
+    assert again.vae is not None and again.vae.finished_before
+    # the VAE moved away: refused with the fix, then found by --vae among others
+    other = tmp_path / "other"
+    train(TrainRequest((str(split_dataset),), str(other), cfg, max_steps=1, vae_steps=1,
+                       seed=7))  # fmt: skip
+    assert load_checkpoint(other / "vae" / "best.safetensors", kind="vae").weights_sha256 != sha
+    kept = tmp_path / "kept_vae"
+    shutil.move(run / "vae", kept)
+    code, text = _eval(str(run), str(split_dataset), "-o", str(tmp_path / "e1"), "--no-plots")
+    assert code == 2 and f"(weights {sha[:12]})" in text and "egonav-eval --vae PATH" in text
+    assert not (tmp_path / "e1").exists()
+    code, text = _eval(str(run), str(split_dataset), "-o", str(tmp_path / "e2"), "--no-plots",
+                       "--vae", str(other), "--vae", str(kept / "best.safetensors"))  # fmt: skip
+    assert code == 0, text
+    assert json.loads((tmp_path / "e2" / "metrics.json").read_text())["windows"] > 0
+    # one VAE given as the Predictor's own is strict: the wrong one is refused
+    from egonav_model.errors import CheckpointError
+
+    with pytest.raises(CheckpointError, match="is not the one checkpoint"):
+        Predictor.from_checkpoint(run, vae=other)

@@ -411,3 +411,58 @@ def test_vae_batches_from_memory_are_those_decoded_from_the_dataset(built_datase
     finally:
         cached.close()
         plain.close()
+
+
+def test_pose_only_recordings_are_left_out_of_a_model_that_sees_the_vm(
+    split_dataset: Path, short_toml: Path, tmp_path: Path
+) -> None:
+    """A pose-only recording (no keyframes, so no visual memory can ever be made) in a
+    dataset is left out of a run whose model sees the VM, and of its evaluation, and both
+    say so; one with keyframes but no vm/ is still refused (build-vm has not run). Where
+    every training (or test) recording is pose only, the refusal names the way out, not
+    egonav-build-vm, which has nothing to build there."""
+    import dataclasses
+
+    from egonav_data import IngestConfig, ingest
+    from egonav_data.synth import SynthConfig, write_synthetic_recording
+    from egonav_model.config import load_config
+    from egonav_model.errors import ConfigError
+    from egonav_model.evaluate import EvalRequest, evaluate
+    from egonav_model.train import TrainRequest, train
+
+    ds = copy_dataset(split_dataset, tmp_path / "ds")
+    recs = []
+    for name, split, seed in (("poses_train", "train", 11), ("poses_test", "test", 12)):
+        cfg = SynthConfig(duration_s=8.0, width=64, height=48, seed=seed, split=split)
+        write_synthetic_recording(tmp_path / f"{name}.mcap", cfg)
+        recs.append(tmp_path / f"{name}.mcap")
+    assert ingest(recs, ds, IngestConfig(pose_only=True)).ok
+    reader = DatasetReader(ds)
+    assert len(reader.keyframes("poses_train")["keyframe_index"]) == 0
+    cfg = load_config(short_toml)
+    req = TrainRequest((str(ds),), str(tmp_path / "run"), cfg, max_steps=1, vae_steps=1)
+    summary = train(req)
+    assert summary.left_out == [f"poses_train ({ds.resolve()})"]
+    assert "left out, pose only (no keyframes, so no visual memory): poses_train" in summary.text()
+    record = json.loads((tmp_path / "run" / "run.json").read_text())
+    assert [k[1] for k in record["splits"]["train"]] == ["train"]
+    # a trajectory-only model trains on it
+    traj_cfg = load_config(short_toml, variant="traj_only")
+    traj = train(dataclasses.replace(req, run_dir=str(tmp_path / "traj"), config=traj_cfg))
+    assert traj.left_out == []
+    record = json.loads((tmp_path / "traj" / "run.json").read_text())
+    assert [k[1] for k in record["splits"]["train"]] == ["poses_train", "train"]
+    result = evaluate(EvalRequest((str(tmp_path / "run"),), (str(ds),), str(tmp_path / "ev"),
+                                  plots=False, forks=False))  # fmt: skip
+    assert result.summary["left_out"] == [f"poses_test ({ds.resolve()})"]
+    assert "left out, pose only" in result.text()
+    # every training recording pose only: refused, naming the way out
+    only = tmp_path / "only"
+    assert ingest([recs[0]], only, IngestConfig(pose_only=True)).ok
+    with pytest.raises(ConfigError, match="every training recording .* is pose only"):
+        train(dataclasses.replace(req, datasets=(str(only),), run_dir=str(tmp_path / "r2")))
+    assert not (tmp_path / "r2").exists()
+    assert ingest([recs[1]], only, IngestConfig(pose_only=True)).ok
+    with pytest.raises(ConfigError, match="test recordings of .* are pose only"):
+        evaluate(EvalRequest((str(tmp_path / "traj"),), (str(only),), str(tmp_path / "ev2")))
+    assert not (tmp_path / "ev2").exists()
