@@ -97,7 +97,8 @@ def main(
 ) -> None:
     """Label every keyframe of DATASET with the 8 classes and write a (5, 180, 360) panorama
     for every 20 Hz frame into DATASET/vm/ (layout and classes: docs/vm.md). Recordings
-    without keyframes (pose only) have nothing to build and are counted apart. Exit 0 when
+    without keyframes (pose only) have nothing to build and are counted apart; a dataset of
+    nothing but those is refused (exit 2: no visual memory can be made from it). Exit 0 when
     every recording is done, skipped or has nothing to build, 1 when any failed, 130 when
     interrupted (re-run to finish)."""
     report = build_vm(

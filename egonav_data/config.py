@@ -23,6 +23,7 @@ WORLD_UP_AXES = ("+x", "-x", "+y", "-y", "+z", "-z")
 FLOOR_UP = "floor"
 """world_up that levels the world by the floor in the depth images (docs/ingest.md)."""
 TIME_SOURCES = ("header", "log")
+WORLD_UP_CHECKS = ("error", "warn")
 SPLITS = ("train", "val", "test")
 
 
@@ -63,6 +64,12 @@ class IngestConfig:
     """`header`: header.stamp where the message has one (log time otherwise); `log`: log time."""
     world_up: str = "+z"
     """The axis of the pose source's world frame that points up (against gravity)."""
+    world_up_check: str = "error"
+    """Where the floor in the keyframes' depth images says that another axis than `world_up`
+    points up (by more than 30 degrees): `error`, the recording fails with the axis to pass
+    and the batch goes on; `warn`, it is ingested as it is, with a warning. An up that only
+    the poses suggest is a warning either way (weaker evidence). A check only: no part of the
+    config hash."""
     topics: Mapping[str, str] = field(default_factory=dict)
     """Role -> topic, overriding the roles found by message type and topic name."""
     pose_frame: str = ""
@@ -122,6 +129,11 @@ class IngestConfig:
             raise ConfigError(
                 f"max_gap_s={self.max_gap_s} is shorter than one grid step (1/fps = "
                 f"{1.0 / self.fps:.3f} s); raise max_gap_s or fps"
+            )
+        if self.world_up_check not in WORLD_UP_CHECKS:
+            raise ConfigError(
+                f"world_up_check must be one of {', '.join(WORLD_UP_CHECKS)}, got "
+                f"{self.world_up_check!r}"
             )
         if self.time_source not in TIME_SOURCES:
             raise ConfigError(
@@ -236,9 +248,9 @@ class IngestConfig:
         return cls.from_dict(section)
 
 
-CHECKS_ONLY = ("verify_checksums",)
+CHECKS_ONLY = ("verify_checksums", "world_up_check")
 """Settings that only check what is read: they change no byte of what ingest writes."""
-_LATER_DEFAULTS = {"tum_camera_poses": True, "canny_width": 0}
+_LATER_DEFAULTS = {"tum_camera_poses": True, "canny_width": 0, "world_up_check": "error"}
 """Settings added after datasets were made: left out of the hash at their default, so that
 those datasets' recordings keep their hashes (and are not ingested again)."""
 _CHECK_DEFAULTS = {

@@ -51,7 +51,18 @@ def test_force_reingest_with_another_world_up_drops_the_old_panoramas(
     _vm_built(ds, rid)
 
     r = CliRunner().invoke(
-        ingest_main, [str(tiny_mcap), "-o", str(out), "-q", "--force", "--world-up", "-y"]
+        ingest_main,
+        [
+            str(tiny_mcap),
+            "-o",
+            str(out),
+            "-q",
+            "--force",
+            "--world-up",
+            "-y",
+            "--set",
+            "world_up_check=warn",
+        ],
     )
     assert r.exit_code == 0, r.output
     after = load_frames(ds)["position_m"]
@@ -68,7 +79,8 @@ def test_a_changed_config_without_force_also_drops_them(tiny_mcap: Path, tmp_pat
     ds = Dataset.open(out)
     (rid,) = ds.recording_ids()
     _vm_built(ds, rid)
-    r = CliRunner().invoke(ingest_main, [str(tiny_mcap), "-o", str(out), "-q", "--world-up", "x"])
+    args = ["--world-up", "x", "--set", "world_up_check=warn"]  # a tilted world, on purpose
+    r = CliRunner().invoke(ingest_main, [str(tiny_mcap), "-o", str(out), "-q", *args])
     assert r.exit_code == 0 and "1 done" in r.output, r.output
     _no_vm_left(ds, rid)
 

@@ -23,7 +23,7 @@ from egonav_data.stages.sanity import (
 from egonav_data.synth import SynthConfig, write_synthetic_recording
 from egonav_data.types import CameraIntrinsics
 
-from .conftest import real
+from .conftest import real, snapshot
 from .rigs import T0, add_odom, camera_rig
 
 HZ = 20
@@ -204,8 +204,10 @@ def test_keyframes_agree_on_up_or_say_nothing() -> None:
 
 
 def test_ingest_takes_up_from_the_floor_in_depth(tmp_path: Path) -> None:
-    """A synthetic walk (Z up) ingested as X up: the warning comes from the keyframes'
-    floors; pose-only, from the poses; as Z up, none."""
+    """A synthetic walk (Z up) ingested as X up: the keyframes' floors say so, and the
+    recording fails with the axis to pass, leaving nothing behind (with world_up_check =
+    warn, it is ingested with the warning); pose-only, the poses say so in a warning; as Z
+    up, nothing is said."""
     rec = tmp_path / "walk.mcap"
     cfg = SynthConfig(duration_s=8.0, width=212, height=120, rgbd_hz=10.0, pose_hz=100.0)
     write_synthetic_recording(rec, cfg)
@@ -215,7 +217,19 @@ def test_ingest_takes_up_from_the_floor_in_depth(tmp_path: Path) -> None:
         assert r.status == "done", r.reason
         return [w for w in r.warnings if w.startswith("world_up")]
 
-    (told,) = up_warnings("x", world_up="+x")
+    failed = ingest([rec], tmp_path / "x_fails", IngestConfig(world_up="+x"))
+    (r,) = failed.recordings
+    assert r.status == "failed" and not failed.ok
+    assert "world_up +x is 90 degrees from the up the depth images suggest, +z" in r.reason
+    assert "Pass --world-up +z" in r.reason and "--set world_up_check=warn" in r.reason
+    assert not list((tmp_path / "x_fails").rglob("*.parquet"))
+    # a forced re-ingest that fails the check leaves the recording as it was
+    assert ingest([rec], tmp_path / "z_kept", IngestConfig()).ok
+    before = snapshot(tmp_path / "z_kept")
+    again = ingest([rec], tmp_path / "z_kept", IngestConfig(world_up="+x"), force=True)
+    assert again.recordings[0].status == "failed"
+    assert snapshot(tmp_path / "z_kept") == before
+    (told,) = up_warnings("x", world_up="+x", world_up_check="warn")
     assert "from the up the depth images suggest, +z" in told
     assert "horizontal surfaces in 9 of 9 keyframes' depth" in told
     assert "Pass --world-up +z" in told
@@ -228,7 +242,9 @@ def test_sevenscenes_floor_says_y_down(tmp_path: Path) -> None:
     """The real sample's depth: its floor lies 26 degrees off -y (the world is its first
     camera's, pitched down), so -y is named and, configured, agrees."""
     src = real("sevenscenes_redkitchen")
-    r = ingest([src], tmp_path / "plain", IngestConfig()).recordings[0]
+    r = ingest([src], tmp_path / "fails", IngestConfig()).recordings[0]
+    assert r.status == "failed" and "Pass --world-up -y" in r.reason
+    r = ingest([src], tmp_path / "plain", IngestConfig(world_up_check="warn")).recordings[0]
     assert r.status == "done", r.reason
     (told,) = [w for w in r.warnings if w.startswith("world_up")]
     assert "the depth images suggest, -y (26 degrees off it" in told

@@ -103,7 +103,7 @@ def test_panoramas_of_old_frames_are_never_handed_back(built_dataset: Path, tmp_
     source = Path(DatasetReader(root).marker("walk")["source"])
     from egonav_data import IngestConfig
 
-    report = ingest([source], root, IngestConfig(world_up="x"), force=True)
+    report = ingest([source], root, IngestConfig(world_up="x", world_up_check="warn"), force=True)
     assert report.ok, report.summary()
     with pytest.raises(DatasetError, match="egonav-build-vm"):
         DatasetReader(root).panorama("walk", 0)

@@ -1055,6 +1055,14 @@ def _process(
         else:
             pq.write_table(KEYFRAMES_SCHEMA.empty_table(), kf_tmp, compression="zstd")
             written, depth_up = [], None
+        if depth_up is not None and cfg.world_up_check == "error":
+            # the floor says another axis is up: frames from this world would be tilted, so
+            # the recording fails here, its temporaries removed and any earlier tables kept
+            told = check_world_up(cfg.world_up, depth_up)
+            if told:
+                raise RecordingError(
+                    f"{path}: {told}; or --set world_up_check=warn to ingest it as it is"
+                )
         n_kf = len(written)
         pq.write_table(
             _frames_table(recording_id, grid, track_id, is_kf, joints),
