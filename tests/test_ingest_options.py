@@ -445,3 +445,21 @@ def test_a_header_from_the_future_is_dropped_where_log_times_say_so(tmp_path: Pa
             w.add("/odom", "nav_msgs/msg/Odometry", t, odom)
     rec = _done(path, tmp_path / "ds", IngestConfig(pose_only=True))
     assert rec.dropped.out_of_order == 1 and rec.frames == 61
+
+
+def test_one_path_as_a_string_is_one_recording(
+    tiny_mcap: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """`ingest("walk.mcap", out)`: the one recording, not its name's characters (one of which,
+    ".", would search the working folder, here holding another recording)."""
+    import shutil
+
+    cwd = tmp_path / "cwd"
+    cwd.mkdir()
+    shutil.copy(tiny_mcap, cwd / "other.mcap")
+    shutil.copy(tiny_mcap, cwd / "walk.mcap")
+    monkeypatch.chdir(cwd)
+    for i, given in enumerate(("./walk.mcap", Path("./walk.mcap"))):
+        report = ingest(given, tmp_path / f"ds{i}")
+        assert [r.recording_id for r in report.recordings] == ["walk"], report.summary()
+        assert report.ok

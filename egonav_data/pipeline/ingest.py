@@ -1394,7 +1394,7 @@ def _worker(
 
 
 def ingest(
-    sources: Iterable[str | Path],
+    sources: str | Path | Iterable[str | Path],
     output: str | Path,
     config: IngestConfig | None = None,
     *,
@@ -1404,7 +1404,8 @@ def ingest(
     progress: bool = False,
     split: str | None = None,
 ) -> IngestReport:
-    """Ingest recordings (files, or folders searched for them) into the dataset at `output`.
+    """Ingest recordings (files, or folders searched for them; one path or several) into the
+    dataset at `output`.
 
     `split` (`train`, `val`, `test`; `none` clears it) is recorded for every recording, over
     their sidecars' (see `ingest_recording`). Bad recordings are reported as failed and the

@@ -112,7 +112,9 @@ def open_recording(path: str | Path, *, threaded_hash: bool = True) -> Recording
     return opener(p)
 
 
-def discover_sources(paths: Iterable[str | Path]) -> tuple[list[Path], list[tuple[Path, str]]]:
+def discover_sources(
+    paths: str | Path | Iterable[str | Path],
+) -> tuple[list[Path], list[tuple[Path, str]]]:
     """Recordings under the given paths: each path is a recording, or a folder searched for them.
 
     Returns (recordings sorted by path, [(path, reason)] for what cannot be read: given paths
@@ -121,6 +123,8 @@ def discover_sources(paths: Iterable[str | Path]) -> tuple[list[Path], list[tupl
     """
     found: list[Path] = []
     bad: list[tuple[Path, str]] = []
+    if isinstance(paths, str | Path):  # one path, not its characters
+        paths = [paths]
     for raw in paths:
         p = Path(raw)
         if not p.exists():
