@@ -173,9 +173,13 @@ def _read_header(path: Path, data: bytes) -> dict[str, str]:
         )
     n = int.from_bytes(data[:8], "little")
     if n > _MAX_HEADER:
+        kind = "an optimiser state, not a checkpoint" if path.suffix == ".pt" else (
+            "not a checkpoint (a .safetensors file egonav-train wrote), or a corrupt one"
+        )
         raise CheckpointError(
-            f"checkpoint {path} is corrupt or not a safetensors file (header size {n}); "
-            "delete it and use an earlier checkpoint"
+            f"{path} is {kind} (its first 8 bytes give a header of {n} bytes); pass a run "
+            "folder or its model/*.safetensors (where it is a checkpoint of a run, delete it "
+            "and use an earlier checkpoint)"
         )
     if 8 + n > size:
         raise CheckpointError(

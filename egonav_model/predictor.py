@@ -28,7 +28,7 @@ from egonav_data import ego_frame
 from .checkpoint import Checkpoint, load_checkpoint, load_into
 from .config import ModelConfig
 from .ego import ortho6d_to_rotation
-from .errors import CheckpointError, ShapeError
+from .errors import CheckpointError, ConfigError, ShapeError
 from .models import FAMILIES, build_model
 from .normalize import Normalizer
 from .targets import decode_future
@@ -62,6 +62,13 @@ def _find_vae(ck: Checkpoint, vae: str | Path | Sequence[str | Path] | None) -> 
     strict = isinstance(vae, (str, Path))
     given: list[str | Path] = [vae] if isinstance(vae, (str, Path)) else list(vae or [])
     places = [Path(v) for v in given]
+    for g in places:
+        inside = g.is_dir()
+        if not (g / "vae" / "best.safetensors" if inside else g).exists():
+            raise CheckpointError(
+                f"VAE {g} does not exist{' (no vae/best.safetensors in it)' if inside else ''};"
+                " pass a VAE checkpoint, or a run folder that holds vae/best.safetensors"
+            )
     places += [ck.path.parent.parent / "vae" / "best.safetensors"]
     if ck.extra.get("run"):
         places.append(Path(ck.extra["run"]) / "vae" / "best.safetensors")
@@ -86,6 +93,19 @@ def _find_vae(ck: Checkpoint, vae: str | Path | Sequence[str | Path] | None) -> 
         f"{str(want)[:12]}), found in none of {', '.join(map(str, places))}; pass that "
         "VAE: egonav-eval --vae PATH, Predictor.from_checkpoint(..., vae=PATH)"
     )
+
+
+def _check_options(n_samples: object, guidance_scale: object) -> None:
+    if isinstance(n_samples, bool) or not isinstance(n_samples, int | np.integer) or n_samples < 1:
+        raise ConfigError(f"n_samples must be a whole number, 1 or more, got {n_samples!r}")
+    if guidance_scale is not None and (
+        isinstance(guidance_scale, bool)
+        or not isinstance(guidance_scale, int | float | np.floating | np.integer)
+        or not np.isfinite(guidance_scale)
+    ):
+        raise ConfigError(
+            f"guidance_scale must be a finite number (1: no guidance), got {guidance_scale!r}"
+        )
 
 
 class Predictor:
@@ -129,7 +149,9 @@ class Predictor:
                 f"checkpoint {p} holds a {ck.kind!r} model, not a trajectory model (one of "
                 f"{', '.join(FAMILIES)}); pass a run folder or its model/*.safetensors"
             )
-        dev = torch.device(device)
+        from .train import resolve_device  # `auto`, and a clear line for a bad name
+
+        dev = resolve_device(device) if isinstance(device, str) else torch.device(device)
         model = build_model(ck.config)
         weights = ck.ema if (ema and ck.ema is not None) else ck.model
         load_into(model, weights, f"{ck.kind} weights")
@@ -155,26 +177,43 @@ class Predictor:
         past_position_m: NDArray[np.float64],
         past_orientation_xyzw: NDArray[np.float64],
         panorama: NDArray[np.uint8] | None,
+        batch: bool = True,
     ) -> None:
         p = self.config.past_steps
-        if past_position_m.shape[-2:] != (p, 3) or past_orientation_xyzw.shape[-2:] != (p, 4):
+        want = ("(B, {p}, 3) and (B, {p}, 4)" if batch else "({p}, 3) and ({p}, 4)").format(p=p)
+        dims = 3 if batch else 2
+        if (
+            past_position_m.ndim != dims
+            or past_orientation_xyzw.ndim != dims
+            or past_position_m.shape[-2:] != (p, 3)
+            or past_orientation_xyzw.shape[-2:] != (p, 4)
+            or past_position_m.shape[:-2] != past_orientation_xyzw.shape[:-2]
+        ):
+            other = "; several windows go to predict_batch" if not batch else ""
             raise ShapeError(
                 f"past_position_m {past_position_m.shape} and past_orientation_xyzw "
-                f"{past_orientation_xyzw.shape} must be ({p}, 3) and ({p}, 4): the last "
-                f"{p / self.config.rate_hz:g} s at {self.config.rate_hz:g} Hz"
+                f"{past_orientation_xyzw.shape} must be {want}: the last "
+                f"{p / self.config.rate_hz:g} s at {self.config.rate_hz:g} Hz{other}"
             )
         if not (np.isfinite(past_position_m).all() and np.isfinite(past_orientation_xyzw).all()):
             raise ShapeError("the past poses hold NaN or inf; give finite poses")
+        norms = np.linalg.norm(past_orientation_xyzw, axis=-1)
+        if (norms < 1e-6).any():
+            raise ShapeError(
+                "past_orientation_xyzw holds a zero quaternion (no rotation has norm 0); give "
+                "unit quaternions x, y, z, w"
+            )
         if self.config.use_panorama:
             if panorama is None:
                 raise ShapeError(
                     f"this model ({self.config.variant}) needs the panorama at t: "
                     "(5, 180, 360) uint8"
                 )
-            if panorama.shape[-3:] != (5, 180, 360) or panorama.dtype != np.uint8:
+            shape = (len(past_position_m), 5, 180, 360) if batch else (5, 180, 360)
+            if panorama.shape != shape or panorama.dtype != np.uint8:
                 raise ShapeError(
                     f"panorama has shape {panorama.shape} and dtype {panorama.dtype}; it must be "
-                    "(5, 180, 360) uint8 (R, G, B, D, S)"
+                    f"{shape} uint8 (R, G, B, D, S{', one a window' if batch else ''})"
                 )
 
     def predict(
@@ -197,7 +236,7 @@ class Predictor:
         pos = np.asarray(past_position_m, np.float64)
         quat = np.asarray(past_orientation_xyzw, np.float64)
         pano = None if panorama is None else np.asarray(panorama)
-        self._check(pos, quat, pano)  # with the shapes of one window in the message
+        self._check(pos, quat, pano, batch=False)  # with the shapes of one window
         return self.predict_batch(
             pos[None], quat[None], None if pano is None else pano[None], n_samples, sampler,
             steps=steps, ddpm_steps=ddpm_steps, guidance_scale=guidance_scale,
@@ -223,7 +262,9 @@ class Predictor:
         """Several windows at once: (B, P, 3), (B, P, 4), panoramas (B, 5, 180, 360)."""
         pos = np.asarray(past_position_m, np.float64)
         quat = np.asarray(past_orientation_xyzw, np.float64)
+        panorama = None if panorama is None else np.asarray(panorama)
         self._check(pos, quat, panorama)
+        _check_options(n_samples, guidance_scale)
         rot = Rotation.from_quat(quat.reshape(-1, 4)).as_matrix().reshape(*quat.shape[:-1], 3, 3)
         past = ego_states_batch(pos, rot, pos[:, -1], rot[:, -1])
         states, latents = self.sample_ego(
@@ -333,10 +374,19 @@ class StreamingPredictor:
     uses the latest panorama at or before t. A gap longer than `max_gap_s` in the poses
     inside the window, or too short a history, is a ShapeError that says how long to wait.
     `max_gap_s` defaults to ingest's rule: 0.25 s, or 1.5 model steps for a slow model (a
-    2.5 Hz model's poses come every 0.4 s).
+    2.5 Hz model's poses come every 0.4 s). A latest panorama older than
+    `max_panorama_age_s` (1 s) is refused too: it shows the scene from elsewhere.
     """
 
-    def __init__(self, predictor: Predictor, max_gap_s: float | None = None) -> None:
+    def __init__(
+        self,
+        predictor: Predictor,
+        max_gap_s: float | None = None,
+        max_panorama_age_s: float = 1.0,
+    ) -> None:
+        if not max_panorama_age_s > 0:
+            raise ConfigError(f"max_panorama_age_s must be positive, got {max_panorama_age_s!r}")
+        self.max_panorama_age_ns = round(max_panorama_age_s * 1e9)
         self.predictor = predictor
         cfg = predictor.config
         if max_gap_s is None:
@@ -350,22 +400,40 @@ class StreamingPredictor:
     def add_pose(
         self, t_ns: int, position_m: NDArray[np.float64], orientation_xyzw: NDArray[np.float64]
     ) -> None:
-        """A body pose T_W_B at t_ns; older than the newest one is refused."""
+        """A body pose T_W_B at t_ns (integer nanoseconds): position (3,) m, orientation (4,)
+        xyzw; older than the newest one is refused."""
+        pos = np.asarray(position_m, float)
+        quat = np.asarray(orientation_xyzw, float)
+        if pos.shape != (3,) or quat.shape != (4,):
+            raise ShapeError(
+                f"a pose is position_m (3,) and orientation_xyzw (4,), got {pos.shape} and "
+                f"{quat.shape}"
+            )
+        if not (np.isfinite(pos).all() and np.isfinite(quat).all()) or np.linalg.norm(quat) < 1e-6:
+            raise ShapeError(
+                f"pose at {t_ns} ns: position {pos.tolist()} and orientation {quat.tolist()} "
+                "must be finite, the orientation a unit quaternion x, y, z, w"
+            )
         if self._poses and t_ns <= self._poses[-1][0]:
             raise ShapeError(
                 f"pose at {t_ns} ns is not after the previous one ({self._poses[-1][0]} ns); "
                 "give poses in time order"
             )
-        self._poses.append(
-            (int(t_ns), np.asarray(position_m, float), np.asarray(orientation_xyzw, float))
-        )
+        self._poses.append((int(t_ns), pos, quat))
         keep_from = t_ns - self.window_ns - self.max_gap_ns - round(self.step_ns)
         while len(self._poses) > 2 and self._poses[1][0] <= keep_from:
             self._poses.popleft()
 
     def add_panorama(self, t_ns: int, panorama: NDArray[np.uint8]) -> None:
-        """The visual memory at t_ns, (5, 180, 360) uint8."""
-        self._panos.append((int(t_ns), np.asarray(panorama, np.uint8)))
+        """The visual memory at t_ns, (5, 180, 360) uint8 as build-vm writes it (no other
+        dtype is cast: a float image in 0..1 would become black)."""
+        pano = np.asarray(panorama)
+        if pano.shape != (5, 180, 360) or pano.dtype != np.uint8:
+            raise ShapeError(
+                f"panorama has shape {pano.shape} and dtype {pano.dtype}; it must be (5, 180, "
+                "360) uint8 (R, G, B, D, S), as egonav-build-vm writes it"
+            )
+        self._panos.append((int(t_ns), pano))
         while len(self._panos) > 2 and self._panos[1][0] <= t_ns - self.window_ns:
             self._panos.popleft()
 
@@ -384,19 +452,30 @@ class StreamingPredictor:
         t_end = self._poses[-1][0] if t_ns is None else int(t_ns)
         t_start = t_end - self.window_ns
         times = np.array([p[0] for p in self._poses])
-        if times[0] > t_start or t_end > times[-1]:
-            have = (times[-1] - times[0]) / 1e9
+        if t_end > times[-1]:
             raise ShapeError(
-                f"the poses span {have:.2f} s up to {times[-1]} ns; a prediction at {t_end} ns "
-                f"needs {self.window_ns / 1e9:.2f} s before it"
+                f"t_ns {t_end} is {(t_end - times[-1]) / 1e9:.3g} s after the newest pose "
+                f"({times[-1]} ns); predict at or before it (times are integer nanoseconds)"
+            )
+        if times[0] > t_start:
+            have = (t_end - times[0]) / 1e9
+            wait = ""
+            if t_ns is None or t_end == times[-1]:  # more poses will fill it
+                wait = f": wait {(times[0] - t_start) / 1e9:.2f} s more"
+            raise ShapeError(
+                f"the poses span {have:.2f} s up to {t_end} ns; a prediction at {t_end} ns "
+                f"needs {self.window_ns / 1e9:.2f} s before it{wait} (times are integer "
+                "nanoseconds)"
             )
         inside = (times >= t_start - self.max_gap_ns) & (times <= t_end + self.max_gap_ns)
         gaps = np.diff(times[inside])
         if len(gaps) and gaps.max() > self.max_gap_ns:
+            last_gap_end = times[inside][1:][gaps > self.max_gap_ns][-1]
+            wait = (last_gap_end + self.window_ns - t_end) / 1e9
             raise ShapeError(
                 f"the poses have a {gaps.max() / 1e9:.2f} s gap in the last "
                 f"{self.window_ns / 1e9:.2f} s (more than {self.max_gap_ns / 1e9:.2f} s); wait "
-                "until the window has no gap"
+                f"until the window has no gap ({wait:.2f} s more of poses after it)"
             )
         grid = t_end - np.round(np.arange(self.predictor.config.past_steps)[::-1] * self.step_ns)
         pos = np.stack([p[1] for p in self._poses])
@@ -408,6 +487,13 @@ class StreamingPredictor:
             older = [p for p in self._panos if p[0] <= t_end]
             if not older:
                 raise ShapeError(f"no panorama at or before {t_end} ns; add_panorama first")
+            age = t_end - older[-1][0]
+            if age > self.max_panorama_age_ns:
+                raise ShapeError(
+                    f"the latest panorama at or before {t_end} ns is {age / 1e9:.2f} s old (more "
+                    f"than max_panorama_age_s = {self.max_panorama_age_ns / 1e9:g} s): it shows "
+                    "the scene from elsewhere; add_panorama the current one"
+                )
             pano = older[-1][1]
         return position, orientation, pano
 

@@ -233,8 +233,12 @@ class HybridSampler:
     ) -> None:
         n = config.hybrid_ddim_steps if ddim_steps is None else ddim_steps
         k = config.hybrid_ddpm_steps if ddpm_steps is None else ddpm_steps
-        if k < 0:
-            raise ConfigError(f"ddpm_steps must be zero or positive, got {k}")
+        top = config.num_train_timesteps - 1
+        if not 0 <= k < top:
+            raise ConfigError(
+                f"ddpm_steps must be 0..{top - 1} (the DDPM steps at the end of "
+                f"{config.num_train_timesteps}, the DDIM steps before them), got {k}"
+            )
         self.k = k
         self.ddim = DDIMSampler(config, n, end=k - 1)
         self.ddpm = DDPMSampler(config, timesteps=range(k - 1, -1, -1)) if k else None

@@ -463,3 +463,14 @@ def test_one_path_as_a_string_is_one_recording(
         report = ingest(given, tmp_path / f"ds{i}")
         assert [r.recording_id for r in report.recordings] == ["walk"], report.summary()
         assert report.ok
+    # a config may be a mapping of its settings, as a TOML's [ingest] holds them
+    report = ingest("walk.mcap", tmp_path / "dict", {"keyframe_distance_m": 0.5})
+    marker = Dataset.open(tmp_path / "dict").markers()["walk"]
+    assert report.ok and marker["config"]["keyframe_distance_m"] == 0.5
+    from egonav_data import ConfigError
+
+    with pytest.raises(ConfigError, match="unknown"):
+        ingest("walk.mcap", tmp_path / "bad", {"keyframe_distanse_m": 0.5})
+    with pytest.raises(ConfigError, match="an IngestConfig or a mapping of its settings, got int"):
+        ingest("walk.mcap", tmp_path / "bad", 3)  # type: ignore[arg-type]
+    assert not (tmp_path / "bad").exists()

@@ -119,6 +119,32 @@ def test_bad_checkpoints_and_inputs_are_one_clear_error(
     nan[3, 0] = np.nan
     with pytest.raises(ShapeError, match="NaN"):
         p.predict(nan, quat, pano)
+    # what reached numpy, scipy or torch as a raw error before: one line that names it
+    from egonav_model.errors import ConfigError
+
+    with pytest.raises(ShapeError, match="several windows go to predict_batch"):
+        p.predict(np.stack([pos, pos]), np.stack([quat, quat]), pano)
+    with pytest.raises(ShapeError, match="zero quaternion"):
+        p.predict(pos, np.zeros_like(quat), pano)
+    with pytest.raises(ShapeError, match=r"\(2, 5, 180, 360\) uint8 \(R, G, B, D, S, one a"):
+        p.predict_batch(np.stack([pos, pos]), np.stack([quat, quat]), pano[None])
+    with pytest.raises(ShapeError, match=r"must be \(B, 20, 3\) and \(B, 20, 4\)"):
+        p.predict_batch(np.stack([pos, pos]), quat[None], np.stack([pano, pano]))
+    for n in (0, -1, 2.5, True):
+        with pytest.raises(ConfigError, match=f"n_samples must be a whole number.*{n!r}"):
+            p.predict(pos, quat, pano, n_samples=n)  # type: ignore[arg-type]
+    with pytest.raises(ConfigError, match="guidance_scale must be a finite number"):
+        p.predict(pos, quat, pano, guidance_scale="x")  # type: ignore[arg-type]
+    with pytest.raises(ConfigError, match="ddpm_steps must be 0..998"):
+        p.predict(pos, quat, pano, sampler="hybrid", ddpm_steps=2000)
+    with pytest.raises(ConfigError, match="unknown device 'gpu'"):
+        Predictor.from_checkpoint(run, device="gpu")
+    with pytest.raises(CheckpointError, match="VAE .*nope does not exist"):
+        Predictor.from_checkpoint(run, vae=tmp_path / "nope")
+    readme = tmp_path / "README.md"
+    readme.write_text("# not a checkpoint\n" * 40)
+    with pytest.raises(CheckpointError, match="README.md is not a checkpoint"):
+        Predictor.from_checkpoint(readme)
 
 
 def test_streaming_resamples_live_poses_onto_the_models_grid(
@@ -152,6 +178,27 @@ def test_streaming_resamples_live_poses_onto_the_models_grid(
         s.predict()
     with pytest.raises(ShapeError, match="time order"):
         s.add_pose(int(fine[0]), fine_pos[0], fine_rot[0])
+    # bad input is refused where it comes in, and the stream goes on
+    s = StreamingPredictor(p)
+    for k in range(len(fine)):
+        s.add_pose(int(fine[k]), fine_pos[k], fine_rot[k])
+    with pytest.raises(ShapeError, match=r"position_m \(3,\) and orientation_xyzw \(4,\)"):
+        s.add_pose(int(fine[-1]) + 1, [1.0, 2.0], [0, 0, 0, 1])
+    with pytest.raises(ShapeError, match="unit quaternion"):
+        s.add_pose(int(fine[-1]) + 1, fine_pos[-1], [0, 0, 0, 0])
+    for wrong in (pano.astype(np.float32) / 255, pano.astype(np.int64), pano.transpose(1, 2, 0)):
+        with pytest.raises(ShapeError, match=r"must be \(5, 180, 360\) uint8"):
+            s.add_panorama(int(t_ns[t]), wrong)
+    with pytest.raises(ShapeError, match="after the newest pose"):
+        s.predict(int(fine[-1]) + 1)
+    s.add_panorama(int(t_ns[t]) - 1_500_000_000, pano)  # from 1.5 s before: elsewhere
+    assert not s.ready()
+    with pytest.raises(ShapeError, match="1.50 s old"):
+        s.predict()
+    s.add_panorama(int(t_ns[t]), pano)
+    assert s.ready()
+    np.testing.assert_allclose(s.predict(seed=3, n_samples=2).position_m, want.position_m,
+                               atol=1e-4)  # fmt: skip
 
 
 def test_the_predictor_samples_with_the_ema_weights(run: Path) -> None:

@@ -45,6 +45,35 @@ def test_a_frame_without_a_panorama_is_a_key_error_never_a_neighbour(built_datas
         load_panoramas(built_dataset, "walk", [0, n + 1])
     with pytest.raises(KeyError, match="'nope' is not in dataset"):
         r.panorama("nope", 0)
+    # no whole number is no frame: truncating 3.7 would give frame 3's panorama
+    for bad in (3.7, "5", [2, 3.5], True):
+        with pytest.raises(TypeError, match="frame ind"):
+            r.panoramas("walk", bad if isinstance(bad, list) else [bad])
+    np.testing.assert_array_equal(r.panorama("walk", 3.0), r.panorama("walk", 3))
+    np.testing.assert_array_equal(r.panorama("walk", np.int16(3)), r.panorama("walk", 3))
+
+
+def test_frames_are_shared_read_only_and_one_id_is_one_recording(built_dataset: Path) -> None:
+    """`frames()` is read once and handed out again: a write into it (a bool column was
+    writable) would change what later calls read, so every array is read-only. One id given
+    as a string is that recording (not its letters), and an id that is no recording is a
+    KeyError naming it, in `load_frames` as in the reader."""
+    from egonav_data import load_frames, load_keyframes
+
+    r = DatasetReader(built_dataset)
+    f = r.frames("walk")
+    for name, a in f.items():
+        assert not a.flags.writeable, name
+        with pytest.raises(ValueError, match="read-only"):
+            a[...] = a
+    assert r.frames("walk")["is_keyframe"] is f["is_keyframe"]
+    (rid, first, _), *_ = r.iter_panoramas("walk")
+    assert rid == "walk" and first[0] == 0
+    for load in (load_frames, load_keyframes):
+        with pytest.raises(KeyError, match="'walk_99' is not in dataset"):
+            load(built_dataset, ["walk_99"])
+        one, listed = load(built_dataset, "walk"), load(built_dataset, ["walk"])
+        assert len(one["t_ns"]) == len(listed["t_ns"]) > 0
 
 
 def test_reads_touch_only_the_row_groups_they_need(

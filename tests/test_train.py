@@ -439,6 +439,12 @@ def test_pose_only_recordings_are_left_out_of_a_model_that_sees_the_vm(
     assert ingest(recs, ds, IngestConfig(pose_only=True)).ok
     reader = DatasetReader(ds)
     assert len(reader.keyframes("poses_train")["keyframe_index"]) == 0
+    # the reader: a pass over every panorama leaves them out; by name, it says why
+    assert {rid for rid, _, _ in reader.iter_panoramas()} == {"train", "val", "test"}
+    from egonav_data import DatasetError
+
+    with pytest.raises(DatasetError, match="'poses_test' is pose only .* none can be built"):
+        reader.panorama("poses_test", 0)
     cfg = load_config(short_toml)
     req = TrainRequest((str(ds),), str(tmp_path / "run"), cfg, max_steps=1, vae_steps=1)
     summary = train(req)

@@ -19,7 +19,7 @@ import time
 import traceback
 from array import array
 from collections import defaultdict
-from collections.abc import Callable, Hashable, Iterable, Sequence
+from collections.abc import Callable, Hashable, Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -1122,10 +1122,25 @@ def _process(
     }
 
 
+def _config(config: IngestConfig | Mapping[str, Any] | None) -> IngestConfig:
+    """An IngestConfig, or a mapping of its settings (as a TOML's [ingest] holds them)."""
+    if config is None:
+        return IngestConfig()
+    if isinstance(config, IngestConfig):
+        return config
+    if isinstance(config, Mapping):
+        return IngestConfig.from_dict(config)
+    raise ConfigError(
+        f"config must be an IngestConfig or a mapping of its settings, got "
+        f"{type(config).__name__}; pass IngestConfig(...) or a dict such as "
+        "{'max_gap_s': 0.5}"
+    )
+
+
 def ingest_recording(
     source: str | Path,
     dataset: str | Path | Dataset,
-    config: IngestConfig | None = None,
+    config: IngestConfig | Mapping[str, Any] | None = None,
     recording_id: str | None = None,
     force: bool = False,
     progress: ProgressFn | None = None,
@@ -1146,7 +1161,7 @@ def ingest_recording(
 
     Another process ingesting or building the same recording of the dataset is waited for
     (`Dataset.recording_lock`); once it is done, this one finds its work and skips it."""
-    cfg = config or IngestConfig()
+    cfg = _config(config)
     rid = recording_id or recording_id_for(Path(source))
     try:
         ds = (
@@ -1396,7 +1411,7 @@ def _worker(
 def ingest(
     sources: str | Path | Iterable[str | Path],
     output: str | Path,
-    config: IngestConfig | None = None,
+    config: IngestConfig | Mapping[str, Any] | None = None,
     *,
     workers: int = 1,
     shard: str | tuple[int, int] | None = None,
@@ -1415,7 +1430,7 @@ def ingest(
     worker processes stopped, and propagates; the recordings done stay, and a re-run
     finishes the rest.
     """
-    cfg = config or IngestConfig()
+    cfg = _config(config)
     if workers < 1:
         raise ConfigError(f"workers must be at least 1, got {workers}")
     if split is not None:

@@ -333,12 +333,19 @@ class Dataset:
         columns: Sequence[str] | None = None,
     ) -> pa.Table:
         """A table of these recordings (all done ones by default; one id may be given as a
-        string), `recording_id` first."""
+        string), `recording_id` first; KeyError naming an id that is no done recording."""
         if table not in SCHEMAS:
             raise DatasetError(f"no {table!r} table in a dataset; tables: {', '.join(TABLES)}")
         if isinstance(recording_ids, str):  # one id, not its letters
             recording_ids = [recording_ids]
-        ids = self.recording_ids() if recording_ids is None else list(recording_ids)
+        done = self.recording_ids()
+        ids = done if recording_ids is None else list(recording_ids)
+        unknown = [r for r in ids if r not in done]
+        if unknown:
+            raise KeyError(
+                f"recording {unknown[0]!r} is not in dataset {str(self.root)!r} (done: "
+                f"{', '.join(done) or 'none'})"
+            )
         parts = []
         for rid in ids:
             p = self.table_path(table, rid)

@@ -233,7 +233,9 @@ class DatasetReader:
     # ------------------------------------------------------------ tables
     def frames(self, recording_id: str) -> dict[str, NDArray[Any]]:
         """The frames of one recording as numpy: `t_ns` (N,), `position_m` (N, 3),
-        `orientation_xyzw` (N, 4), `segment_id` (N,), `track_id` (N,), ... (read once)."""
+        `orientation_xyzw` (N, 4), `segment_id` (N,), `track_id` (N,), ... Read once and
+        shared by later calls, so every array is read-only: copy one to change it
+        (`f["position_m"].copy()`)."""
         if recording_id not in self._frames:
             self.marker(recording_id)
             path = self.dataset.table_path("frames", recording_id)
@@ -243,11 +245,15 @@ class DatasetReader:
                     "re-ingest it with egonav-ingest --force"
                 )
             table = read_part(path)
-            self._frames[recording_id] = {n: column_array(table, n) for n in table.column_names}
+            columns = {n: column_array(table, n) for n in table.column_names}
+            for a in columns.values():  # zero-copy ones are already; the rest (bool) too
+                a.flags.writeable = False
+            self._frames[recording_id] = columns
         return self._frames[recording_id]
 
     def keyframes(self, recording_id: str, images: bool = False) -> dict[str, NDArray[Any]]:
-        """The keyframes of one recording as numpy; `T_world_camera` (K, 4, 4). With
+        """The keyframes of one recording as numpy (read-only arrays where they share the
+        table's memory: copy one to change it); `T_world_camera` (K, 4, 4). With
         `images`, the columns `color_jpeg`, `depth_png_mm`, `semantic_png` hold the encoded
         bytes (JPEG, 16-bit PNG in mm, 8-bit PNG); `keyframe()` decodes one, and
         `load_keyframes(..., decode=True)` all of them."""
@@ -286,11 +292,23 @@ class DatasetReader:
     def has_panoramas(self, recording_id: str) -> bool:
         return self.dataset.table_path("vm", recording_id).exists()
 
+    def _pose_only(self, recording_id: str) -> bool:
+        """No keyframes (ingested pose only): no visual memory can be built for it."""
+        if self.has_panoramas(recording_id):
+            return False
+        return len(self.keyframes(recording_id)["keyframe_index"]) == 0
+
     def _vm_file(self, recording_id: str) -> _VmFile:
         if recording_id in self._vm:
             return self._vm[recording_id]
         marker = self.marker(recording_id)
         path = self.dataset.table_path("vm", recording_id)
+        if not path.exists() and self._pose_only(recording_id):
+            raise DatasetError(
+                f"recording {recording_id!r} is pose only (ingested without colour and depth, "
+                "so no keyframes): it has no visual memory, and none can be built for it; "
+                "read its frames, or ingest the recording with its images"
+            )
         if not path.exists() or "vm" not in marker:
             raise DatasetError(
                 f"recording {recording_id!r} has no visual memory (no {path.parent.name} in "
@@ -338,7 +356,7 @@ class DatasetReader:
         if frame_indices is None:
             rows = np.arange(len(vm.frame_index), dtype=np.int64)
         else:
-            rows = vm.rows(np.asarray(frame_indices, np.int64).reshape(-1))
+            rows = vm.rows(_frame_indices(frame_indices, vm.where))
         if not len(rows):
             return np.zeros((0, *PANORAMA_SHAPE), np.uint8)
         return vm.read_rows(rows)
@@ -348,13 +366,41 @@ class DatasetReader:
     ) -> Iterator[tuple[str, NDArray[np.int64], NDArray[np.uint8]]]:
         """Every panorama in storage order, a row group at a time: (recording_id,
         frame_index (B,), panoramas (B, 5, 180, 360) uint8 read-only views). For sequential
-        passes (VAE training, latent caching)."""
-        for rid in self.recordings() if recording_ids is None else recording_ids:
+        passes (VAE training, latent caching). Of every recording where `recording_ids` is
+        None, pose-only ones (no keyframes, so no panoramas) left out; one id or several."""
+        if isinstance(recording_ids, str):
+            recording_ids = [recording_ids]
+        if recording_ids is None:
+            recording_ids = [r for r in self.recordings() if not self._pose_only(r)]
+        for rid in recording_ids:
             vm = self._vm_file(rid)
             for g in range(vm.file.metadata.num_row_groups):
                 table = vm.file.read_row_group(g, columns=["panorama"])
                 a, b = vm.group_start[g], vm.group_start[g + 1]
                 yield rid, vm.frame_index[a:b], panorama_views(table.column("panorama"), vm.where)
+
+
+def _frame_indices(given: Any, where: str) -> NDArray[np.int64]:
+    """Frame indices as int64 (K,); TypeError for what is no whole number (3.7 is no frame,
+    and truncating it would hand back frame 3's panorama; "5" is no number)."""
+    a = np.asarray(given)
+    if a.size == 0:
+        return np.zeros(0, np.int64)
+    if a.dtype.kind in "iu":
+        return a.astype(np.int64).reshape(-1)
+    if a.dtype.kind == "f":
+        flat = a.reshape(-1)
+        whole = np.isfinite(flat) & (flat == np.round(flat))
+        if whole.all():
+            return flat.astype(np.int64)
+        raise TypeError(
+            f"{where}: frame index {flat[np.argmax(~whole)]!r} is not a whole number; frame "
+            "indices are integers (the frames' frame_index)"
+        )
+    raise TypeError(
+        f"{where}: frame indices must be integers, got {str(given)[:80]!r} ({a.dtype}); pass "
+        "the frames' frame_index values"
+    )
 
 
 def load_panoramas(
