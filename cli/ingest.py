@@ -68,7 +68,9 @@ from .common import EXIT_FAILED, EXIT_USAGE, fail, handle_errors, parse_settings
     "--world-up",
     type=click.Choice([*WORLD_UP_AXES, "x", "y", "z", FLOOR_UP]),
     help="Axis of the pose source's world that points up, e.g. -y for 7-Scenes (TUM is +z); "
-    "floor: level the world by the floor in the depth images (a SLAM world, a tilted one).",
+    "floor: level the world by the floor in the depth images (a SLAM world, a tilted one). "
+    "A recording whose depth images put the floor on another axis fails, naming the axis "
+    "(--set world_up_check=warn: ingest it as it is, with a warning).",
 )
 @click.option(
     "--workers",

@@ -173,9 +173,9 @@ def _read_header(path: Path, data: bytes) -> dict[str, str]:
         )
     n = int.from_bytes(data[:8], "little")
     if n > _MAX_HEADER:
-        kind = "an optimiser state, not a checkpoint" if path.suffix == ".pt" else (
-            "not a checkpoint (a .safetensors file egonav-train wrote), or a corrupt one"
-        )
+        kind = "not a checkpoint (a .safetensors file egonav-train wrote), or a corrupt one"
+        if path.suffix == ".pt":
+            kind = "an optimiser state, not a checkpoint"
         raise CheckpointError(
             f"{path} is {kind} (its first 8 bytes give a header of {n} bytes); pass a run "
             "folder or its model/*.safetensors (where it is a checkpoint of a run, delete it "

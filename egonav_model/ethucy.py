@@ -585,9 +585,15 @@ def markdown_report(table: dict[str, Any], req: EthUcyRequest, bench: dict[str, 
     lines += [
         "## Caveats",
         "",
-        "- The published rows are the papers' means over the five scenes, as quoted in the "
-        "issue; their per-scene figures are not reproduced here. Trajectron++, MID and LED see "
-        "the neighbours (social context); our models see the one pedestrian's past alone.",
+        (
+            "- The published rows are the papers' means over the five scenes, as quoted in the "
+            "issue; their per-scene figures are not reproduced here."
+            if every
+            else "- The published results are the papers' means over the five scenes, left out "
+            "of this report of fewer; their per-scene figures are not reproduced here."
+        )
+        + " Trajectron++, MID and LED see the neighbours (social context); our models see the "
+        "one pedestrian's past alone.",
         "- MID's figures carry the future leak (velocities from np.gradient over the whole "
         "track) and an ETH test set rescaled; ours take nothing from future positions (the "
         "heading is the last past displacement's direction, no velocity is an input) and "

@@ -83,6 +83,11 @@ class EvalRequest:
     plots: bool = True
     progress: bool = False
 
+    def __post_init__(self) -> None:
+        for name in ("models", "datasets", "vaes"):  # one path, not its letters
+            if isinstance(getattr(self, name), str | Path):
+                object.__setattr__(self, name, (str(getattr(self, name)),))
+
 
 @dataclass
 class EvalEntry:
@@ -210,7 +215,7 @@ def _test_recordings(
         reader = next(r for r in readers if str(r.dataset.root) == key.dataset)
         if reader.has_panoramas(key.recording_id):
             continue
-        if len(reader.keyframes(key.recording_id)["keyframe_index"]) == 0:
+        if reader.is_pose_only(key.recording_id):
             pose_only.append(key)  # no keyframes: no visual memory can be made
             continue
         raise ConfigError(

@@ -271,7 +271,13 @@ def fork_windows(
     if frames is None:
         cand = _window_frames(f, k, spec)
     else:
-        cand = np.unique(np.asarray(frames, np.int64).reshape(-1))
+        given = np.asarray(frames)
+        if given.size and given.dtype.kind not in "iu":
+            raise ConfigError(
+                f"{recording_id}: frames must be integer frame_index values, got "
+                f"{str(frames)[:80]!r} ({given.dtype})"
+            )
+        cand = np.unique(given.astype(np.int64).reshape(-1))
         bad = np.setdiff1d(cand, valid)
         if bad.size:
             raise ConfigError(

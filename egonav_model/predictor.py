@@ -12,6 +12,7 @@ in rotation).
 
 from __future__ import annotations
 
+import math
 from collections import deque
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -53,22 +54,29 @@ class Prediction:
     panoramas: NDArray[np.uint8] | None = None
 
 
+def _vae_file(given: Path) -> Path:
+    """The VAE checkpoint a `vae` path names: the file, a run folder's vae/best.safetensors,
+    or a folder's best.safetensors (a run's vae/ folder moved away); CheckpointError where
+    there is none."""
+    for p in (given, given / "vae" / "best.safetensors", given / "best.safetensors"):
+        if p.is_file():
+            return p
+    inside = " (no vae/best.safetensors or best.safetensors in it)" if given.is_dir() else ""
+    raise CheckpointError(
+        f"VAE {given} does not exist{inside}; pass a VAE checkpoint, or a run folder that "
+        "holds vae/best.safetensors"
+    )
+
+
 def _find_vae(ck: Checkpoint, vae: str | Path | Sequence[str | Path] | None) -> Checkpoint | None:
     """The VAE a diffusion checkpoint was trained with: `vae` if given (one that must be it,
     or a sequence of candidates, the first whose weights match), else the run's."""
     want = ck.extra.get("vae_sha256")
-    if not ck.config.use_panorama:
-        return None
     strict = isinstance(vae, (str, Path))
     given: list[str | Path] = [vae] if isinstance(vae, (str, Path)) else list(vae or [])
-    places = [Path(v) for v in given]
-    for g in places:
-        inside = g.is_dir()
-        if not (g / "vae" / "best.safetensors" if inside else g).exists():
-            raise CheckpointError(
-                f"VAE {g} does not exist{' (no vae/best.safetensors in it)' if inside else ''};"
-                " pass a VAE checkpoint, or a run folder that holds vae/best.safetensors"
-            )
+    places = [_vae_file(Path(v)) for v in given]
+    if not ck.config.use_panorama:
+        return None
     places += [ck.path.parent.parent / "vae" / "best.safetensors"]
     if ck.extra.get("run"):
         places.append(Path(ck.extra["run"]) / "vae" / "best.safetensors")
@@ -79,7 +87,7 @@ def _find_vae(ck: Checkpoint, vae: str | Path | Sequence[str | Path] | None) -> 
         if p.is_dir():
             p = p / "vae" / "best.safetensors"
         if not p.exists():
-            continue
+            continue  # the run's own places: looked in where they exist
         v = load_checkpoint(p, kind="vae")
         if want is None or v.weights_sha256 == want:
             return v
@@ -300,6 +308,7 @@ class Predictor:
         (B, 5, 180, 360) at t -> states (B, n, F, 9) in the same E and the predicted future
         latents (B, n, F, L) (None for models that predict none).
         """
+        _check_options(n_samples, guidance_scale)
         if past_states.ndim != 3 or past_states.shape[1:] != (self.config.past_steps, 9):
             raise ShapeError(
                 f"past_states has shape {past_states.shape}, the model expects (B, "
@@ -382,11 +391,16 @@ class StreamingPredictor:
         self,
         predictor: Predictor,
         max_gap_s: float | None = None,
-        max_panorama_age_s: float = 1.0,
+        max_panorama_age_s: float | None = 1.0,
     ) -> None:
-        if not max_panorama_age_s > 0:
-            raise ConfigError(f"max_panorama_age_s must be positive, got {max_panorama_age_s!r}")
-        self.max_panorama_age_ns = round(max_panorama_age_s * 1e9)
+        if max_panorama_age_s is not None and not max_panorama_age_s > 0:
+            raise ConfigError(
+                f"max_panorama_age_s must be positive (None or inf: no limit), got "
+                f"{max_panorama_age_s!r}"
+            )
+        self.max_panorama_age_ns: int | None = None
+        if max_panorama_age_s is not None and math.isfinite(max_panorama_age_s):
+            self.max_panorama_age_ns = round(max_panorama_age_s * 1e9)
         self.predictor = predictor
         cfg = predictor.config
         if max_gap_s is None:
@@ -457,6 +471,12 @@ class StreamingPredictor:
                 f"t_ns {t_end} is {(t_end - times[-1]) / 1e9:.3g} s after the newest pose "
                 f"({times[-1]} ns); predict at or before it (times are integer nanoseconds)"
             )
+        if t_end < times[0]:
+            raise ShapeError(
+                f"t_ns {t_end} is {(times[0] - t_end) / 1e9:.3g} s before the oldest pose kept "
+                f"({times[0]} ns; the buffer keeps the last {self.window_ns / 1e9:.2f} s and a "
+                "little); predict at a time within it (times are integer nanoseconds)"
+            )
         if times[0] > t_start:
             have = (t_end - times[0]) / 1e9
             wait = ""
@@ -488,7 +508,7 @@ class StreamingPredictor:
             if not older:
                 raise ShapeError(f"no panorama at or before {t_end} ns; add_panorama first")
             age = t_end - older[-1][0]
-            if age > self.max_panorama_age_ns:
+            if self.max_panorama_age_ns is not None and age > self.max_panorama_age_ns:
                 raise ShapeError(
                     f"the latest panorama at or before {t_end} ns is {age / 1e9:.2f} s old (more "
                     f"than max_panorama_age_s = {self.max_panorama_age_ns / 1e9:g} s): it shows "

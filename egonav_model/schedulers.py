@@ -234,10 +234,10 @@ class HybridSampler:
         n = config.hybrid_ddim_steps if ddim_steps is None else ddim_steps
         k = config.hybrid_ddpm_steps if ddpm_steps is None else ddpm_steps
         top = config.num_train_timesteps - 1
-        if not 0 <= k < top:
+        if isinstance(k, bool) or not isinstance(k, int | np.integer) or not 0 <= k <= top:
             raise ConfigError(
-                f"ddpm_steps must be 0..{top - 1} (the DDPM steps at the end of "
-                f"{config.num_train_timesteps}, the DDIM steps before them), got {k}"
+                f"ddpm_steps must be a whole number 0..{top} (the DDPM steps at the end of "
+                f"{config.num_train_timesteps}, the DDIM steps before them), got {k!r}"
             )
         self.k = k
         self.ddim = DDIMSampler(config, n, end=k - 1)

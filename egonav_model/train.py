@@ -101,6 +101,10 @@ class TrainRequest:
     stale recording's). Not part of the run: a run resumed with another folder encodes
     again into it."""
 
+    def __post_init__(self) -> None:
+        if isinstance(self.datasets, str | Path):  # one folder, not its letters
+            object.__setattr__(self, "datasets", (str(self.datasets),))
+
 
 @dataclass
 class StageSummary:
@@ -881,7 +885,7 @@ def _without_vm(
         reader = next(r for r in readers if str(r.dataset.root) == key.dataset)
         if reader.has_panoramas(key.recording_id):
             continue
-        if len(reader.keyframes(key.recording_id)["keyframe_index"]) == 0:
+        if reader.is_pose_only(key.recording_id):
             out.append(key)
             continue
         raise ConfigError(

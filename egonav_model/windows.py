@@ -388,6 +388,12 @@ class Windows(torch.utils.data.Dataset[dict[str, Any]]):
             if run > longest[0]:
                 longest = (run, str(key))
             if (panoramas or latents is not None) and not reader.has_panoramas(key.recording_id):
+                if reader.is_pose_only(key.recording_id):
+                    raise WindowError(
+                        f"recording {key} is pose only (no keyframes), so it has no visual "
+                        "memory and none can be built; leave it out, or use a model without "
+                        "panoramas (traj_only)"
+                    )
                 raise WindowError(
                     f"recording {key} has no visual memory; run egonav-build-vm "
                     f"{reader.dataset.root} (or train a model without panoramas)"

@@ -325,7 +325,7 @@ def test_a_run_keeps_the_vae_its_model_stands_on_and_eval_finds_a_moved_one(
     assert code == 2 and f"(weights {sha[:12]})" in text and "egonav-eval --vae PATH" in text
     assert not (tmp_path / "e1").exists()
     code, text = _eval(str(run), str(split_dataset), "-o", str(tmp_path / "e2"), "--no-plots",
-                       "--vae", str(other), "--vae", str(kept / "best.safetensors"))  # fmt: skip
+                       "--vae", str(other), "--vae", str(kept))  # fmt: skip
     assert code == 0, text
     assert json.loads((tmp_path / "e2" / "metrics.json").read_text())["windows"] > 0
     # one VAE given as the Predictor's own is strict: the wrong one is refused

@@ -135,8 +135,12 @@ def test_bad_checkpoints_and_inputs_are_one_clear_error(
             p.predict(pos, quat, pano, n_samples=n)  # type: ignore[arg-type]
     with pytest.raises(ConfigError, match="guidance_scale must be a finite number"):
         p.predict(pos, quat, pano, guidance_scale="x")  # type: ignore[arg-type]
-    with pytest.raises(ConfigError, match="ddpm_steps must be 0..998"):
-        p.predict(pos, quat, pano, sampler="hybrid", ddpm_steps=2000)
+    for k in (1000, -1, 2.5, True):
+        with pytest.raises(ConfigError, match=f"ddpm_steps must be a whole number 0..999.*{k!r}"):
+            p.predict(pos, quat, pano, sampler="hybrid", ddpm_steps=k)  # type: ignore[arg-type]
+    # the last valid hybrid: one DDIM step 999 -> 998, then DDPM 998 .. 0
+    edge = p.predict(pos, quat, pano, n_samples=1, sampler="hybrid", steps=1, ddpm_steps=999)
+    assert np.isfinite(edge.position_m).all()
     with pytest.raises(ConfigError, match="unknown device 'gpu'"):
         Predictor.from_checkpoint(run, device="gpu")
     with pytest.raises(CheckpointError, match="VAE .*nope does not exist"):
@@ -171,8 +175,8 @@ def test_streaming_resamples_live_poses_onto_the_models_grid(
     got = s.predict(seed=3, n_samples=2)
     want = p.predict(pos[t - 19 : t + 1], quat[t - 19 : t + 1], pano, n_samples=2, seed=3)
     np.testing.assert_allclose(got.position_m, want.position_m, atol=1e-4)
-    with pytest.raises(ShapeError, match="needs 0.95 s before it"):
-        s.predict(int(t_ns[0]) + 500_000_000)
+    with pytest.raises(ShapeError, match="before the oldest pose kept"):
+        s.predict(int(t_ns[0]) + 500_000_000)  # the buffer has let those poses go
     s.add_pose(int(fine[-1]) + 400_000_000, fine_pos[-1], fine_rot[-1])  # a 0.4 s gap
     with pytest.raises(ShapeError, match="0.40 s gap"):
         s.predict()
@@ -199,6 +203,21 @@ def test_streaming_resamples_live_poses_onto_the_models_grid(
     assert s.ready()
     np.testing.assert_allclose(s.predict(seed=3, n_samples=2).position_m, want.position_m,
                                atol=1e-4)  # fmt: skip
+    with pytest.raises(ShapeError, match="before the oldest pose kept"):
+        s.predict(int(fine[0]) - 10**9)
+    # no limit on the panorama's age: None or inf
+    for no_limit in (None, float("inf")):
+        old = StreamingPredictor(p, max_panorama_age_s=no_limit)
+        for k in range(len(fine)):
+            old.add_pose(int(fine[k]), fine_pos[k], fine_rot[k])
+        old.add_panorama(int(t_ns[t]) - 1_500_000_000, pano)
+        assert old.ready()
+    # history too short: how long to wait
+    young = StreamingPredictor(p)
+    for k in range(40):  # 0.4 s of 100 Hz poses
+        young.add_pose(int(fine[k]), fine_pos[k], fine_rot[k])
+    with pytest.raises(ShapeError, match=r"needs 0.95 s before it: wait 0.56 s more"):
+        young.predict()
 
 
 def test_the_predictor_samples_with_the_ema_weights(run: Path) -> None:

@@ -49,8 +49,28 @@ def test_a_frame_without_a_panorama_is_a_key_error_never_a_neighbour(built_datas
     for bad in (3.7, "5", [2, 3.5], True):
         with pytest.raises(TypeError, match="frame ind"):
             r.panoramas("walk", bad if isinstance(bad, list) else [bad])
+    with pytest.raises(TypeError, match="frame index 3.7 is not a whole number"):
+        r.panorama("walk", 3.7)
+    for huge in (1e20, np.uint64(2**63 + 5)):  # cast to int64 they would name another frame
+        with pytest.raises(KeyError, match="has no panorama"):
+            r.panorama("walk", huge)
     np.testing.assert_array_equal(r.panorama("walk", 3.0), r.panorama("walk", 3))
     np.testing.assert_array_equal(r.panorama("walk", np.int16(3)), r.panorama("walk", 3))
+
+
+def test_a_missing_keyframes_table_is_damage_not_pose_only(
+    built_dataset: Path, tmp_path: Path
+) -> None:
+    root = copy_dataset(built_dataset, tmp_path / "ds")
+    r = DatasetReader(root)
+    assert not r.is_pose_only("walk")
+    import shutil
+
+    shutil.rmtree(root / "vm" / "recording_id=walk")
+    assert not r.is_pose_only("walk")  # keyframes, no vm/ yet: build-vm has work to do
+    (root / "keyframes" / "recording_id=walk" / "part-0.parquet").unlink()
+    with pytest.raises(DatasetError, match="part-0.parquet is missing; re-ingest it"):
+        r.is_pose_only("walk")
 
 
 def test_frames_are_shared_read_only_and_one_id_is_one_recording(built_dataset: Path) -> None:

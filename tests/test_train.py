@@ -454,7 +454,10 @@ def test_pose_only_recordings_are_left_out_of_a_model_that_sees_the_vm(
     assert [k[1] for k in record["splits"]["train"]] == ["train"]
     # a trajectory-only model trains on it
     traj_cfg = load_config(short_toml, variant="traj_only")
-    traj = train(dataclasses.replace(req, run_dir=str(tmp_path / "traj"), config=traj_cfg))
+    # (one dataset given as a string is that folder, not its letters)
+    traj = train(
+        dataclasses.replace(req, datasets=str(ds), run_dir=str(tmp_path / "traj"), config=traj_cfg)  # type: ignore[arg-type]
+    )
     assert traj.left_out == []
     record = json.loads((tmp_path / "traj" / "run.json").read_text())
     assert [k[1] for k in record["splits"]["train"]] == ["poses_train", "train"]

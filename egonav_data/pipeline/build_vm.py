@@ -714,6 +714,8 @@ def build_vm(
     if workers < 1:
         raise ConfigError(f"workers must be at least 1, got {workers}")
     ds = Dataset.open(dataset)
+    if isinstance(recording_ids, str):  # one id, not its letters
+        recording_ids = [recording_ids]
     ids = recording_ids or ds.recording_ids()
     if not ids:
         raise DatasetError(

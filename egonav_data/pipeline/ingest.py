@@ -1061,7 +1061,8 @@ def _process(
             told = check_world_up(cfg.world_up, depth_up)
             if told:
                 raise RecordingError(
-                    f"{path}: {told}; or --set world_up_check=warn to ingest it as it is"
+                    f"{path}: {told}; or ingest it as it is, with a warning: --set "
+                    'world_up_check=warn (IngestConfig(world_up_check="warn"))'
                 )
         n_kf = len(written)
         pq.write_table(

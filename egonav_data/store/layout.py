@@ -338,14 +338,15 @@ class Dataset:
             raise DatasetError(f"no {table!r} table in a dataset; tables: {', '.join(TABLES)}")
         if isinstance(recording_ids, str):  # one id, not its letters
             recording_ids = [recording_ids]
-        done = self.recording_ids()
-        ids = done if recording_ids is None else list(recording_ids)
-        unknown = [r for r in ids if r not in done]
-        if unknown:
-            raise KeyError(
-                f"recording {unknown[0]!r} is not in dataset {str(self.root)!r} (done: "
-                f"{', '.join(done) or 'none'})"
-            )
+        ids = self.recording_ids() if recording_ids is None else list(recording_ids)
+        for rid in ids if recording_ids is not None else ():  # only the markers asked for
+            m = self.marker(rid)
+            if m is None or m.get("status") != "done":
+                done = self.recording_ids()
+                raise KeyError(
+                    f"recording {rid!r} is not in dataset {str(self.root)!r} (done: "
+                    f"{', '.join(done) or 'none'})"
+                )
         parts = []
         for rid in ids:
             p = self.table_path(table, rid)

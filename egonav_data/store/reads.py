@@ -292,18 +292,27 @@ class DatasetReader:
     def has_panoramas(self, recording_id: str) -> bool:
         return self.dataset.table_path("vm", recording_id).exists()
 
-    def _pose_only(self, recording_id: str) -> bool:
-        """No keyframes (ingested pose only): no visual memory can be built for it."""
+    def is_pose_only(self, recording_id: str) -> bool:
+        """Whether the recording has no keyframes (ingested pose only, or with no image a
+        keyframe could take), so no visual memory can be built for it. Its keyframes table
+        missing is damage, not pose only: a DatasetError that says to ingest it again."""
         if self.has_panoramas(recording_id):
             return False
-        return len(self.keyframes(recording_id)["keyframe_index"]) == 0
+        self.marker(recording_id)
+        path = self.dataset.table_path("keyframes", recording_id)
+        if not path.exists():
+            raise DatasetError(
+                f"recording {recording_id!r}: its marker says done but {path} is missing; "
+                "re-ingest it with egonav-ingest --force"
+            )
+        return int(pq.ParquetFile(path).metadata.num_rows) == 0
 
     def _vm_file(self, recording_id: str) -> _VmFile:
         if recording_id in self._vm:
             return self._vm[recording_id]
         marker = self.marker(recording_id)
         path = self.dataset.table_path("vm", recording_id)
-        if not path.exists() and self._pose_only(recording_id):
+        if not path.exists() and self.is_pose_only(recording_id):
             raise DatasetError(
                 f"recording {recording_id!r} is pose only (ingested without colour and depth, "
                 "so no keyframes): it has no visual memory, and none can be built for it; "
@@ -371,7 +380,7 @@ class DatasetReader:
         if isinstance(recording_ids, str):
             recording_ids = [recording_ids]
         if recording_ids is None:
-            recording_ids = [r for r in self.recordings() if not self._pose_only(r)]
+            recording_ids = [r for r in self.recordings() if not self.is_pose_only(r)]
         for rid in recording_ids:
             vm = self._vm_file(rid)
             for g in range(vm.file.metadata.num_row_groups):
@@ -380,23 +389,28 @@ class DatasetReader:
                 yield rid, vm.frame_index[a:b], panorama_views(table.column("panorama"), vm.where)
 
 
+_INDEX_MAX = 2**62
+"""Beyond any frame index (int32 in the tables); larger ones are refused before the cast."""
+
+
 def _frame_indices(given: Any, where: str) -> NDArray[np.int64]:
     """Frame indices as int64 (K,); TypeError for what is no whole number (3.7 is no frame,
     and truncating it would hand back frame 3's panorama; "5" is no number)."""
     a = np.asarray(given)
     if a.size == 0:
         return np.zeros(0, np.int64)
-    if a.dtype.kind in "iu":
-        return a.astype(np.int64).reshape(-1)
-    if a.dtype.kind == "f":
+    if a.dtype.kind in "iuf":
         flat = a.reshape(-1)
-        whole = np.isfinite(flat) & (flat == np.round(flat))
-        if whole.all():
-            return flat.astype(np.int64)
-        raise TypeError(
-            f"{where}: frame index {flat[np.argmax(~whole)]!r} is not a whole number; frame "
-            "indices are integers (the frames' frame_index)"
-        )
+        whole = np.isfinite(flat) & (flat == np.round(flat)) if a.dtype.kind == "f" else None
+        if whole is not None and not whole.all():
+            raise TypeError(
+                f"{where}: frame index {flat[np.argmax(~whole)].item()!r} is not a whole number; "
+                "frame indices are integers (the frames' frame_index)"
+            )
+        big = (flat > _INDEX_MAX) | (flat < -_INDEX_MAX)
+        if big.any():  # no frame; cast to int64 it would name another one
+            raise KeyError(f"{where}: frame {flat[np.argmax(big)].item()!r} has no panorama")
+        return flat.astype(np.int64)
     raise TypeError(
         f"{where}: frame indices must be integers, got {str(given)[:80]!r} ({a.dtype}); pass "
         "the frames' frame_index values"
