@@ -35,7 +35,7 @@ from . import metrics as M
 from .errors import CheckpointError, ConfigError
 from .forks import ForkWindow, fork_windows
 from .predictor import Predictor
-from .windows import RecordingKey, Windows, WindowSpec, assign_splits
+from .windows import RecordingKey, Windows, WindowSpec, assign_splits, pose_only_recordings
 
 __all__ = [
     "EvalEntry",
@@ -210,18 +210,14 @@ def _test_recordings(
             f"{', '.join(have) or 'none'}); ingest some with --split {req.split} "
             "(egonav-ingest, egonav-synth --split)"
         )
-    pose_only = []
-    for key in keys:
-        reader = next(r for r in readers if str(r.dataset.root) == key.dataset)
-        if reader.has_panoramas(key.recording_id):
-            continue
-        if reader.is_pose_only(key.recording_id):
-            pose_only.append(key)  # no keyframes: no visual memory can be made
-            continue
-        raise ConfigError(
+    pose_only = pose_only_recordings(
+        readers,
+        keys,
+        lambda key: (
             f"recording {key} has no visual memory (vm/), which the collision-free score "
             f"is measured on; run egonav-build-vm {key.dataset} first"
-        )
+        ),
+    )
     if len(pose_only) == len(keys):
         raise ConfigError(
             f"the {req.split} recordings of {', '.join(req.datasets)} are pose only (ingested "

@@ -84,8 +84,6 @@ def _find_vae(ck: Checkpoint, vae: str | Path | Sequence[str | Path] | None) -> 
         places.append(Path(ck.extra["vae_path"]))
     places = list(dict.fromkeys(places))
     for p in places:
-        if p.is_dir():
-            p = p / "vae" / "best.safetensors"
         if not p.exists():
             continue  # the run's own places: looked in where they exist
         v = load_checkpoint(p, kind="vae")
@@ -271,8 +269,7 @@ class Predictor:
         pos = np.asarray(past_position_m, np.float64)
         quat = np.asarray(past_orientation_xyzw, np.float64)
         panorama = None if panorama is None else np.asarray(panorama)
-        self._check(pos, quat, panorama)
-        _check_options(n_samples, guidance_scale)
+        self._check(pos, quat, panorama)  # the options: sample_ego checks them
         rot = Rotation.from_quat(quat.reshape(-1, 4)).as_matrix().reshape(*quat.shape[:-1], 3, 3)
         past = ego_states_batch(pos, rot, pos[:, -1], rot[:, -1])
         states, latents = self.sample_ego(

@@ -63,6 +63,7 @@ from .windows import (
     assign_splits,
     augment_states,
     mirror_windows,
+    pose_only_recordings,
 )
 
 __all__ = ["TrainRequest", "TrainSummary", "resolve_device", "train"]
@@ -874,27 +875,6 @@ def _barrier(ranks: _Ranks) -> None:
 
 
 # --------------------------------------------------------------------------- the whole run
-def _without_vm(
-    readers: Sequence[DatasetReader], keys: Sequence[RecordingKey]
-) -> list[RecordingKey]:
-    """The recordings of `keys` that can have no visual memory: pose only, no keyframes
-    (left out of a run whose model sees the VM). One with keyframes but no vm/ is refused:
-    egonav-build-vm has not run on it."""
-    out = []
-    for key in keys:
-        reader = next(r for r in readers if str(r.dataset.root) == key.dataset)
-        if reader.has_panoramas(key.recording_id):
-            continue
-        if reader.is_pose_only(key.recording_id):
-            out.append(key)
-            continue
-        raise ConfigError(
-            f"recording {key} has no visual memory (vm/); run egonav-build-vm "
-            f"{key.dataset} first, or train --model traj_only"
-        )
-    return out
-
-
 def _refuse_vae_past_model(run: Path, vae_steps: int) -> None:
     """A resumed run whose trajectory model has begun stands on its VAE's weights (its latent
     cache and its checkpoints name them): training that VAE further would replace them."""
@@ -941,7 +921,14 @@ def train(req: TrainRequest) -> TrainSummary:
     wants_vm = cfg.use_panorama
     left_out: list[RecordingKey] = []
     if wants_vm:
-        left_out = _without_vm(readers, splits["train"] + splits["val"])
+        left_out = pose_only_recordings(
+            readers,
+            splits["train"] + splits["val"],
+            lambda key: (
+                f"recording {key} has no visual memory (vm/); run egonav-build-vm "
+                f"{key.dataset} first, or train --model traj_only"
+            ),
+        )
         splits = {s: [k for k in keys if k not in left_out] for s, keys in splits.items()}
         if not splits["train"]:
             raise ConfigError(

@@ -44,6 +44,7 @@ __all__ = [
     "ego_states_batch",
     "mirror_panoramas",
     "mirror_windows",
+    "pose_only_recordings",
 ]
 
 SPLIT_FRACTIONS = (0.8, 0.1, 0.1)
@@ -116,6 +117,26 @@ def assign_splits(readers: Sequence[DatasetReader], seed: int = 0) -> dict[Recor
                 u = int.from_bytes(h[:8], "big") / 2**64
                 split = SPLITS[min(int(np.searchsorted(edges, u, side="right")), 2)]
             out[RecordingKey(root, rid)] = split
+    return out
+
+
+def pose_only_recordings(
+    readers: Sequence[DatasetReader],
+    keys: Sequence[RecordingKey],
+    no_vm: Callable[[RecordingKey], str],
+) -> list[RecordingKey]:
+    """Of `keys`, those that can have no visual memory: pose only, no keyframes (for a model
+    or a score that needs the VM to leave out). One with keyframes but no vm/ raises
+    ConfigError(no_vm(key)): egonav-build-vm has not run on it."""
+    by_root = {str(r.dataset.root): r for r in readers}
+    out = []
+    for key in keys:
+        reader = by_root[key.dataset]
+        if reader.has_panoramas(key.recording_id):
+            continue
+        if not reader.is_pose_only(key.recording_id):
+            raise ConfigError(no_vm(key))
+        out.append(key)
     return out
 
 

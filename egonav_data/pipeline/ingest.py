@@ -1055,15 +1055,17 @@ def _process(
         else:
             pq.write_table(KEYFRAMES_SCHEMA.empty_table(), kf_tmp, compression="zstd")
             written, depth_up = [], None
-        if depth_up is not None and cfg.world_up_check == "error":
+        # up: the floor in the keyframes' depth where it shows, else what the poses suggest
+        told = (
+            None if cfg.world_up == FLOOR_UP else check_world_up(cfg.world_up, depth_up or pose_up)
+        )
+        if told and depth_up is not None and cfg.world_up_check == "error":
             # the floor says another axis is up: frames from this world would be tilted, so
             # the recording fails here, its temporaries removed and any earlier tables kept
-            told = check_world_up(cfg.world_up, depth_up)
-            if told:
-                raise RecordingError(
-                    f"{path}: {told}; or ingest it as it is, with a warning: --set "
-                    'world_up_check=warn (IngestConfig(world_up_check="warn"))'
-                )
+            raise RecordingError(
+                f"{path}: {told}; or ingest it as it is, with a warning: --set "
+                'world_up_check=warn (IngestConfig(world_up_check="warn"))'
+            )
         n_kf = len(written)
         pq.write_table(
             _frames_table(recording_id, grid, track_id, is_kf, joints),
@@ -1075,11 +1077,8 @@ def _process(
         # (its labels go with the old keyframes' table; the new marker has no `vm` entry)
         ds.marker_path(recording_id).unlink(missing_ok=True)
         _remove_vm(ds, recording_id)
-    # up: the floor in the keyframes' depth where it shows, else what the poses suggest
-    if cfg.world_up != FLOOR_UP:
-        told = check_world_up(cfg.world_up, depth_up or pose_up)
-        if told:
-            rec.warn(told)
+    if told:
+        rec.warn(told)
     report.frames, report.keyframes = len(grid), n_kf
     # segments = tracks + gaps: a gap is a pause between two segments of one track (pauses
     # around stretches that made no frame are counted with those, as short_stretch)

@@ -311,6 +311,16 @@ class Dataset:
         except (OSError, json.JSONDecodeError):
             return None
 
+    def done_marker(self, recording_id: str) -> dict[str, Any]:
+        """The marker of a done recording; KeyError naming it (and the done ones) otherwise."""
+        m = self.marker(recording_id)
+        if m is None or m.get("status") != "done":
+            raise KeyError(
+                f"recording {recording_id!r} is not in dataset {str(self.root)!r} (done: "
+                f"{', '.join(self.recording_ids()) or 'none'})"
+            )
+        return m
+
     def markers(self) -> dict[str, dict[str, Any]]:
         out = {}
         folder = self.root / RECORDINGS_DIR
@@ -338,15 +348,12 @@ class Dataset:
             raise DatasetError(f"no {table!r} table in a dataset; tables: {', '.join(TABLES)}")
         if isinstance(recording_ids, str):  # one id, not its letters
             recording_ids = [recording_ids]
-        ids = self.recording_ids() if recording_ids is None else list(recording_ids)
-        for rid in ids if recording_ids is not None else ():  # only the markers asked for
-            m = self.marker(rid)
-            if m is None or m.get("status") != "done":
-                done = self.recording_ids()
-                raise KeyError(
-                    f"recording {rid!r} is not in dataset {str(self.root)!r} (done: "
-                    f"{', '.join(done) or 'none'})"
-                )
+        if recording_ids is None:
+            ids = self.recording_ids()
+        else:
+            ids = list(recording_ids)
+            for rid in ids:  # only the markers asked for
+                self.done_marker(rid)
         parts = []
         for rid in ids:
             p = self.table_path(table, rid)

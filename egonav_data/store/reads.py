@@ -218,33 +218,32 @@ class DatasetReader:
         return sorted(ids)
 
     def marker(self, recording_id: str) -> dict[str, Any]:
-        m = self.dataset.marker(recording_id)
-        if m is None or m.get("status") != "done":
-            raise KeyError(
-                f"recording {recording_id!r} is not in dataset {str(self.dataset.root)!r} "
-                f"(done: {', '.join(self.recordings()) or 'none'})"
-            )
-        return m
+        return self.dataset.done_marker(recording_id)
 
     def split(self, recording_id: str) -> str | None:
         split = self.marker(recording_id).get("split")
         return str(split) if split is not None else None
 
     # ------------------------------------------------------------ tables
+    def _done_table(self, table: str, recording_id: str) -> Path:
+        """The file of a done recording's table; KeyError for a recording not done, and a
+        DatasetError where its marker says done but the file is gone (damage)."""
+        self.marker(recording_id)
+        path = self.dataset.table_path(table, recording_id)
+        if not path.exists():
+            raise DatasetError(
+                f"recording {recording_id!r}: its marker says done but {path} is missing; "
+                "re-ingest it with egonav-ingest --force"
+            )
+        return path
+
     def frames(self, recording_id: str) -> dict[str, NDArray[Any]]:
         """The frames of one recording as numpy: `t_ns` (N,), `position_m` (N, 3),
         `orientation_xyzw` (N, 4), `segment_id` (N,), `track_id` (N,), ... Read once and
         shared by later calls, so every array is read-only: copy one to change it
         (`f["position_m"].copy()`)."""
         if recording_id not in self._frames:
-            self.marker(recording_id)
-            path = self.dataset.table_path("frames", recording_id)
-            if not path.exists():
-                raise DatasetError(
-                    f"recording {recording_id!r}: its marker says done but {path} is missing; "
-                    "re-ingest it with egonav-ingest --force"
-                )
-            table = read_part(path)
+            table = read_part(self._done_table("frames", recording_id))
             columns = {n: column_array(table, n) for n in table.column_names}
             for a in columns.values():  # zero-copy ones are already; the rest (bool) too
                 a.flags.writeable = False
@@ -298,13 +297,7 @@ class DatasetReader:
         missing is damage, not pose only: a DatasetError that says to ingest it again."""
         if self.has_panoramas(recording_id):
             return False
-        self.marker(recording_id)
-        path = self.dataset.table_path("keyframes", recording_id)
-        if not path.exists():
-            raise DatasetError(
-                f"recording {recording_id!r}: its marker says done but {path} is missing; "
-                "re-ingest it with egonav-ingest --force"
-            )
+        path = self._done_table("keyframes", recording_id)
         return int(pq.ParquetFile(path).metadata.num_rows) == 0
 
     def _vm_file(self, recording_id: str) -> _VmFile:
