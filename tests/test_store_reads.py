@@ -214,3 +214,20 @@ def test_other_tools_read_every_table_as_it_is(built_dataset: Path, table: str) 
     if table == "frames":
         q = pl.scan_parquet(folder).filter(pl.col("recording_id") == "rec_0001")
         assert q.select(pl.len()).collect().item() == counts["rec_0001"]
+
+
+def test_panoramas_read_from_several_threads_at_once(built_dataset: Path) -> None:
+    """The VAE stage prefetches batches on threads through one reader: each read gives the
+    same panoramas as one thread would. One Parquet file shared by the threads failed
+    ("ReadRangeCache did not find matching cache entry") or crashed the process."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    r = DatasetReader(built_dataset)
+    n = len(r.frames("walk")["t_ns"])
+    picks = [np.random.default_rng(i).integers(0, n, 12) for i in range(800)]
+    want = DatasetReader(built_dataset)
+    with ThreadPoolExecutor(4) as pool:
+        got = list(pool.map(lambda p: r.panoramas("walk", p), picks))
+    for p, g in zip(picks[::50], got[::50], strict=True):
+        np.testing.assert_array_equal(g, want.panoramas("walk", p))
+    assert all(g.shape == (12, 5, 180, 360) for g in got)

@@ -14,6 +14,7 @@ the same count, `frame_index` and `t_ns`, and the frames file the visual memory 
 from __future__ import annotations
 
 import hashlib
+import threading
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -143,11 +144,15 @@ def panorama_views(column: pa.ChunkedArray | pa.Array, where: str) -> NDArray[np
 
 class _VmFile:
     """One recording's vm partition: its index (frame_index, t_ns by row) read once, and the
-    row groups that hold each frame."""
+    row groups that hold each frame. Each thread reads through a Parquet file of its own:
+    one pyarrow ParquetFile read from several threads at once (the VAE's prefetching
+    batches) failed with "ReadRangeCache did not find matching cache entry", or crashed."""
 
     def __init__(self, path: Path, recording_id: str) -> None:
         self.where = f"recording {recording_id!r} ({path})"
-        self.file = pq.ParquetFile(path)
+        self._path = path
+        self._local = threading.local()
+        self._local.file = pq.ParquetFile(path)
         index = self.file.read(columns=["frame_index", "t_ns"])
         self.frame_index = column_array(index, "frame_index").astype(np.int64)
         self.t_ns = column_array(index, "t_ns").astype(np.int64)
@@ -155,6 +160,14 @@ class _VmFile:
         sizes = [md.row_group(g).num_rows for g in range(md.num_row_groups)]
         self.group_start = np.concatenate([[0], np.cumsum(sizes)]).astype(np.int64)
         self._order = np.argsort(self.frame_index, kind="stable")  # rows by frame, once
+
+    @property
+    def file(self) -> pq.ParquetFile:
+        """This thread's Parquet file of the partition (opened on its first read)."""
+        f = getattr(self._local, "file", None)
+        if f is None:
+            f = self._local.file = pq.ParquetFile(self._path)
+        return f
 
     def rows(self, frame_indices: NDArray[np.int64]) -> NDArray[np.int64]:
         """The row of each frame; KeyError naming the first frame without a panorama."""
